@@ -1,0 +1,1 @@
+"""gdance engine: the score language, scheduler, grain resolution, mixing, rendering and live play."""

@@ -1,0 +1,71 @@
+"""The ``gdance`` command line.
+
+Each group of commands lives in its own ``engine.cli_*`` module with a ``register(sub)``
+function that adds its subparsers; handlers import heavy modules (torch, faiss) only when
+they run, so ``gdance check`` and ``gdance inspect`` start instantly.
+
+User errors (:class:`corpus.errors.GdanceError`) print one line and exit non-zero; there is
+never a traceback for them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+from corpus.errors import GdanceError
+
+#: Modules that contribute subcommands, in the order ``gdance --help`` lists them.
+COMMAND_MODULES = [
+    "engine.cli_motion",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="gdance",
+        description="Granular synthesis for dance: render text scores into motion from a mocap corpus.",
+    )
+    parser.add_argument("--version", action="version", version=f"gdance {_version()}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+
+        return version("gdance")
+    except Exception:  # not installed (running from a checkout)
+        return "0+unknown"
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        rc = args.func(args)
+        return 0 if rc is None else int(rc)
+    except GdanceError as e:
+        print(f"gdance {args.command}: error: {e}", file=sys.stderr)
+        if e.detail:
+            print(e.detail, file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print(f"gdance {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        # Output piped into `head` and closed early: not an error worth a traceback.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,85 @@
+"""``gdance inspect`` and ``gdance convert``: look at and rewrite BVH files."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("inspect", help="show joints, frames, fps, duration and height of a BVH file")
+    p.add_argument("file", help="BVH file")
+    p.add_argument("--source-fps", type=float, default=None, help="true frame rate when the header lies")
+    p.add_argument("--json", action="store_true", help="print a JSON object")
+    p.set_defaults(func=cmd_inspect)
+
+    p = sub.add_parser("convert", help="rewrite a BVH file, optionally resampled and trimmed")
+    p.add_argument("input", help="BVH file to read")
+    p.add_argument("output", help="BVH file to write (atomically)")
+    p.add_argument("--source-fps", type=float, default=None,
+                   help="true frame rate of the input when its header lies (CMU salsa takes: 60)")
+    p.add_argument("--fps", type=float, default=None, help="resample to this frame rate")
+    p.add_argument("--trim-start", type=int, default=0, metavar="N",
+                   help="drop the first N frames (before resampling), e.g. a T-pose blend-in")
+    p.set_defaults(func=cmd_convert)
+
+
+def _positive(value: float | None, flag: str) -> None:
+    from corpus.errors import GdanceError
+
+    if value is not None and not value > 0:
+        raise GdanceError(f"{flag} must be a positive number, got {value:g}")
+
+
+def cmd_inspect(args: argparse.Namespace) -> int:
+    from corpus import figure_height, read_bvh
+
+    _positive(args.source_fps, "--source-fps")
+    m = read_bvh(args.file, fps=args.source_fps)
+    sk = m.skeleton
+    animated = [sk.names[j] for j in m.animated_joints()]
+    info = {
+        "file": args.file,
+        "joints": sk.num_joints,
+        "joint_names": list(sk.names),
+        "animated_joints": len(animated),
+        "animated_joint_names": animated,
+        "end_sites": len(sk.end_sites),
+        "channels": sum(len(c) for c in sk.channels),
+        "rotation_orders": sorted({sk.rotation_order(j) for j in range(sk.num_joints) if sk.rotation_order(j)}),
+        "frames": m.num_frames,
+        "fps": m.fps,
+        "header_fps": 1.0 / m.meta["header_frame_time"],
+        "duration_s": m.duration,
+        "height": figure_height(sk),
+    }
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    print(f"{args.file}")
+    print(f"  joints      {info['joints']} ({info['animated_joints']} animated), {info['end_sites']} end sites, "
+          f"{info['channels']} channels, orders {'/'.join(info['rotation_orders'])}")
+    fps_note = "" if args.source_fps is None else f" (header says {info['header_fps']:g})"
+    print(f"  frames      {info['frames']} at {info['fps']:g} fps{fps_note} = {info['duration_s']:.2f} s")
+    print(f"  height      {info['height']:.4f} (rest pose, file units)")
+    print(f"  animated    {', '.join(animated)}")
+    return 0
+
+
+def cmd_convert(args: argparse.Namespace) -> int:
+    from corpus import read_bvh, write_bvh
+    from corpus.errors import GdanceError
+    from corpus.resample import resample, trim
+
+    _positive(args.source_fps, "--source-fps")
+    _positive(args.fps, "--fps")
+    m = read_bvh(args.input, fps=args.source_fps)
+    if not 0 <= args.trim_start < max(m.num_frames, 1):
+        raise GdanceError(f"--trim-start {args.trim_start} must be between 0 and {m.num_frames - 1}")
+    if args.trim_start:
+        m = trim(m, args.trim_start)
+    if args.fps is not None:
+        m = resample(m, args.fps)
+    write_bvh(m, args.output)
+    print(f"wrote {args.output}: {m.num_frames} frames at {m.fps:g} fps")
+    return 0
