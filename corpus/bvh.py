@@ -1,18 +1,27 @@
 """BVH reading and writing.
 
-The reader accepts what real files contain: any Euler order per joint, 0, 3 or 6 channels on
+The reader accepts what real files contain: any Euler order per joint, 0 to 6 channels on
 any joint (position channels on a non-root joint replace its OFFSET, Bandai-Namco style),
-End Sites, unwrapped angles beyond +-180 degrees, tabs, CRLF and trailing spaces. The MOTION
-block is parsed in one vectorized numpy pass; only when that fails does a slow scan run to
-name the offending line.
+End Sites (named or not), unwrapped angles beyond +-180 degrees, tabs, CRLF, lone-CR and
+trailing spaces, blank lines, keywords and channel names in any letter case, a UTF-8 byte
+order mark, and joint names containing spaces (joined with ``_``, as Blender does). The
+MOTION block is parsed in one vectorized pass (``numpy.loadtxt``'s C parser); only when that
+fails does a slower scan run to name the offending line.
 
 Every problem raises :class:`~corpus.errors.BVHError` with the file and line number.
+
+The writer emits the layout Blender's importer needs (one statement per line, ``{`` on its
+own line, a ``CHANNELS`` line on every joint) with offsets that read back bit-exact as
+float32 and Euler angles that are continuous along time (see
+:func:`corpus.quat.to_euler_continuous`).
 """
 
 from __future__ import annotations
 
+import io
 import os
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -22,10 +31,16 @@ from .atomic import atomic_write_bytes
 from .errors import BVHError
 from .motion import EndSite, Motion, Skeleton
 
-__all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh"]
+__all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh", "motion_channels"]
 
-_VALID_CHANNELS = {"Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation"}
+#: lower-case channel name -> canonical spelling
+_CHANNEL_NAMES = {c.lower(): c for c in ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")}
 _TOKEN = re.compile(r"[{}]|[^\s{}]+")
+_MOTION_LINE = re.compile(r"^[ \t]*MOTION[ \t]*\r?$", flags=re.MULTILINE | re.IGNORECASE)
+_FRAMES = re.compile(r"Frames\s*:\s*(.*)", flags=re.IGNORECASE)
+_FRAME_TIME = re.compile(r"Frame\s+Time\s*:\s*(.*)", flags=re.IGNORECASE)
+#: what a motion value may look like (stricter than Python's float(), which takes "1_0")
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf|infinity)", flags=re.IGNORECASE)
 
 
 def read_bvh(path: str | os.PathLike, fps: float | None = None, name: str | None = None) -> Motion:
@@ -39,6 +54,8 @@ def read_bvh(path: str | os.PathLike, fps: float | None = None, name: str | None
         CMU salsa takes say 120 fps and are 60 fps). Default: ``1 / Frame Time``.
     name : str, optional
         Label for the motion; default the file stem.
+
+    ``motion.meta["header_frame_time"]`` keeps the header's ``Frame Time`` (seconds).
     """
     path = Path(path)
     try:
@@ -53,42 +70,57 @@ def read_bvh(path: str | os.PathLike, fps: float | None = None, name: str | None
 
 
 def _decode(data: bytes, source: str) -> str:
+    nul = data.find(b"\x00")
+    if nul >= 0:
+        raise BVHError("not a text file (contains NUL bytes)", source, data[:nul].count(b"\n") + 1)
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as e:
         line = data[: e.start].count(b"\n") + 1
-        raise BVHError("not a text file (invalid UTF-8 byte)", source, line) from None
+        raise BVHError(f"not a text file (invalid UTF-8 byte 0x{data[e.start]:02x})", source, line) from None
 
 
 def parse_bvh(data: bytes | str, source: str = "<string>", fps: float | None = None, name: str = "") -> Motion:
-    """Parse BVH text (``bytes`` or ``str``) into a :class:`Motion`; see :func:`read_bvh`."""
-    text = _decode(data, source) if isinstance(data, (bytes, bytearray)) else data
+    """Parse BVH text (``bytes`` or ``str``) into a :class:`Motion`; see :func:`read_bvh`.
+
+    ``source`` names the text in error messages.
+    """
+    text = _decode(bytes(data), source) if isinstance(data, (bytes, bytearray, memoryview)) else data
     if "\x00" in text:
         raise BVHError("not a text file (contains NUL bytes)", source, text[: text.index("\x00")].count("\n") + 1)
-    if not text.strip():
+    if fps is not None and not (np.isfinite(fps) and fps > 0):
+        raise BVHError(f"fps must be a positive number, got {fps}", source)
+    text = text.removeprefix("\ufeff")
+    if "\r" in text and "\n" not in text:  # classic Mac line ends
+        text = text.replace("\r", "\n")
+    first = re.match(r"\s*(\S+)", text)
+    if first is None:
         raise BVHError("empty file", source, 1)
-    m = re.search(r"^[ \t]*MOTION[ \t]*\r?$", text, flags=re.MULTILINE)
+    if first.group(1).upper() != "HIERARCHY":
+        raise BVHError(f"not a BVH file: expected 'HIERARCHY' at the start, found '{first.group(1)[:30]}'", source,
+                       text[: first.start(1)].count("\n") + 1)
+    m = _MOTION_LINE.search(text)
     if m is None:
-        nlines = text.count("\n") + 1
-        if "HIERARCHY" not in text[:200]:
-            raise BVHError("not a BVH file: expected 'HIERARCHY' at the start", source, 1)
-        raise BVHError("no MOTION section: the file ends inside or after the hierarchy", source, nlines)
+        _parse_hierarchy(text, source)  # names the unclosed brace or other defect, if any
+        raise BVHError("no MOTION section after the hierarchy (file truncated?)", source, text.rstrip().count("\n") + 1)
     head = text[: m.start()]
     skel = _parse_hierarchy(head, source)
     motion_line = head.count("\n") + 1
-    return _parse_motion(text[m.end():], motion_line, skel, source, fps, name)
+    return _parse_motion(text, m.end(), motion_line, skel, source, fps, name)
 
 
 # --- hierarchy ----------------------------------------------------------------------------
 class _Tokens:
+    """Whitespace/brace tokens of the hierarchy, each with its line number."""
+
     def __init__(self, text: str, source: str):
         self.items: list[tuple[str, int]] = []
-        for lineno, line in enumerate(text.splitlines(), start=1):
+        for lineno, line in enumerate(text.split("\n"), start=1):
             for t in _TOKEN.findall(line):
                 self.items.append((t, lineno))
         self.pos = 0
         self.source = source
-        self.last_line = max(1, text.count("\n") + 1)
+        self.last_line = text.rstrip().count("\n") + 1  # the last line that has something on it
 
     def peek(self) -> str | None:
         return self.items[self.pos][0] if self.pos < len(self.items) else None
@@ -96,204 +128,256 @@ class _Tokens:
     def line(self) -> int:
         return self.items[self.pos][1] if self.pos < len(self.items) else self.last_line
 
-    def next(self, what: str) -> str:
+    def next(self, what: str, open_line: int | None = None) -> str:
         if self.pos >= len(self.items):
-            raise BVHError(f"unexpected end of hierarchy, expected {what} (unclosed brace?)", self.source, self.last_line)
+            where = f" (the '{{' on line {open_line} is never closed)" if open_line else ""
+            raise BVHError(f"unexpected end of hierarchy, expected {what}{where}", self.source, self.last_line)
         t = self.items[self.pos][0]
         self.pos += 1
         return t
 
-    def expect(self, word: str) -> None:
+    def keyword(self, word: str, open_line: int | None = None) -> None:
         line = self.line()
-        t = self.next(f"'{word}'")
-        if t != word:
-            raise BVHError(f"expected '{word}', found '{t}'", self.source, line)
+        t = self.next(f"'{word}'", open_line)
+        if t.upper() != word.upper():
+            raise BVHError(f"expected '{word}', found '{t[:40]}'", self.source, line)
 
-    def number(self, what: str) -> float:
+    def rest_of_line(self, line: int) -> list[str]:
+        """The next tokens that lie on line ``line``, up to a ``{``."""
+        out = []
+        while self.pos < len(self.items) and self.items[self.pos][1] == line and self.items[self.pos][0] != "{":
+            out.append(self.items[self.pos][0])
+            self.pos += 1
+        return out
+
+    def number(self, what: str, open_line: int | None = None) -> float:
         line = self.line()
-        t = self.next(what)
-        try:
-            v = float(t)
-        except ValueError:
-            raise BVHError(f"expected a number for {what}, found '{t}'", self.source, line) from None
+        t = self.next(what, open_line)
+        if not _NUMBER.fullmatch(t):
+            raise BVHError(f"expected a number for {what}, found '{t[:40]}'", self.source, line)
+        v = float(t)
         if not np.isfinite(v):
             raise BVHError(f"{what} is not finite ({t})", self.source, line)
         return v
 
 
 def _parse_hierarchy(head: str, source: str) -> Skeleton:
+    """The skeleton described by ``head`` (the text before the MOTION line)."""
     tk = _Tokens(head, source)
-    tk.expect("HIERARCHY")
+    tk.keyword("HIERARCHY")
     line = tk.line()
-    if tk.next("'ROOT'") != "ROOT":
-        raise BVHError("expected 'ROOT' after HIERARCHY", source, line)
+    t = tk.next("'ROOT'")
+    if t.upper() != "ROOT":
+        raise BVHError(f"expected 'ROOT' after HIERARCHY, found '{t[:40]}'", source, line)
     names: list[str] = []
     parents: list[int] = []
-    offsets: list[tuple[float, float, float]] = []
+    offsets: list[tuple[float, ...]] = []
     channels: list[tuple[str, ...]] = []
     ends: list[EndSite] = []
+    # An explicit stack (joint index, line of its '{') rather than recursion: no depth limit.
+    stack: list[tuple[int, int]] = []
 
-    def joint(parent: int) -> None:
-        line = tk.line()
-        name = tk.next("a joint name")
-        if name in ("{", "}"):
+    def open_joint(parent: int, line: int) -> None:
+        """Read a joint's name, '{', OFFSET and CHANNELS; ``line`` holds its ROOT/JOINT keyword."""
+        words = tk.rest_of_line(line)
+        if not words:
             raise BVHError("expected a joint name", source, line)
+        name = "_".join(words)  # Blender's rule for names with spaces
         if name in names:
             raise BVHError(f"duplicate joint name '{name}'", source, line)
         index = len(names)
         names.append(name)
         parents.append(parent)
-        tk.expect("{")
-        tk.expect("OFFSET")
-        offsets.append(tuple(tk.number(f"OFFSET of '{name}'") for _ in range(3)))
+        brace = tk.line()
+        tk.keyword("{")
+        tk.keyword("OFFSET", brace)
+        offsets.append(tuple(tk.number(f"OFFSET of '{name}'", brace) for _ in range(3)))
         chans: tuple[str, ...] = ()
-        if tk.peek() == "CHANNELS":
+        if (tk.peek() or "").upper() == "CHANNELS":
             tk.next("CHANNELS")
             cline = tk.line()
-            n = tk.number(f"channel count of '{name}'")
+            n = tk.number(f"channel count of '{name}'", brace)
             if n != int(n) or not 0 <= n <= 6:
                 raise BVHError(f"channel count of '{name}' must be 0 to 6, found {n:g}", source, cline)
-            chans = tuple(tk.next("a channel name") for _ in range(int(n)))
-            bad = [c for c in chans if c not in _VALID_CHANNELS]
+            raw = [tk.next("a channel name", brace) for _ in range(int(n))]
+            bad = [c for c in raw if c.lower() not in _CHANNEL_NAMES]
             if bad:
-                raise BVHError(f"unknown channel '{bad[0]}' on '{name}' (expected X/Y/Z position or rotation)", source, cline)
+                raise BVHError(f"unknown channel '{bad[0][:40]}' on '{name}' (expected X/Y/Z position or rotation; "
+                               f"is the channel count {int(n)} right?)", source, cline)
+            chans = tuple(_CHANNEL_NAMES[c.lower()] for c in raw)
             if len(set(chans)) != len(chans):
                 raise BVHError(f"repeated channel on '{name}'", source, cline)
         channels.append(chans)
-        while True:
-            line = tk.line()
-            t = tk.next(f"'}}' closing joint '{name}'")
-            if t == "}":
-                return
-            if t == "JOINT":
-                joint(index)
-            elif t == "End":
-                if tk.peek() == "Site":
-                    tk.next("Site")
-                tk.expect("{")
-                tk.expect("OFFSET")
-                off = tuple(tk.number(f"End Site OFFSET under '{name}'") for _ in range(3))
-                tk.expect("}")
-                ends.append(EndSite(index, off))
-            else:
-                raise BVHError(f"expected JOINT, End Site or '}}' inside '{name}', found '{t}'", source, line)
+        stack.append((index, brace))
 
-    joint(-1)
+    open_joint(-1, line)
+    while stack:
+        index, brace = stack[-1]
+        name = names[index]
+        line = tk.line()
+        t = tk.next(f"'}}' closing joint '{name}'", brace)
+        word = t.upper()
+        if t == "}":
+            stack.pop()
+        elif word == "JOINT":
+            open_joint(index, line)
+        elif word == "END":
+            if (tk.peek() or "").upper() == "SITE" and tk.line() == line:
+                tk.next("Site")
+            tk.rest_of_line(line)  # some exporters name their end sites; the name is not kept
+            end_brace = tk.line()
+            tk.keyword("{", brace)
+            tk.keyword("OFFSET", end_brace)
+            off = tuple(tk.number(f"End Site OFFSET under '{name}'", end_brace) for _ in range(3))
+            tk.keyword("}", end_brace)
+            ends.append(EndSite(index, off))
+        elif word == "CHANNELS":
+            raise BVHError(f"CHANNELS of '{name}' must come right after its OFFSET", source, line)
+        else:
+            raise BVHError(f"expected JOINT, End Site or '}}' inside '{name}', found '{t[:40]}'", source, line)
     if tk.peek() is not None:
-        raise BVHError(f"unexpected '{tk.peek()}' after the root joint's closing brace (a second ROOT is not supported)",
-                       source, tk.line())
+        raise BVHError(f"unexpected '{tk.peek()[:40]}' after the root joint's closing brace "
+                       "(a second ROOT is not supported)", source, tk.line())
     return Skeleton(tuple(names), np.array(parents), np.array(offsets, dtype=np.float32), tuple(channels), tuple(ends))
 
 
 # --- motion -------------------------------------------------------------------------------
-def _header_value(lines: list[str], idx: int, key: str, base_line: int, source: str) -> str:
-    if idx >= len(lines):
-        raise BVHError(f"file ends before '{key}'", source, base_line + idx)
-    line = lines[idx].strip()
-    if not line.startswith(key):
-        raise BVHError(f"expected '{key}', found '{line[:40]}'", source, base_line + idx)
-    return line[len(key):].strip()
+def _next_line(text: str, pos: int, lineno: int) -> tuple[str | None, int, int]:
+    """The next non-blank line at or after ``pos`` (which starts line ``lineno``).
+
+    Returns ``(stripped line or None at end of text, its line number, position after it)``.
+    """
+    n = len(text)
+    while pos < n:
+        end = text.find("\n", pos)
+        end = n if end < 0 else end
+        s = text[pos:end].strip()
+        if s:
+            return s, lineno, end + 1
+        pos = end + 1
+        lineno += 1
+    return None, lineno, n
 
 
-def _parse_motion(body: str, motion_line: int, skel: Skeleton, source: str, fps: float | None, name: str) -> Motion:
-    # body starts right after "MOTION" on motion_line.
-    nl = body.find("\n")
-    body = body[nl + 1:] if nl >= 0 else ""
-    first = motion_line + 1  # line number of body's first line
-    # The two header lines; skip blank lines between them (seen in hand-edited files).
-    header: list[str] = []
-    offset = 0
-    pos = 0
-    while len(header) < 2:
-        end = body.find("\n", pos)
-        raw = body[pos:] if end < 0 else body[pos:end]
-        if raw.strip() or end < 0:
-            header.append(raw)
-        pos = len(body) if end < 0 else end + 1
-        offset += 1
-        if end < 0 and len(header) < 2:
-            raise BVHError("file ends inside the MOTION header (expected 'Frames:' and 'Frame Time:')", source, first + offset - 1)
-    frames_s = _header_value([header[0]], 0, "Frames:", first, source)
+def _parse_motion(text: str, pos: int, motion_line: int, skel: Skeleton, source: str,
+                  fps: float | None, name: str) -> Motion:
+    # pos is just after "MOTION" on motion_line; the header lines follow.
+    nl = text.find("\n", pos)
+    pos = len(text) if nl < 0 else nl + 1
+    frames_s, frames_line, pos = _next_line(text, pos, motion_line + 1)
+    if frames_s is None:
+        raise BVHError("file ends after MOTION (expected 'Frames:' and 'Frame Time:')", source, frames_line - 1)
+    m = _FRAMES.fullmatch(frames_s)
+    if m is None:
+        raise BVHError(f"expected 'Frames:' after MOTION, found '{frames_s[:40]}'", source, frames_line)
     try:
-        nframes = int(frames_s)
+        nframes = int(m.group(1))
     except ValueError:
-        raise BVHError(f"'Frames:' must be a whole number, found '{frames_s}'", source, first) from None
-    ft_line = first + offset - 1
-    ft_s = _header_value([header[1]], 0, "Frame Time:", ft_line, source)
-    try:
-        frame_time = float(ft_s)
-    except ValueError:
-        raise BVHError(f"'Frame Time:' must be a number, found '{ft_s}'", source, ft_line) from None
-    if not (np.isfinite(frame_time) and frame_time > 0):
-        raise BVHError(f"'Frame Time:' must be positive, found '{ft_s}'", source, ft_line)
+        raise BVHError(f"'Frames:' must be a whole number, found '{m.group(1)[:40]}'", source, frames_line) from None
     if nframes < 0:
-        raise BVHError(f"'Frames:' must not be negative, found {nframes}", source, first)
-    data_first_line = ft_line + 1
-    block = body[pos:]
-
+        raise BVHError(f"'Frames:' must not be negative, found {nframes}", source, frames_line)
+    ft_s, ft_line, pos = _next_line(text, pos, frames_line + 1)
+    if ft_s is None:
+        raise BVHError("file ends before 'Frame Time:'", source, ft_line - 1)
+    m = _FRAME_TIME.fullmatch(ft_s)
+    if m is None:
+        raise BVHError(f"expected 'Frame Time:' after 'Frames:', found '{ft_s[:40]}'", source, ft_line)
+    if not _NUMBER.fullmatch(m.group(1)):
+        raise BVHError(f"'Frame Time:' must be a number, found '{m.group(1)[:40]}'", source, ft_line)
+    frame_time = float(m.group(1))
+    if not (np.isfinite(frame_time) and frame_time > 0):
+        raise BVHError(f"'Frame Time:' must be a positive number of seconds, found '{m.group(1)}'", source, ft_line)
     nchan = sum(len(c) for c in skel.channels)
-    values = _parse_block(block, nframes, nchan, data_first_line, source)
+    values = _parse_block(text[pos:], nframes, nchan, ft_line + 1, source, skel)
     true_fps = float(fps) if fps is not None else 1.0 / frame_time
-    if fps is not None and not (np.isfinite(true_fps) and true_fps > 0):
-        raise BVHError(f"fps must be positive, got {fps}", source)
     return _channels_to_motion(values, skel, true_fps, name, frame_time)
 
 
-def _parse_block(block: str, nframes: int, nchan: int, first_line: int, source: str) -> np.ndarray:
-    """``(nframes, nchan)`` float64 from the data lines, vectorized; precise errors otherwise."""
-    raw = np.frombuffer(block.encode("ascii", errors="replace"), dtype=np.uint8)
-    if raw.size == 0:
-        if nframes == 0:
-            return np.zeros((0, nchan))
-        raise BVHError(f"no motion data: 'Frames:' says {nframes} but the file ends", source, first_line)
-    newline = raw == 10
-    space = (raw == 32) | (raw == 9) | (raw == 13) | newline
-    start = ~space & np.concatenate([[True], space[:-1]])
-    line_of = np.cumsum(newline) - newline  # line index (0-based) of every byte
-    counts = np.bincount(line_of[start], minlength=int(line_of[-1]) + 1)
-    data_lines = np.nonzero(counts)[0]
-    if data_lines.size < nframes:
-        last = first_line + (int(data_lines[-1]) if data_lines.size else 0)
-        raise BVHError(f"truncated: 'Frames:' says {nframes} but only {data_lines.size} frame lines follow", source, last)
-    if data_lines.size > nframes:
-        extra = first_line + int(data_lines[nframes])
-        raise BVHError(f"more frame lines than 'Frames:' says ({nframes})", source, extra)
-    wrong = counts[data_lines] != nchan
-    if np.any(wrong):
-        k = int(np.argmax(wrong))
-        raise BVHError(f"expected {nchan} values on a frame line, found {int(counts[data_lines[k]])}",
-                       source, first_line + int(data_lines[k]))
-    try:
-        values = np.array(block.split(), dtype=np.float64)
-    except ValueError:
-        lines = block.split("\n")
-        for li in data_lines:
-            for tok in lines[li].split():
-                try:
-                    float(tok)
-                except ValueError:
-                    raise BVHError(f"not a number: '{tok[:30]}'", source, first_line + int(li)) from None
-        raise BVHError("unreadable motion data", source, first_line)  # pragma: no cover
-    values = values.reshape(nframes, nchan)
+def _parse_block(block: str, nframes: int, nchan: int, first_line: int, source: str,
+                 skel: Skeleton) -> np.ndarray:
+    """``(nframes, nchan)`` float64 values of the frame lines in ``block``.
+
+    ``block`` starts at line ``first_line`` of the file. Fast path: one ``numpy.loadtxt``
+    call. If its result is not exactly right, :func:`_diagnose_block` finds and reports the
+    first defect line by line.
+    """
+    values = None
+    if nchan == 0 and not block.strip():
+        return np.zeros((nframes, 0))  # nothing to read: frame lines of no channels are blank
+    if nchan > 0 and nframes > 0:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # "input contained no data" is handled below
+                values = np.loadtxt(io.StringIO(block), dtype=np.float64, comments=None, ndmin=2)
+        except ValueError:
+            values = None
+        if values is not None and values.shape != (nframes, nchan):
+            values = None
+    if values is None:
+        values = _diagnose_block(block, nframes, nchan, first_line, source)
     bad = ~np.isfinite(values)
     if np.any(bad):
-        row, col = np.argwhere(bad)[0]
-        raise BVHError(f"value {values[row, col]} is not finite (channel {col + 1})", source, first_line + int(data_lines[row]))
+        row, col = (int(v) for v in np.argwhere(bad)[0])
+        data_lines = _data_line_numbers(block, first_line)
+        raise BVHError(f"value '{values[row, col]}' is not finite (channel {col + 1}, {_channel_label(skel, col)})",
+                       source, int(data_lines[row]))
     return values
 
 
+def _channel_label(skel: Skeleton, col: int) -> str:
+    for j, chans in enumerate(skel.channels):
+        if col < len(chans):
+            return f"{skel.names[j]} {chans[col]}"
+        col -= len(chans)
+    return "?"  # pragma: no cover
+
+
+def _data_line_numbers(block: str, first_line: int) -> np.ndarray:
+    """File line numbers of the non-blank lines of ``block``."""
+    lines = block.split("\n")
+    return np.array([first_line + i for i, s in enumerate(lines) if s.strip()], dtype=np.int64)
+
+
+def _diagnose_block(block: str, nframes: int, nchan: int, first_line: int, source: str) -> np.ndarray:
+    """Slow path of :func:`_parse_block`: raise naming the first bad line, or return the values."""
+    lines = block.split("\n")
+    data = [(first_line + i, s.split()) for i, s in enumerate(lines) if s.strip()]
+    if not data and nframes > 0:
+        raise BVHError(f"no motion data: 'Frames:' says {nframes} but the file ends", source, first_line - 1)
+    for k, (lineno, toks) in enumerate(data[:nframes]):
+        for t in toks:
+            if not _NUMBER.fullmatch(t):
+                raise BVHError(f"not a number: '{t[:30]}'", source, lineno)
+        if len(toks) != nchan:
+            if k == len(data) - 1 and len(toks) < nchan and len(data) <= nframes:
+                raise BVHError(f"truncated: the file ends inside frame {k + 1} of {nframes} "
+                               f"({len(toks)} of {nchan} values)", source, lineno)
+            raise BVHError(f"expected {nchan} values on a frame line, found {len(toks)}", source, lineno)
+    if len(data) < nframes:
+        raise BVHError(f"truncated: 'Frames:' says {nframes} but only {len(data)} frame lines follow",
+                       source, data[-1][0])
+    if len(data) > nframes:
+        raise BVHError(f"more frame lines than 'Frames:' says ({nframes})", source, data[nframes][0])
+    if nchan == 0:
+        return np.zeros((nframes, 0))
+    return np.array([float(t) for _, toks in data for t in toks], dtype=np.float64).reshape(nframes, nchan)
+
+
 def _channels_to_motion(values: np.ndarray, skel: Skeleton, fps: float, name: str, frame_time: float) -> Motion:
+    """Channel values ``(F, C)`` (degrees, file units) to a Motion; vectorized per Euler order."""
     f = values.shape[0]
     j = skel.num_joints
-    rotations = np.empty((f, j, 4), dtype=np.float64)
+    rotations = np.empty((f, j, 4), dtype=np.float32)
+    rotations[...] = (1.0, 0.0, 0.0, 0.0)
     root_pos = np.broadcast_to(skel.offsets[0].astype(np.float64), (f, 3)).copy()
     translations = None
+    by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
     col = 0
     for ji, chans in enumerate(skel.channels):
-        block = values[:, col: col + len(chans)]
+        pos_cols = [(col + k, "XYZ".index(c[0])) for k, c in enumerate(chans) if c.endswith("position")]
+        rot_cols = [col + k for k, c in enumerate(chans) if c.endswith("rotation")]
+        order = "".join(c[0] for c in chans if c.endswith("rotation"))
         col += len(chans)
-        pos_cols = [(k, "XYZ".index(c[0])) for k, c in enumerate(chans) if c.endswith("position")]
-        rot_cols = [k for k, c in enumerate(chans) if c.endswith("rotation")]
         if pos_cols:
             if ji == 0:
                 tgt = root_pos
@@ -301,29 +385,44 @@ def _channels_to_motion(values: np.ndarray, skel: Skeleton, fps: float, name: st
                 if translations is None:
                     translations = np.broadcast_to(skel.offsets.astype(np.float64), (f, j, 3)).copy()
                 tgt = translations[:, ji]
-            for k, axis in pos_cols:
-                tgt[:, axis] = block[:, k]
-        order = "".join(chans[k][0] for k in rot_cols)
-        rad = np.radians(block[:, rot_cols])
-        if len(order) == 3 and order in quat.ORDERS:
-            rotations[:, ji] = quat.from_euler(rad, order)
-        else:  # 0, 1, 2 rotation channels or a repeated axis: multiply axis rotations in order
+            for c, axis in pos_cols:
+                tgt[:, axis] = values[:, c]
+        if len(order) == 3:
+            joints, cols = by_order.setdefault(order, ([], []))
+            joints.append(ji)
+            cols.append(rot_cols)
+        elif order:  # 1 or 2 rotation channels (rare): multiply the axis rotations in order
             q = quat.identity((f,), np.float64)
-            for k, axis in enumerate(order):
-                q = quat.multiply(q, quat.from_axis_angle(np.eye(3)[quat._AXIS[axis]], rad[:, k]))
+            for c, axis in zip(rot_cols, order):
+                q = quat.multiply(q, quat.from_axis_angle(np.eye(3)[quat._AXIS[axis]], np.radians(values[:, c])))
             rotations[:, ji] = q
+    for order, (joints, cols) in by_order.items():
+        rad = np.radians(values[:, np.array(cols)])
+        # Wrap in float64 first (unwrapped files reach thousands of degrees), then compute in
+        # float32, the storage precision: about 3e-7 rad, 4x the float32 rounding of the result.
+        rad -= (2 * np.pi) * np.rint(rad * (1 / (2 * np.pi)))
+        rotations[:, joints] = quat.from_euler(rad.astype(np.float32), order)
     rotations = quat.make_continuous(rotations, axis=0)
     if translations is not None:
         translations[:, 0] = root_pos
-    return Motion(skel, fps, root_pos.astype(np.float32), rotations.astype(np.float32),
+    return Motion(skel, fps, root_pos.astype(np.float32), rotations,
                   None if translations is None else translations.astype(np.float32), name=name,
                   meta={"header_frame_time": frame_time})
 
 
 # --- writing ------------------------------------------------------------------------------
-def _fmt(v: float) -> str:
-    s = f"{v:.6f}"
-    return "0.000000" if s == "-0.000000" else s
+def _fmt_offset(v: np.float32) -> str:
+    """6 decimals when that reads back as the same float32, else the shortest exact form."""
+    s = f"{float(v):.6f}"
+    if np.float32(s) != v:
+        s = np.format_float_positional(np.float32(v), unique=True, trim="0")
+    return "0.000000" if float(s) == 0 else s
+
+
+def _fmt_frame_time(ft: float) -> str:
+    # 10 decimals: 1/60 reads back within 2e-9 relative, so Blender's float32 fps_base is 1.0.
+    s = f"{ft:.10f}".rstrip("0")
+    return s + "0" if s.endswith(".") else s
 
 
 def _hierarchy_text(skel: Skeleton) -> str:
@@ -332,75 +431,99 @@ def _hierarchy_text(skel: Skeleton) -> str:
     ends_of: dict[int, list[EndSite]] = {}
     for e in skel.end_sites:
         ends_of.setdefault(e.parent, []).append(e)
-
-    def emit(j: int, depth: int) -> None:
+    # Depth-first with an explicit stack: ("open", joint, depth) or ("close", joint, depth).
+    todo: list[tuple[str, int, int]] = [("open", 0, 0)]
+    while todo:
+        kind, j, depth = todo.pop()
         ind = "\t" * depth
+        if kind == "close":
+            for e in ends_of.get(j, []):
+                out += [f"{ind}\tEnd Site", f"{ind}\t{{",
+                        f"{ind}\t\tOFFSET " + " ".join(_fmt_offset(v) for v in np.float32(e.offset)), f"{ind}\t}}"]
+            out.append(f"{ind}}}")
+            continue
         out.append(f"{ind}{'ROOT' if j == 0 else 'JOINT'} {skel.names[j]}")
         out.append(f"{ind}{{")
-        out.append(f"{ind}\tOFFSET " + " ".join(_fmt(v) for v in skel.offsets[j]))
-        if skel.channels[j]:
-            out.append(f"{ind}\tCHANNELS {len(skel.channels[j])} " + " ".join(skel.channels[j]))
-        for c in kids[j]:
-            emit(c, depth + 1)
-        for e in ends_of.get(j, []):
-            out.append(f"{ind}\tEnd Site")
-            out.append(f"{ind}\t{{")
-            out.append(f"{ind}\t\tOFFSET " + " ".join(_fmt(v) for v in e.offset))
-            out.append(f"{ind}\t}}")
-        out.append(f"{ind}}}")
-
-    emit(0, 0)
+        out.append(f"{ind}\tOFFSET " + " ".join(_fmt_offset(v) for v in skel.offsets[j]))
+        # Always a CHANNELS line, "CHANNELS 0" included: Blender's importer reads the line
+        # after OFFSET as the channel list whatever it holds.
+        out.append(f"{ind}\tCHANNELS {len(skel.channels[j])}" + "".join(" " + c for c in skel.channels[j]))
+        todo.append(("close", j, depth))
+        todo.extend(("open", c, depth + 1) for c in reversed(kids[j]))
     return "\n".join(out) + "\n"
 
 
-def _euler_continuous(q: np.ndarray, order: str) -> np.ndarray:
-    """Euler angles (degrees) along time, unwrapped so consecutive frames never jump by 360."""
-    e = quat.to_euler(q.astype(np.float64), order)
-    return np.degrees(np.unwrap(e, axis=0)) if e.shape[0] > 1 else np.degrees(e)
+def _joint_euler(q: np.ndarray, order: str) -> np.ndarray:
+    """``(F, len(order))`` degrees for a joint's rotation channels, continuous along time.
+
+    Orders with 1 or 2 axes are completed to 3 axes; the solution is taken whose extra
+    angles are (near) zero, which is exact for rotations built from those channels.
+    """
+    if len(order) == 3:
+        return np.degrees(quat.to_euler_continuous(q.astype(np.float64), order))
+    full = order + "".join(a for a in "XYZ" if a not in order)[: 3 - len(order)]
+    e = quat.to_euler(q.astype(np.float64), full)
+    alt = quat.euler_alternative(e)
+    # With 1 channel both extra angles should vanish, with 2 the last one does.
+    extra = np.abs(e[:, len(order):]).max(axis=1) if len(order) == 1 else np.abs(e[:, 2])
+    extra_alt = np.abs(alt[:, len(order):]).max(axis=1) if len(order) == 1 else np.abs(alt[:, 2])
+    e = np.where((extra_alt < extra)[:, None], alt, e)[:, : len(order)]
+    return np.degrees(np.unwrap(e, axis=0) if e.shape[0] > 1 else e)
 
 
 def motion_channels(motion: Motion) -> np.ndarray:
-    """``(F, C)`` float64 channel values of ``motion`` in its skeleton's channel layout."""
+    """``(F, C)`` float64 channel values of ``motion`` in its skeleton's channel layout.
+
+    Rotations are Euler angles in degrees, continuous along time; positions in file units.
+    Joints that share an Euler order are converted together.
+    """
     skel = motion.skeleton
     f = motion.num_frames
-    cols = []
+    ncols = sum(len(c) for c in skel.channels)
+    out = np.zeros((f, ncols), dtype=np.float64)
     trans = motion.local_translations() if motion.translations is not None else None
+    by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
+    col = 0
     for ji, chans in enumerate(skel.channels):
-        if not chans:
-            continue
+        rot_cols = [col + k for k, c in enumerate(chans) if c.endswith("rotation")]
         order = "".join(c[0] for c in chans if c.endswith("rotation"))
-        if order and order not in quat.ORDERS:
-            raise ValueError(f"cannot write joint '{skel.names[ji]}' with rotation channels {order}")
-        eul = _euler_continuous(motion.rotations[:, ji], order) if order else None
-        pos = motion.root_positions if ji == 0 else (trans[:, ji] if trans is not None else
-                                                     np.broadcast_to(skel.offsets[ji], (f, 3)))
-        k = 0
-        for c in chans:
+        for k, c in enumerate(chans):
             if c.endswith("position"):
-                cols.append(pos[:, "XYZ".index(c[0])].astype(np.float64))
-            else:
-                cols.append(eul[:, k])
-                k += 1
-    return np.stack(cols, axis=1) if cols else np.zeros((f, 0))
+                axis = "XYZ".index(c[0])
+                out[:, col + k] = (motion.root_positions[:, axis] if ji == 0 else
+                                   trans[:, ji, axis] if trans is not None else skel.offsets[ji, axis])
+        col += len(chans)
+        if len(order) == 3:
+            joints, cols = by_order.setdefault(order, ([], []))
+            joints.append(ji)
+            cols.append(rot_cols)
+        elif order:
+            out[:, rot_cols] = _joint_euler(motion.rotations[:, ji], order)
+    for order, (joints, cols) in by_order.items():
+        eul = quat.to_euler_continuous(motion.rotations[:, joints].astype(np.float64), order)
+        out[:, np.array(cols)] = np.degrees(eul)
+    return out
 
 
 def format_bvh(motion: Motion, frame_time: float | None = None) -> str:
     """BVH text of ``motion`` in its skeleton's channel layout.
 
-    ``frame_time`` defaults to ``1 / motion.fps``. Angles are written in degrees with 6
-    decimals, unwrapped along time so that no channel jumps by 360 degrees.
+    ``frame_time`` (seconds) defaults to ``1 / motion.fps``. Values are written with 6
+    decimals (degrees for angles), one frame per line; angles are continuous along time
+    (no jumps of 360 degrees, none at gimbal lock).
     """
     values = motion_channels(motion)
     values = np.where(np.abs(values) < 5e-7, 0.0, values)  # no "-0.000000"
     ft = 1.0 / motion.fps if frame_time is None else frame_time
-    header = _hierarchy_text(motion.skeleton) + f"MOTION\nFrames: {motion.num_frames}\nFrame Time: {ft:.8f}\n"
-    if values.shape[0] == 0:
-        return header
+    header = (_hierarchy_text(motion.skeleton)
+              + f"MOTION\nFrames: {motion.num_frames}\nFrame Time: {_fmt_frame_time(ft)}\n")
+    if values.shape[0] == 0 or values.shape[1] == 0:
+        return header + "\n" * values.shape[0]
     row = " ".join(["%.6f"] * values.shape[1]) + "\n"
     # One C-level formatting call for the whole block (no Python loop per frame).
     return header + (row * values.shape[0]) % tuple(values.ravel().tolist())
 
 
 def write_bvh(motion: Motion, path: str | os.PathLike, frame_time: float | None = None) -> None:
-    """Write ``motion`` to ``path`` as BVH, atomically (a failed write leaves no partial file)."""
-    atomic_write_bytes(path, format_bvh(motion, frame_time).encode("ascii"))
+    """Write ``motion`` to ``path`` as UTF-8 BVH, atomically (a failed write leaves no partial file)."""
+    atomic_write_bytes(path, format_bvh(motion, frame_time).encode("utf-8"))

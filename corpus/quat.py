@@ -30,6 +30,8 @@ __all__ = [
     "to_axis_angle",
     "from_euler",
     "to_euler",
+    "to_euler_continuous",
+    "euler_alternative",
     "to_matrix",
     "from_matrix",
     "angle",
@@ -149,9 +151,20 @@ def from_euler(angles: np.ndarray, order: str) -> np.ndarray:
     """
     order = _check_order(order)
     angles = _float(angles)
-    q = _axis_quat(_AXIS[order[0]], angles[..., 0])
-    q = multiply(q, _axis_quat(_AXIS[order[1]], angles[..., 1]))
-    return multiply(q, _axis_quat(_AXIS[order[2]], angles[..., 2]))
+    i, j, k = (_AXIS[c] for c in order)
+    p = 1.0 if (j - i) % 3 == 1 else -1.0  # e_i e_j = p e_k for quaternion units
+    half = 0.5 * angles
+    c = np.cos(half)
+    s = np.sin(half)
+    c1, c2, c3 = c[..., 0], c[..., 1], c[..., 2]
+    s1, s2, s3 = s[..., 0], s[..., 1], s[..., 2]
+    # Expanded product (c1 + s1 e_i)(c2 + s2 e_j)(c3 + s3 e_k): one pass, no temporaries per axis.
+    q = np.empty(angles.shape[:-1] + (4,), dtype=angles.dtype)
+    q[..., 0] = c1 * c2 * c3 - p * (s1 * s2 * s3)
+    q[..., 1 + i] = s1 * c2 * c3 + p * (c1 * s2 * s3)
+    q[..., 1 + j] = c1 * s2 * c3 - p * (s1 * c2 * s3)
+    q[..., 1 + k] = c1 * c2 * s3 + p * (s1 * s2 * c3)
+    return q
 
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
@@ -197,29 +210,122 @@ def from_matrix(m: np.ndarray) -> np.ndarray:
     return np.where(q[..., :1] < 0, -q, q)
 
 
+def _order_indices(order: str) -> tuple[int, int, int, float]:
+    i, j, k = (_AXIS[c] for c in _check_order(order))
+    return i, j, k, (1.0 if (j - i) % 3 == 1 else -1.0)  # +1 for even permutations (XYZ, YZX, ZXY)
+
+
+def _first_angle_given_last(m: np.ndarray, order: str, c: np.ndarray) -> np.ndarray:
+    """First Euler angle of rotation matrices ``m`` when the last one is ``c``.
+
+    From column j of R Rk(-c) = Ri(a) Rj(b), which is Ri(a) e_j = cos a e_j + s sin a e_k:
+    exact for any ``c`` at gimbal lock (where only a combination of a and c is defined).
+    """
+    i, j, k, s = _order_indices(order)
+    sc, cc = np.sin(c), np.cos(c)
+    return np.arctan2(sc * m[..., k, i] + s * cc * m[..., k, j], s * sc * m[..., j, i] + cc * m[..., j, j])
+
+
 def to_euler(q: np.ndarray, order: str) -> np.ndarray:
     """Euler angles ``(..., 3)`` in radians of unit quaternions, inverse of :func:`from_euler`.
 
-    The middle angle lies in ``[-pi/2, pi/2]``, the outer two in ``(-pi, pi]``. At gimbal
-    lock (middle angle at +-pi/2) the last angle is set to 0 and the first carries the
-    whole rotation about the shared axis.
+    The middle angle lies in ``[-pi/2, pi/2]``, the outer two in ``[-pi, pi]``; this is the
+    principal solution (the other one is :func:`euler_alternative`). At gimbal lock (middle
+    angle at +-pi/2, where only the sum or difference of the outer angles is defined) the last
+    angle is set to 0 and the first carries the whole rotation about the shared axis.
+
+    Computed in float64 whatever the input dtype (the result keeps the input's float dtype)
+    and accurate next to gimbal lock too: the middle angle comes from ``atan2`` rather than
+    ``arcsin`` (which loses half the digits there), and the last angle is solved given the
+    first, so the three angles reproduce the rotation to rounding even where the outer
+    angles themselves are ill-determined.
     """
-    order = _check_order(order)
     q = _float(q)
-    m = to_matrix(normalize(q))
-    i, j, k = (_AXIS[c] for c in order)
-    s = 1.0 if (j - i) % 3 == 1 else -1.0  # +1 for even permutations (XYZ, YZX, ZXY)
-    sin_b = np.clip(s * m[..., i, k], -1.0, 1.0)
-    b = np.arcsin(sin_b)
+    return _euler_from_matrix(to_matrix(normalize(q.astype(np.float64, copy=False))), order).astype(q.dtype, copy=False)
+
+
+def _euler_from_matrix(m: np.ndarray, order: str) -> np.ndarray:
+    """Principal Euler angles ``(..., 3)`` (float64) of rotation matrices ``(..., 3, 3)``."""
+    i, j, k, s = _order_indices(order)
+    # R = Ri(a) Rj(b) Rk(c): R[i, k] = s sin b, R[i, i] = cos b cos c, R[i, j] = -s cos b sin c,
+    # R[j, k] = -s sin a cos b, R[k, k] = cos a cos b.
+    cos_b = np.hypot(m[..., i, i], m[..., i, j])
+    b = np.arctan2(s * m[..., i, k], cos_b)
     a = np.arctan2(-s * m[..., j, k], m[..., k, k])
-    c = np.arctan2(-s * m[..., i, j], m[..., i, i])
-    lock = np.abs(sin_b) > 1 - 1e-6
+    # At gimbal lock (cos b at rounding level) a is 0/0: take c = 0 there.
+    lock = cos_b < 1e-10
     if np.any(lock):
-        # With c = 0 the product Ri(a) Rj(+-90deg) leaves a readable in the j column.
-        a_lock = np.arctan2(m[..., k, j], m[..., j, j])
-        a = np.where(lock, a_lock, a)
+        a = np.where(lock, _first_angle_given_last(m, order, np.zeros_like(a)), a)
+    # c from row j of Ri(-a) R = Rj(b) Rk(c), whose row j is (s sin c, cos c) in columns
+    # (i, j): entries of size 1 whatever b is, so c absorbs any error in a near gimbal lock
+    # and the three angles reproduce R to rounding (computing c from R[i, i] and R[i, j],
+    # which are of size cos b, loses digits there).
+    ca, sa = np.cos(a), np.sin(a)
+    c = np.arctan2(s * ca * m[..., j, i] + sa * m[..., k, i], ca * m[..., j, j] + s * sa * m[..., k, j])
+    if np.any(lock):
         c = np.where(lock, 0.0, c)
-    return np.stack([a, b, c], axis=-1).astype(q.dtype, copy=False)
+    return np.stack([a, b, c], axis=-1)
+
+
+def _wrap(angles: np.ndarray) -> np.ndarray:
+    """Angles wrapped into ``[-pi, pi]``."""
+    # rint rather than %: several times faster, and exact enough (one rounding of 2 pi k).
+    return angles - (2 * np.pi) * np.rint(angles * (1 / (2 * np.pi)))
+
+
+def euler_alternative(angles: np.ndarray) -> np.ndarray:
+    """The other Euler solution of the same rotation: ``(a + pi, pi - b, c + pi)``, wrapped.
+
+    For any Tait-Bryan order, ``from_euler(euler_alternative(e), order)`` is the rotation of
+    ``from_euler(e, order)``; the middle angle of the alternative lies outside ``(-pi/2,
+    pi/2)`` when that of ``e`` lies inside. ``angles``: ``(..., 3)`` radians.
+    """
+    angles = _float(angles)
+    alt = np.stack([angles[..., 0] + np.pi, np.pi - angles[..., 1], angles[..., 2] + np.pi], axis=-1)
+    return _wrap(alt).astype(angles.dtype, copy=False)
+
+
+def to_euler_continuous(q: np.ndarray, order: str, axis: int = 0) -> np.ndarray:
+    """Euler angles (radians) of a sequence of rotations, continuous along ``axis`` (time).
+
+    The first element gets the principal solution (:func:`to_euler`, middle angle in
+    [-pi/2, pi/2]); each later one takes whichever of its two solutions (:func:`to_euler`,
+    :func:`euler_alternative`) makes the shorter step (sum of squared angle changes, each
+    taken modulo 2 pi). So a path that crosses gimbal lock keeps smooth angles (the middle
+    angle goes past 90 degrees), and no step is longer than in any other Euler
+    representation of the same rotations in this order, a source file's included.
+    Where the middle angle is within about 1e-6 rad of +-90 degrees, the last angle is
+    carried over from the nearest earlier element that is not, and the first angle takes
+    the rest of the rotation: so a pose at exact gimbal lock keeps its neighbours' split
+    between the two outer angles. Then every angle is unwrapped so no step jumps by 2 pi
+    (angles may leave [-pi, pi]). The result describes exactly the rotations of ``q``;
+    only the representation changes.
+
+    Vectorized: the solution of element k is the parity of the switches before it (a
+    running XOR), valid because the two solutions form an involution with equal step
+    lengths between either pair; the carried-over angle is a forward fill by index.
+    """
+    q = _float(q)
+    m = to_matrix(normalize(np.moveaxis(q, axis, 0).astype(np.float64)))
+    e1 = _euler_from_matrix(m, order)
+    n = e1.shape[0]
+    if n < 2:
+        return np.moveaxis(e1, 0, axis).astype(q.dtype, copy=False)
+    near = np.cos(e1[..., 1]) < 1e-6
+    if np.any(near[1:]):
+        frame = np.arange(n).reshape((n,) + (1,) * (near.ndim - 1))
+        src = np.maximum.accumulate(np.where(near, 0, frame), axis=0)  # latest frame not near lock
+        c = np.where(near, np.take_along_axis(e1[..., 2], src, axis=0), e1[..., 2])
+        e1[..., 0] = np.where(near, _first_angle_given_last(m, order, c), e1[..., 0])
+        e1[..., 2] = c
+    e2 = euler_alternative(e1)
+    stay = np.sum(_wrap(e1[1:] - e1[:-1]) ** 2, axis=-1)
+    switch = np.sum(_wrap(e2[1:] - e1[:-1]) ** 2, axis=-1)
+    parity = np.logical_xor.accumulate(switch < stay, axis=0)
+    e = e1.copy()
+    e[1:] = np.where(parity[..., None], e2[1:], e1[1:])
+    e = np.unwrap(e, axis=0)
+    return np.moveaxis(e, 0, axis).astype(q.dtype, copy=False)
 
 
 def angle(q: np.ndarray) -> np.ndarray:
@@ -239,16 +345,16 @@ def make_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
     """Flip signs along ``axis`` (time) so consecutive quaternions lie in one hemisphere.
 
     ``q`` and ``-q`` are the same rotation; interpolating or learning across a sign flip
-    is not. The first element along ``axis`` keeps its sign; no rotation changes.
+    is not. The first element along ``axis`` keeps its sign; no rotation changes, and
+    afterwards no consecutive pair has a negative dot product. Returns a new array.
     """
     q = _float(q)
     q = np.moveaxis(q, axis, 0)
-    if q.shape[0] < 2:
-        return np.moveaxis(q.copy(), 0, axis)
-    d = np.sum(q[1:] * q[:-1], axis=-1)
-    flip = np.where(d < 0, -1, 1).astype(np.int8)
-    sign = np.concatenate([np.ones((1,) + flip.shape[1:], np.int8), np.cumprod(flip, axis=0, dtype=np.int8)])
-    out = q * sign[..., None].astype(q.dtype)
+    out = q.copy()
+    if q.shape[0] >= 2:
+        # Element k is negated when an odd number of sign changes precede it: a running XOR.
+        flip = np.logical_xor.accumulate(np.einsum("...i,...i->...", q[1:], q[:-1]) < 0, axis=0)
+        np.negative(out[1:], out=out[1:], where=flip[..., None])
     return np.moveaxis(out, 0, axis)
 
 
@@ -256,30 +362,48 @@ def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     """Spherical linear interpolation from ``q0`` (t=0) to ``q1`` (t=1) along the shortest arc.
 
     ``q0``, ``q1``: unit quaternions ``(..., 4)``; ``t``: amount, broadcast against the
-    leading axes (a scalar, or shape ``(...)``). ``q1`` is taken on ``q0``'s hemisphere, so an
-    antipodal pair (``q1 == -q0``, the same rotation) interpolates to that rotation rather
-    than spinning through 360 degrees. Near-identical pairs fall back to normalized linear
-    interpolation, which is exact to float precision there and avoids 0/0.
-    Values of ``t`` outside [0, 1] extrapolate along the same great circle.
+    leading axes (a scalar, or shape ``(...)``). Returns ``(..., 4)`` in the common float
+    dtype of ``q0`` and ``q1`` (float32 stays float32 and takes the fast path).
+
+    ``q1`` is taken on ``q0``'s hemisphere, so an antipodal pair (``q1 == -q0``, the same
+    rotation) gives that rotation rather than a spin through 360 degrees. Values of ``t``
+    outside [0, 1] extrapolate along the same great circle. The result has unit norm up to
+    rounding (about 1e-7 in float32); it is not renormalized.
+
+    There is no branch for near-identical pairs: the half-angle is computed from the dot
+    product clamped just below 1, so for pairs closer than that (about 3e-4 rad in float32)
+    the weights are ``sin((1 - t) h) / sin h`` and ``sin(t h) / sin h`` for a tiny ``h``, which
+    equal the linear weights ``1 - t`` and ``t`` to within ``h**2``: exact to float precision
+    and free of 0/0, with no ``np.where``. Everything runs in place on a few
+    ``(...)``-shaped temporaries, which is what makes it fast (see benchmarks/bench_motion.py).
     """
     q0 = _float(q0)
     q1 = _float(q1)
     dt = np.result_type(q0, q1)
-    t = np.asarray(t, dtype=dt)[..., None]
-    d = np.sum(q0 * q1, axis=-1, keepdims=True)
-    sign = np.where(d < 0, dt.type(-1), dt.type(1))
-    d = np.abs(d)
-    q1 = q1 * sign
-    near = d > 0.9995
-    theta = np.arccos(np.minimum(d, 1))
-    sin_t = np.sin(theta)
-    safe = np.where(near, 1, sin_t)
-    w0 = np.where(near, 1 - t, np.sin((1 - t) * theta) / safe)
-    w1 = np.where(near, t, np.sin(t * theta) / safe)
-    out = w0 * q0 + w1 * q1
-    # Renormalize: exact on the slerp branch up to rounding, required on the lerp branch.
-    out = out / np.sqrt(np.sum(out * out, axis=-1, keepdims=True))
-    return out.astype(dt, copy=False)
+    q0 = q0.astype(dt, copy=False)
+    q1 = q1.astype(dt, copy=False)
+    t = np.asarray(t, dtype=dt)
+    d = np.einsum("...i,...i->...", q0, q1)
+    lead = np.broadcast_shapes(d.shape, t.shape)
+    if lead == ():  # ufunc out= needs arrays, not numpy scalars
+        return slerp(q0[None], q1[None], t[None])[0]
+    if d.shape != lead:
+        d = np.broadcast_to(d, lead).copy()
+    h = np.abs(d)
+    np.minimum(h, 1 - np.finfo(dt).epsneg, out=h)
+    np.arccos(h, out=h)  # half the rotation angle between q0 and q1, in (0, pi/2]
+    w1 = np.multiply(t, h)
+    w0 = np.subtract(h, w1)
+    inv = np.sin(h, out=h)
+    np.reciprocal(inv, out=inv)
+    np.sin(w1, out=w1)
+    w1 *= inv
+    np.sin(w0, out=w0)
+    w0 *= inv
+    w1 *= np.copysign(np.ones((), dt), d)  # q1 -> -q1 when the pair lies in opposite hemispheres
+    out = np.multiply(q0, w0[..., None])
+    out += q1 * w1[..., None]
+    return out
 
 
 def from_yaw(yaw_angle: np.ndarray, up_axis: int = 1) -> np.ndarray:

@@ -20,6 +20,8 @@ from corpus.errors import GdanceError
 #: Modules that contribute subcommands, in the order ``gdance --help`` lists them.
 COMMAND_MODULES = [
     "engine.cli_motion",
+    "engine.cli_train",
+    "engine.cli_preview",
 ]
 
 

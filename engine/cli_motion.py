@@ -25,9 +25,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _positive(value: float | None, flag: str) -> None:
+    import math
+
     from corpus.errors import GdanceError
 
-    if value is not None and not value > 0:
+    if value is not None and not (value > 0 and math.isfinite(value)):
         raise GdanceError(f"{flag} must be a positive number, got {value:g}")
 
 
@@ -80,6 +82,9 @@ def cmd_convert(args: argparse.Namespace) -> int:
         m = trim(m, args.trim_start)
     if args.fps is not None:
         m = resample(m, args.fps)
-    write_bvh(m, args.output)
+    try:
+        write_bvh(m, args.output)
+    except OSError as e:
+        raise GdanceError(f"cannot write: {e.strerror or e}", args.output) from None
     print(f"wrote {args.output}: {m.num_frames} frames at {m.fps:g} fps")
     return 0

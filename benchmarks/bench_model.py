@@ -1,0 +1,70 @@
+"""Grain-model speed: training step time and decode throughput per preset.
+
+    python benchmarks/bench_model.py [--threads 2] [--presets 8 64 model8 model128] [--steps 20]
+
+For each preset: median time of one training step (discriminator + autoencoder update, the
+preset's batch size) and decode frames per second for batches of 1 and 64 latents (median
+of repeated calls, torch.no_grad, the model's real decode path to full-skeleton unit
+quaternions). The model is initialized from one real take (statistics + PCA) but not
+trained: speed does not depend on the weights.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from corpus import read_bvh
+from corpus.model import preset
+from corpus.train import build_trainer, load_takes
+
+DATA = Path(__file__).resolve().parent.parent / "tests" / "data" / "cmu_salsa"
+
+
+def _median_time(fn, repeat: int) -> float:
+    fn()  # warm-up
+    ts = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t)
+    return statistics.median(ts)
+
+
+def bench(name: str, steps: int) -> dict:
+    takes = load_takes([DATA / "61_09_scaled.bvh", DATA / "61_10_scaled.bvh"], 50, 60)
+    cfg = preset(name).replace(val_fraction=0.5)
+    tr = build_trainer(takes, cfg, seed=0)
+    step_s = _median_time(tr.train_step, steps)
+    model = tr.model
+    rng = np.random.default_rng(0)
+    out = {"preset": name, "grain_length": cfg.grain_length, "latent_dim": cfg.latent_dim, "hidden": cfg.hidden,
+           "batch_size": cfg.batch_size, "train_step_ms": round(step_s * 1000, 2),
+           }
+    for b in (1, 64):
+        z = rng.standard_normal((b, cfg.latent_dim)).astype(np.float32)
+        t = _median_time(lambda: model.decode(z), max(5, 200 // b if cfg.grain_length <= 16 else 20 // max(b // 16, 1)))
+        out[f"decode_frames_per_s_batch{b}"] = round(b * cfg.grain_length / t)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--presets", nargs="+", default=["8", "64", "model8", "model128"])
+    ap.add_argument("--steps", type=int, default=20)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {args.threads} thread(s)")
+    for name in args.presets:
+        print(json.dumps(bench(name, args.steps)), flush=True)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,123 @@
+"""Reconstruction and prior-fit metrics of a grain model (pure numpy functions).
+
+``angle_error_deg``: mean geodesic angle, in degrees, between true and reconstructed local
+joint rotations, over the model's animated joints, frames and grains.
+``mpjpe_rel``: mean distance between true and reconstructed FK joint positions over all
+joints, frames and grains, divided by the figure height. Poses are placed with the root at
+``(0, root_height, 0)`` in the heading-free frame, so this measures pose and height, not
+the travelled path.
+``latent_*``: per-dimension mean and standard deviation of the encodings, summarized as the
+largest ``|mean|`` and the smallest/largest std (an ``N(0, I)`` fit has 0, 1, 1).
+``root_velocity_rmse`` (units/s, root-mean-square length of the heading-frame velocity
+error per frame) and ``yaw_rate_rmse`` (rad/s) show how well a grain's travel is kept.
+The ``pca_*`` numbers are the same metrics for the model's stored linear baseline (PCA of
+the normalized training grains with as many components as the latent has dimensions).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import quat
+from .fk import forward_kinematics
+from .grains import Grains
+
+__all__ = [
+    "angle_error_deg",
+    "mpjpe_rel",
+    "latent_stats",
+    "grain_positions",
+    "reconstruction_metrics",
+    "evaluate_model",
+]
+
+
+def angle_error_deg(true_rot: np.ndarray, pred_rot: np.ndarray, joints=None) -> float:
+    """Mean geodesic angle (degrees) between quaternion arrays ``(..., J, 4)``.
+
+    ``joints``: indices on the joint axis to average over (default all). The sign of a
+    quaternion does not matter (``q`` and ``-q`` are the same rotation).
+    """
+    a = np.asarray(true_rot, np.float64)
+    b = np.asarray(pred_rot, np.float64)
+    if joints is not None:
+        a, b = a[..., joints, :], b[..., joints, :]
+    if a.size == 0:
+        return 0.0
+    return float(np.degrees(quat.angle_between(quat.normalize(a), quat.normalize(b))).mean())
+
+
+def grain_positions(parents: np.ndarray, offsets: np.ndarray, rotations: np.ndarray,
+                    root_height: np.ndarray) -> np.ndarray:
+    """FK positions ``(N, L, J, 3)`` of grain rotations ``(N, L, J, 4)``, root at ``(0, h, 0)``."""
+    root = np.zeros(root_height.shape + (3,))
+    root[..., 1] = root_height
+    pos, _ = forward_kinematics(parents, np.asarray(rotations, np.float64),
+                                np.asarray(offsets, np.float64), root)
+    return pos
+
+
+def mpjpe_rel(true_pos: np.ndarray, pred_pos: np.ndarray, height: float) -> float:
+    """Mean per-joint position error of ``(..., J, 3)`` arrays divided by ``height``."""
+    if np.asarray(true_pos).size == 0:
+        return 0.0
+    return float(np.linalg.norm(np.asarray(true_pos) - np.asarray(pred_pos), axis=-1).mean() / height)
+
+
+def latent_stats(z: np.ndarray) -> dict[str, float]:
+    """``latent_mean_abs_max``, ``latent_std_min``, ``latent_std_max`` of encodings ``(N, D)``."""
+    z = np.asarray(z, np.float64)
+    if len(z) == 0:
+        return {"latent_mean_abs_max": float("nan"), "latent_std_min": float("nan"),
+                "latent_std_max": float("nan")}
+    std = z.std(axis=0)
+    return {
+        "latent_mean_abs_max": float(np.abs(z.mean(axis=0)).max()),
+        "latent_std_min": float(std.min()),
+        "latent_std_max": float(std.max()),
+    }
+
+
+def reconstruction_metrics(true: Grains, pred: Grains, parents: np.ndarray, offsets: np.ndarray,
+                           height: float, joints=None) -> dict[str, float]:
+    """``angle_error_deg`` (over ``joints``) and ``mpjpe_rel`` (all joints) of ``pred`` vs ``true``."""
+    pt = grain_positions(parents, offsets, true.rotations, true.root_height)
+    pp = grain_positions(parents, offsets, pred.rotations, pred.root_height)
+    return {"angle_error_deg": angle_error_deg(true.rotations, pred.rotations, joints),
+            "mpjpe_rel": mpjpe_rel(pt, pp, height),
+            "root_velocity_rmse": _rmse(true.root_velocity, pred.root_velocity),
+            "yaw_rate_rmse": _rmse(true.yaw_rate, pred.yaw_rate)}
+
+
+def _rmse(a: np.ndarray, b: np.ndarray) -> float:
+    """RMS over grains and frames of the error's length: ``(N, L)`` scalars or ``(N, L, K)`` vectors."""
+    d = np.asarray(a, np.float64) - np.asarray(b, np.float64)
+    if d.size == 0:
+        return 0.0
+    sq = (d * d).sum(axis=-1) if d.ndim == 3 else d * d
+    return float(np.sqrt(sq.mean()))
+
+
+def evaluate_model(model, grains: Grains) -> dict[str, float]:
+    """All metrics of ``model`` (a :class:`corpus.model.GrainModel`) on ``grains``.
+
+    Returns ``angle_error_deg``, ``mpjpe_rel``, ``root_velocity_rmse``, ``yaw_rate_rmse``, their
+    ``pca_*`` counterparts, ``angle_error_ratio`` (model / PCA),
+    the three ``latent_*`` numbers, ``num_grains`` and ``num_frames``.
+    """
+    sk = model.skeleton
+    joints = model.config.joint_indices
+    z = model.encode(grains)
+    rec = model.decode(z)
+    pca = model.pca_reconstruct(grains)
+    out = reconstruction_metrics(grains, rec, sk.parents, sk.offsets, model.figure_height, joints)
+    base = reconstruction_metrics(grains, pca, sk.parents, sk.offsets, model.figure_height, joints)
+    out["pca_angle_error_deg"] = base["angle_error_deg"]
+    out["pca_mpjpe_rel"] = base["mpjpe_rel"]
+    out["pca_root_velocity_rmse"] = base["root_velocity_rmse"]
+    out["pca_yaw_rate_rmse"] = base["yaw_rate_rmse"]
+    out["angle_error_ratio"] = out["angle_error_deg"] / base["angle_error_deg"] if base["angle_error_deg"] > 0 else float("nan")
+    out.update(latent_stats(z))
+    out["num_grains"] = int(len(grains))
+    out["num_frames"] = int(len(grains) * grains.length)
+    return out

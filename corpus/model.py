@@ -1,0 +1,684 @@
+"""The recurrent adversarial autoencoder (RAAE) that maps grains to latent vectors.
+
+Architecture (paper section 4.1, with a linear skip path):
+
+* **Encoder**: 2-layer LSTM over the grain's frames -> 2 dense layers -> latent ``z``
+  (no activation on the latent: it must be able to match an ``N(0, I)`` prior). A linear
+  path adds the *whitened PCA coefficients* of the grain, so
+  ``z = P x + correction(x)``; ``P`` starts at the PCA projection and the correction's
+  last layer starts at zero.
+* **Decoder**: 2 dense layers -> 2-layer LSTM -> per-frame features, added to the linear
+  inverse ``P^+ z`` (again starting at the PCA inverse, the LSTM's output layer at zero).
+  So an untrained-but-initialized model *is* PCA, and training can only move it where
+  the losses improve.
+* **Discriminator**: 3 dense layers -> one logit, trained against samples of ``N(0, I)``.
+
+What is modelled: the grain features of :mod:`corpus.grains` for the *animated* joints
+only (``config.joint_indices``; joints whose rotation never changes in the training data
+are returned as their constant rotation), one feature frame being
+``[q_j (w,x,y,z) for j in joint_indices] + [root_height, vx, vy, vz, yaw_rate]``
+(``C = 4 * J_animated + 5`` channels). Every channel is normalized by its training mean
+and standard deviation (without this the latent collapses; see DESIGN).
+
+The model file is a safetensors blob (tensors + a JSON header); no pickle anywhere.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from . import quat
+from .atomic import atomic_write_bytes
+from .errors import CorpusError
+from .fk import figure_height
+from .grains import Grains
+from .motion import EndSite, Skeleton
+from .torch_fk import TorchFK
+
+__all__ = [
+    "ModelConfig",
+    "ModelStats",
+    "GrainModel",
+    "PRESETS",
+    "preset",
+    "DEFAULT_MODELS_DIR",
+    "DEFAULT_MODELS",
+    "detect_animated_joints",
+    "grain_channels",
+    "fit_stats",
+    "save_model",
+    "load_model",
+    "load_default_models",
+    "MODEL_FORMAT",
+]
+
+#: Value of the ``format`` metadata key every model file carries.
+MODEL_FORMAT = "gdance-raae"
+MODEL_FORMAT_VERSION = 1
+#: Root channels appended to each frame after the joint quaternions.
+ROOT_CHANNELS = ("root_height", "root_vx", "root_vy", "root_vz", "yaw_rate")
+#: Floor for a channel's standard deviation (a near-constant channel is not blown up).
+STD_FLOOR = 1e-3
+
+DEFAULT_MODELS_DIR = Path(__file__).parent / "data" / "models"
+#: Embedded default models, by scale name (grain length in frames at 50 fps).
+DEFAULT_MODELS: dict[str, Path] = {name: DEFAULT_MODELS_DIR / f"{name}.safetensors" for name in ("8", "64")}
+
+
+@dataclass
+class ModelConfig:
+    """Everything that defines a model and how it is trained (JSON-serializable).
+
+    Sizes: ``grain_length`` L frames at ``fps``; ``hop`` is the hop a corpus uses when it
+    cuts grains for this scale, ``train_hop`` the hop of training grains. ``hidden`` is the
+    LSTM width, ``dense`` the width of the dense layers, ``layers`` the LSTM depth.
+    Loss weights: ``w_norm`` (quaternion unit-norm deviation), ``w_quat`` (joint-orientation
+    geodesic difference), ``w_pos`` (FK joint-position difference, in figure heights),
+    ``w_root`` (root channels, normalized units), ``w_prior`` (adversarial).
+    """
+
+    name: str = "8"
+    grain_length: int = 8
+    hop: int = 2
+    latent_dim: int = 16
+    fps: float = 50.0
+    hidden: int = 128
+    dense: int = 128
+    layers: int = 2
+    joint_indices: list[int] = field(default_factory=list)
+    num_joints: int = 0
+    pca_skip: bool = True
+    dropout: float = 0.1
+    input_noise: float = 0.05
+    w_norm: float = 0.1
+    w_quat: float = 1.0
+    w_pos: float = 0.1
+    w_root: float = 0.1
+    w_prior: float = 0.1
+    # training
+    train_hop: int = 1
+    batch_size: int = 64
+    lr: float = 1e-4
+    lr_disc: float = 5e-4
+    weight_decay: float = 0.0
+    epochs: int = 100
+    patience: int = 10
+    mirror: bool = False
+    val_fraction: float = 0.2
+    trim_start: int = 8
+
+    @property
+    def channels(self) -> int:
+        return 4 * len(self.joint_indices) + len(ROOT_CHANNELS)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "ModelConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise CorpusError(f"unknown model config field(s): {', '.join(sorted(unknown))}")
+        cfg = cls(**d)
+        cfg.joint_indices = [int(j) for j in cfg.joint_indices]
+        return cfg
+
+    def replace(self, **changes) -> "ModelConfig":
+        d = self.to_dict()
+        d.update(changes)
+        return ModelConfig.from_dict(d)
+
+
+# Presets. "model8"/"model128" are the paper's sizes with the published code's loss weights
+# (norm 0.1, quat 1.0, pos 0.1, prior 0.1) and its 2x512 LSTM. "8" and "64" are what the
+# embedded default models use: smaller networks (they generalize better to unseen takes
+# and train in the time this machine has), the PCA skip path, and a prior weight of 0.01
+# because reconstruction losses here are ~1e-2 and 0.1 swamps them (DESIGN, "What training
+# this model here taught us"). See docs/models.md.
+PRESETS: dict[str, ModelConfig] = {
+    "model8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=512, dense=512,
+                          pca_skip=False, dropout=0.0, input_noise=0.0, w_prior=0.1, w_root=0.1,
+                          train_hop=2, batch_size=32, lr=1e-4, lr_disc=5e-4, patience=10),
+    "model128": ModelConfig(name="128", grain_length=128, hop=32, latent_dim=64, hidden=512, dense=512,
+                            pca_skip=False, dropout=0.0, input_noise=0.0, w_prior=0.1, w_root=0.1,
+                            train_hop=2, batch_size=32, lr=1e-4, lr_disc=5e-4, patience=10),
+    "8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=128, dense=128,
+                     pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
+                     w_root=0.1, w_prior=0.01, train_hop=1, batch_size=64, lr=3e-4, lr_disc=5e-4,
+                     weight_decay=1e-4, epochs=60, patience=8, mirror=False),
+    "64": ModelConfig(name="64", grain_length=64, hop=16, latent_dim=32, hidden=128, dense=256,
+                      pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
+                      w_root=0.1, w_prior=0.01, train_hop=4, batch_size=32, lr=3e-4, lr_disc=5e-4,
+                      weight_decay=1e-4, epochs=50, patience=6, mirror=False),
+}
+
+
+def preset(name: str) -> ModelConfig:
+    """A fresh copy of preset ``name`` (``KeyError`` names the presets)."""
+    key = name.removeprefix("default")
+    if key not in PRESETS:
+        raise KeyError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return PRESETS[key].replace()
+
+
+# ----------------------------------------------------------------------------------------
+# Data <-> arrays
+# ----------------------------------------------------------------------------------------
+
+def detect_animated_joints(rotations: list[np.ndarray] | np.ndarray, tol_deg: float = 0.01) -> list[int]:
+    """Joints whose rotation varies by more than ``tol_deg`` degrees.
+
+    ``rotations``: one ``(F, J, 4)`` array per take (or a single one). A joint counts as
+    animated when, in any take, some frame differs from the take's first frame by more
+    than the tolerance. The root (joint 0) is always included.
+    """
+    arrs = [rotations] if isinstance(rotations, np.ndarray) else list(rotations)
+    j = arrs[0].shape[-2]
+    dev = np.zeros(j)
+    for r in arrs:
+        r = r.reshape(-1, j, 4)
+        dev = np.maximum(dev, quat.angle_between(r[:1], r).max(axis=0))
+    idx = set(np.nonzero(np.degrees(dev) > tol_deg)[0].tolist()) | {0}
+    return sorted(int(i) for i in idx)
+
+
+def grain_channels(grains: Grains, joint_indices: list[int]) -> np.ndarray:
+    """``(N, L, C)`` float32 raw (unnormalized) model channels of ``grains`` (see module doc)."""
+    n, length = grains.rotations.shape[:2]
+    q = grains.rotations[:, :, joint_indices].reshape(n, length, -1)
+    return np.concatenate(
+        [q, grains.root_height[..., None], grains.root_velocity, grains.yaw_rate[..., None]], axis=-1
+    ).astype(np.float32)
+
+
+@dataclass
+class ModelStats:
+    """Training statistics a model carries.
+
+    ``mean``/``std`` ``(C,)``: per-channel normalization. ``constant_rotations`` ``(J, 4)``:
+    the rotation of every joint (used for the joints that are not modelled).
+    ``pca_mean`` ``(L*C,)``, ``pca_components`` ``(D, L*C)`` (orthonormal rows) and
+    ``pca_scale`` ``(D,)`` (std of each coefficient): PCA of the normalized, flattened
+    training grains, kept for the linear baseline and to initialize the skip path.
+    """
+
+    mean: np.ndarray
+    std: np.ndarray
+    constant_rotations: np.ndarray
+    pca_mean: np.ndarray
+    pca_components: np.ndarray
+    pca_scale: np.ndarray
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        return {f"stats.{k}": torch.as_tensor(np.ascontiguousarray(v, dtype=np.float32)) for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_tensors(cls, t: dict[str, torch.Tensor]) -> "ModelStats":
+        return cls(**{f.name: t[f"stats.{f.name}"].float().numpy() for f in fields(cls)})
+
+
+def fit_stats(config: ModelConfig, grains: Grains, constant_rotations: np.ndarray | None = None) -> ModelStats:
+    """Normalization and PCA statistics of training ``grains`` for ``config``.
+
+    PCA is exact (eigendecomposition of the covariance of the normalized, flattened grains,
+    float64). ``constant_rotations`` defaults to the first frame of the first grain.
+    """
+    x = grain_channels(grains, config.joint_indices).astype(np.float64)
+    c = x.shape[-1]
+    mean = x.reshape(-1, c).mean(axis=0)
+    std = np.maximum(x.reshape(-1, c).std(axis=0), STD_FLOOR)
+    flat = ((x - mean) / std).reshape(len(x), -1)
+    pmean = flat.mean(axis=0)
+    centered = flat - pmean
+    cov = centered.T @ centered / max(len(flat) - 1, 1)
+    dim = cov.shape[0]
+    k = min(config.latent_dim, dim)
+    from scipy.linalg import eigh  # only the top-k eigenpairs: much faster for long grains
+
+    evals, evecs = eigh(cov, subset_by_index=[dim - k, dim - 1])
+    order = np.argsort(evals)[::-1]
+    comps = evecs[:, order].T
+    # Deterministic sign: the largest-magnitude entry of each component is positive.
+    sign = np.sign(comps[np.arange(len(comps)), np.abs(comps).argmax(axis=1)])
+    comps *= sign[:, None]
+    scale = np.sqrt(np.maximum(evals[order], 1e-12))
+    if constant_rotations is None:
+        constant_rotations = grains.rotations[0, 0]
+    return ModelStats(mean.astype(np.float32), std.astype(np.float32),
+                      np.asarray(constant_rotations, np.float32), pmean.astype(np.float32),
+                      comps.astype(np.float32), scale.astype(np.float32))
+
+
+# ----------------------------------------------------------------------------------------
+# Networks
+# ----------------------------------------------------------------------------------------
+
+class Encoder(nn.Module):
+    """Normalized grain ``(N, L, C)`` -> latent ``(N, D)``."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        c, length, d = cfg.channels, cfg.grain_length, cfg.latent_dim
+        self.lstm = nn.LSTM(c, cfg.hidden, cfg.layers, batch_first=True,
+                            dropout=cfg.dropout if cfg.layers > 1 else 0.0)
+        self.fc1 = nn.Linear(cfg.hidden, cfg.dense)
+        self.fc2 = nn.Linear(cfg.dense, d)
+        self.drop = nn.Dropout(cfg.dropout)
+        self.skip = nn.Linear(length * c, d) if cfg.pca_skip else None
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out, _ = self.lstm(x)
+        z = self.fc2(self.drop(torch.tanh(self.fc1(out[:, -1]))))  # linear latent layer
+        if self.skip is not None:
+            z = z + self.skip(x.flatten(1))
+        return z
+
+
+class Decoder(nn.Module):
+    """Latent ``(N, D)`` -> normalized grain ``(N, L, C)``."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        c, length, d = cfg.channels, cfg.grain_length, cfg.latent_dim
+        self.length, self.c = length, c
+        self.fc1 = nn.Linear(d, cfg.dense)
+        self.fc2 = nn.Linear(cfg.dense, cfg.dense)
+        self.drop = nn.Dropout(cfg.dropout)
+        self.skip = nn.Linear(d, length * c) if cfg.pca_skip else None
+        # With the skip path the LSTM also sees the linear reconstruction frame by frame, so
+        # it learns a per-frame correction of it.
+        self.lstm = nn.LSTM(cfg.dense + (c if cfg.pca_skip else 0), cfg.hidden, cfg.layers, batch_first=True,
+                            dropout=cfg.dropout if cfg.layers > 1 else 0.0)
+        self.out = nn.Linear(cfg.hidden, c)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        n = z.shape[0]
+        h = self.drop(torch.tanh(self.fc2(self.drop(torch.tanh(self.fc1(z))))))
+        seq = h.unsqueeze(1).expand(n, self.length, h.shape[-1])
+        if self.skip is None:
+            r, _ = self.lstm(seq)
+            return self.out(r)
+        lin = self.skip(z).view(n, self.length, self.c)
+        r, _ = self.lstm(torch.cat([seq, lin], dim=-1))
+        return lin + self.out(r)
+
+
+class Autoencoder(nn.Module):
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.encoder = Encoder(cfg)
+        self.decoder = Decoder(cfg)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        z = self.encoder(x)
+        return z, self.decoder(z)
+
+
+class Discriminator(nn.Module):
+    """Latent ``(N, D)`` -> logit ``(N,)`` that the latent is a sample of ``N(0, I)``."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        w = cfg.dense
+        self.net = nn.Sequential(nn.Linear(cfg.latent_dim, w), nn.LeakyReLU(0.2),
+                                 nn.Linear(w, w), nn.LeakyReLU(0.2), nn.Linear(w, 1))
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.net(z).squeeze(-1)
+
+
+# ----------------------------------------------------------------------------------------
+# The model
+# ----------------------------------------------------------------------------------------
+
+def _skeleton_to_dict(sk: Skeleton) -> dict[str, Any]:
+    return {
+        "names": list(sk.names),
+        "parents": sk.parents.tolist(),
+        "offsets": sk.offsets.astype(float).tolist(),
+        "channels": [list(c) for c in sk.channels],
+        "end_sites": [[e.parent, list(e.offset)] for e in sk.end_sites],
+    }
+
+
+def _skeleton_from_dict(d: dict[str, Any]) -> Skeleton:
+    return Skeleton(
+        names=tuple(d["names"]),
+        parents=np.asarray(d["parents"], dtype=np.int64),
+        offsets=np.asarray(d["offsets"], dtype=np.float32),
+        channels=tuple(tuple(c) for c in d["channels"]),
+        end_sites=tuple(EndSite(int(p), tuple(float(v) for v in o)) for p, o in d["end_sites"]),
+    )
+
+
+class GrainModel:
+    """A trained (or freshly initialized) RAAE plus everything needed to use it.
+
+    Attributes
+    ----------
+    config : ModelConfig
+    skeleton : Skeleton the model was trained on (for FK and for checking recordings).
+    stats : ModelStats (normalization, constant rotations, PCA baseline).
+    autoencoder, discriminator : the torch modules.
+    """
+
+    def __init__(self, config: ModelConfig, skeleton: Skeleton, stats: ModelStats,
+                 autoencoder: Autoencoder, discriminator: Discriminator):
+        self.config = config
+        self.skeleton = skeleton
+        self.stats = stats
+        self.autoencoder = autoencoder
+        self.discriminator = discriminator
+        self.fk = TorchFK(skeleton.parents, skeleton.offsets)
+        self.figure_height = figure_height(skeleton)
+        self._mean = torch.as_tensor(stats.mean)
+        self._std = torch.as_tensor(stats.std)
+        self._joints = torch.as_tensor(config.joint_indices, dtype=torch.long)
+        self._const = torch.as_tensor(stats.constant_rotations)
+        #: free-form JSON-serializable facts stored with the model (training run, metrics)
+        self.info: dict[str, Any] = {}
+
+    # --- construction ---------------------------------------------------------------------
+    @classmethod
+    def create(cls, config: ModelConfig, skeleton: Skeleton, stats: ModelStats | None = None,
+               seed: int = 0) -> "GrainModel":
+        """A new model with seeded random weights; the skip paths start at the PCA of ``stats``.
+
+        Without ``stats`` (tests, benchmarks) the normalization is the identity and the PCA
+        basis a seeded random orthonormal one. ``config.joint_indices`` empty means all joints.
+        """
+        config = config.replace()
+        if not config.joint_indices:
+            config.joint_indices = list(range(skeleton.num_joints))
+        config.num_joints = skeleton.num_joints
+        if stats is None:
+            stats = _placeholder_stats(config, skeleton, seed)
+        with torch.random.fork_rng():
+            torch.manual_seed(seed)
+            ae = Autoencoder(config)
+            disc = Discriminator(config)
+        model = cls(config, skeleton, stats, ae, disc)
+        model.reset_skip_to_pca()
+        return model
+
+    @classmethod
+    def from_training_grains(cls, config: ModelConfig, skeleton: Skeleton, grains: Grains,
+                             seed: int = 0) -> "GrainModel":
+        """Detect animated joints (if ``config.joint_indices`` is empty), fit stats, create."""
+        config = config.replace(num_joints=skeleton.num_joints)
+        if not config.joint_indices:
+            config.joint_indices = detect_animated_joints(grains.rotations)
+        stats = fit_stats(config, grains)
+        return cls.create(config, skeleton, stats, seed)
+
+    def reset_skip_to_pca(self) -> None:
+        """Set the linear skip paths to the whitened PCA projection and its inverse, and the
+        nonlinear branches' last layers to zero, so the model starts exactly at PCA."""
+        if not self.config.pca_skip:
+            return
+        comps = torch.as_tensor(self.stats.pca_components)
+        scale = torch.as_tensor(self.stats.pca_scale)
+        pmean = torch.as_tensor(self.stats.pca_mean)
+        enc, dec = self.autoencoder.encoder, self.autoencoder.decoder
+        with torch.no_grad():
+            enc.skip.weight.copy_(comps / scale[:, None])
+            enc.skip.bias.copy_(-(comps @ pmean) / scale)
+            dec.skip.weight.copy_(comps.T * scale[None, :])
+            dec.skip.bias.copy_(pmean)
+            enc.fc2.weight.zero_()
+            enc.fc2.bias.zero_()
+            dec.out.weight.zero_()
+            dec.out.bias.zero_()
+
+    # --- array plumbing ---------------------------------------------------------------------
+    def normalize(self, raw: torch.Tensor) -> torch.Tensor:
+        return (raw - self._mean) / self._std
+
+    def denormalize(self, x: torch.Tensor) -> torch.Tensor:
+        return x * self._std + self._mean
+
+    def split_channels(self, raw: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw channels ``(..., L, C)`` -> joint quaternions ``(..., L, Ja, 4)`` and root ``(..., L, 5)``."""
+        ja = len(self.config.joint_indices)
+        return raw[..., : 4 * ja].unflatten(-1, (ja, 4)), raw[..., 4 * ja:]
+
+    def full_rotations(self, q: torch.Tensor) -> torch.Tensor:
+        """Animated-joint quaternions ``(..., Ja, 4)`` -> all joints ``(..., J, 4)``."""
+        full = self._const.to(q.dtype).expand(q.shape[:-2] + self._const.shape).clone()
+        return full.index_copy(-2, self._joints, q)
+
+    def grain_tensor(self, grains: Grains) -> torch.Tensor:
+        """Normalized ``(N, L, C)`` float32 tensor of ``grains``."""
+        self._check_grains(grains)
+        return self.normalize(torch.as_tensor(grain_channels(grains, self.config.joint_indices)))
+
+    def _check_grains(self, grains: Grains) -> None:
+        if grains.rotations.ndim != 4 or grains.rotations.shape[1] != self.config.grain_length:
+            raise CorpusError(
+                f"model {self.config.name!r} takes grains of {self.config.grain_length} frames, "
+                f"got shape {tuple(grains.rotations.shape)}")
+        if grains.rotations.shape[2] != self.skeleton.num_joints:
+            raise CorpusError(f"model {self.config.name!r} has {self.skeleton.num_joints} joints, "
+                              f"the grains have {grains.rotations.shape[2]}")
+
+    # --- public inference -------------------------------------------------------------------
+    def encode(self, grains: Grains, batch_size: int = 1024) -> np.ndarray:
+        """Latent vectors ``(N, D)`` float32 of ``grains`` (deterministic, no dropout/noise)."""
+        x = self.grain_tensor(grains)
+        self.autoencoder.eval()
+        out = []
+        with torch.no_grad():
+            for i in range(0, len(x), batch_size):
+                out.append(self.autoencoder.encoder(x[i:i + batch_size]))
+        if not out:
+            return np.zeros((0, self.config.latent_dim), np.float32)
+        return torch.cat(out).numpy().astype(np.float32)
+
+    def decode_tensor(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Latent ``(N, D)`` -> unit animated-joint quaternions ``(N, L, Ja, 4)``, raw root ``(N, L, 5)``."""
+        raw = self.denormalize(self.autoencoder.decoder(z))
+        q, root = self.split_channels(raw)
+        return q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8), root
+
+    def decode(self, z: np.ndarray, batch_size: int = 1024) -> Grains:
+        """Grains ``(N, L, J, 4)`` decoded from latent vectors ``z (N, D)`` (or ``(D,)``).
+
+        All joints are filled (constant joints get their constant rotation), quaternions
+        are unit length, ``starts`` are zeros, ``fps`` is the model's.
+        """
+        z = np.asarray(z, dtype=np.float32)
+        if z.ndim == 1:
+            z = z[None]
+        if z.ndim != 2 or z.shape[1] != self.config.latent_dim:
+            raise CorpusError(f"model {self.config.name!r} decodes latent vectors of size "
+                              f"{self.config.latent_dim}, got shape {z.shape}")
+        self.autoencoder.eval()
+        rots, roots = [], []
+        with torch.no_grad():
+            zt = torch.from_numpy(z)
+            for i in range(0, len(zt), batch_size):
+                q, root = self.decode_tensor(zt[i:i + batch_size])
+                rots.append(self.full_rotations(q))
+                roots.append(root)
+        n, length, j = len(z), self.config.grain_length, self.skeleton.num_joints
+        rot = torch.cat(rots).numpy() if rots else np.zeros((0, length, j, 4), np.float32)
+        root = torch.cat(roots).numpy() if roots else np.zeros((0, length, 5), np.float32)
+        return Grains(
+            rotations=rot.astype(np.float32),
+            root_height=root[..., 0].astype(np.float32),
+            root_velocity=root[..., 1:4].astype(np.float32),
+            yaw_rate=root[..., 4].astype(np.float32),
+            starts=np.zeros(n, dtype=np.int64),
+            fps=float(self.config.fps),
+        )
+
+    def pca_reconstruct(self, grains: Grains) -> Grains:
+        """The linear baseline: grains rebuilt from their ``latent_dim`` PCA coefficients."""
+        x = self.grain_tensor(grains).double().flatten(1)
+        comps = torch.as_tensor(self.stats.pca_components).double()
+        pmean = torch.as_tensor(self.stats.pca_mean).double()
+        rec = ((x - pmean) @ comps.T @ comps + pmean).view(len(grains), self.config.grain_length, -1)
+        raw = self.denormalize(rec.float())
+        q, root = self.split_channels(raw)
+        q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+        return Grains(self.full_rotations(q).numpy(), root[..., 0].numpy(), root[..., 1:4].numpy(),
+                      root[..., 4].numpy(), np.asarray(grains.starts).copy(), float(grains.fps))
+
+    def loss_terms(self, y: torch.Tensor, target: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Reconstruction loss terms of decoder output ``y`` against ``target`` (both normalized ``(N, L, C)``).
+
+        ``norm``: mean squared deviation of the raw quaternions from unit length;
+        ``quat``: mean ``sin(theta / 2)`` of the geodesic angle ``theta`` per joint and frame
+        (about half the angle in radians for small errors, smooth at 0);
+        ``pos``: mean FK joint-position distance over all joints, in figure heights;
+        ``root``: mean squared error of the normalized root channels.
+        """
+        q, _ = self.split_channels(self.denormalize(y))
+        qt, _ = self.split_channels(self.denormalize(target))
+        qn = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+        d = (qn * qt).sum(-1)
+        height_ch = 4 * len(self.config.joint_indices)
+        h = y[..., height_ch] * self._std[height_ch] + self._mean[height_ch]
+        ht = target[..., height_ch] * self._std[height_ch] + self._mean[height_ch]
+        p = self.positions(self.full_rotations(qn), h)
+        pt = self.positions(self.full_rotations(qt), ht)
+        return {
+            "norm": ((q.norm(dim=-1) - 1.0) ** 2).mean(),
+            "quat": torch.sqrt((1.0 - d * d).clamp_min(0.0) + 1e-8).mean(),
+            "pos": (p - pt).norm(dim=-1).mean(),
+            "root": ((y[..., height_ch:] - target[..., height_ch:]) ** 2).mean(),
+        }
+
+    def positions(self, rotations: torch.Tensor, root_height: torch.Tensor) -> torch.Tensor:
+        """FK joint positions ``(..., J, 3)`` in figure heights, root at ``(0, height, 0)``."""
+        root = torch.zeros(root_height.shape + (3,), dtype=rotations.dtype)
+        root = root.index_copy(-1, torch.tensor([1]), root_height.unsqueeze(-1).to(rotations.dtype))
+        return self.fk(rotations, root) / self.figure_height
+
+    # --- serialization ----------------------------------------------------------------------
+    def tensors(self, half: bool = False) -> dict[str, torch.Tensor]:
+        t: dict[str, torch.Tensor] = {}
+        for prefix, mod in (("ae.", self.autoencoder), ("disc.", self.discriminator)):
+            for k, v in mod.state_dict().items():
+                v = v.detach().contiguous()
+                t[prefix + k] = v.half() if half and v.is_floating_point() else v.clone()
+        t.update(self.stats.tensors())
+        return t
+
+    def metadata(self) -> dict[str, str]:
+        return {
+            "format": MODEL_FORMAT,
+            "format_version": str(MODEL_FORMAT_VERSION),
+            "config": json.dumps(self.config.to_dict()),
+            "skeleton": json.dumps(_skeleton_to_dict(self.skeleton)),
+            "info": json.dumps(self.info),
+        }
+
+    def to_bytes(self, half: bool = False) -> bytes:
+        """The model as a safetensors blob (``half``: network weights in float16)."""
+        from safetensors.torch import save
+
+        return save(self.tensors(half), metadata=self.metadata())
+
+    @classmethod
+    def from_bytes(cls, data: bytes, source: str = "<model bytes>") -> "GrainModel":
+        """Load a model from :meth:`to_bytes` output; :class:`CorpusError` on anything else."""
+        meta = read_safetensors_metadata(data, source)
+        if meta.get("format") != MODEL_FORMAT:
+            raise CorpusError(f"not a gdance model (format {meta.get('format')!r})", path=source)
+        if meta.get("format_version") != str(MODEL_FORMAT_VERSION):
+            raise CorpusError(f"unsupported model format version {meta.get('format_version')!r}", path=source)
+        from safetensors.torch import load
+
+        try:
+            config = ModelConfig.from_dict(json.loads(meta["config"]))
+            skeleton = _skeleton_from_dict(json.loads(meta["skeleton"]))
+            t = load(bytes(data))
+            stats = ModelStats.from_tensors(t)
+        except CorpusError as e:
+            raise CorpusError(e.message, path=source) from None
+        except Exception as e:  # corrupt header/tensors: one clear message
+            raise CorpusError(f"corrupt model file: {e}", path=source) from None
+        with torch.random.fork_rng():
+            ae, disc = Autoencoder(config), Discriminator(config)
+        try:
+            ae.load_state_dict({k[3:]: v.float() for k, v in t.items() if k.startswith("ae.")})
+            disc.load_state_dict({k[5:]: v.float() for k, v in t.items() if k.startswith("disc.")})
+        except RuntimeError as e:
+            raise CorpusError(f"model tensors do not match its config: {str(e).splitlines()[0]}", path=source) from None
+        model = cls(config, skeleton, stats, ae, disc)
+        try:
+            model.info = json.loads(meta.get("info", "{}"))
+        except json.JSONDecodeError:
+            model.info = {}
+        model.autoencoder.eval()
+        model.discriminator.eval()
+        return model
+
+    def __repr__(self) -> str:
+        c = self.config
+        return (f"GrainModel(name={c.name!r}, L={c.grain_length}, latent={c.latent_dim}, "
+                f"joints={len(c.joint_indices)}/{c.num_joints}, hidden={c.hidden})")
+
+
+def _placeholder_stats(config: ModelConfig, skeleton: Skeleton, seed: int) -> ModelStats:
+    c, length = config.channels, config.grain_length
+    rng = np.random.default_rng(seed)
+    comps, _ = np.linalg.qr(rng.standard_normal((length * c, config.latent_dim)))
+    return ModelStats(np.zeros(c, np.float32), np.ones(c, np.float32),
+                      quat.identity((skeleton.num_joints,)), np.zeros(length * c, np.float32),
+                      comps.T.astype(np.float32), np.ones(config.latent_dim, np.float32))
+
+
+def read_safetensors_metadata(data: bytes, source: str = "<bytes>") -> dict[str, str]:
+    """The ``__metadata__`` of a safetensors blob, checking the header's framing first."""
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise CorpusError(f"model data must be bytes, got {type(data).__name__}", path=source)
+    data = bytes(data)
+    if len(data) < 8:
+        raise CorpusError("not a safetensors model file (too short)", path=source)
+    (n,) = struct.unpack("<Q", data[:8])
+    if n == 0 or 8 + n > len(data) or data[8:9] != b"{":
+        raise CorpusError("not a safetensors model file (bad header)", path=source)
+    try:
+        header = json.loads(data[8:8 + n].decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CorpusError(f"not a safetensors model file (header is not JSON: {e})", path=source) from None
+    meta = header.get("__metadata__") if isinstance(header, dict) else None
+    if not isinstance(meta, dict):
+        raise CorpusError("safetensors file has no gdance model metadata", path=source)
+    return meta
+
+
+def save_model(model: GrainModel, path: str | Path, half: bool = False) -> None:
+    """Write ``model`` to ``path`` atomically (safetensors)."""
+    atomic_write_bytes(path, model.to_bytes(half=half))
+
+
+def load_model(path: str | Path) -> GrainModel:
+    """Read a model file written by :func:`save_model`; :class:`CorpusError` if missing or invalid."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise CorpusError("model file not found", path=str(path)) from None
+    except IsADirectoryError:
+        raise CorpusError("is a directory, not a model file", path=str(path)) from None
+    return GrainModel.from_bytes(data, source=str(path))
+
+
+def load_default_models() -> dict[str, GrainModel]:
+    """The embedded default models that exist, by scale name (``CorpusError`` if none)."""
+    found = {name: load_model(p) for name, p in DEFAULT_MODELS.items() if p.exists()}
+    if not found:
+        raise CorpusError(f"no default models in {DEFAULT_MODELS_DIR} (train them: see docs/models.md)")
+    return found

@@ -1,0 +1,468 @@
+"""Training of :class:`corpus.model.GrainModel`: data, split by take, loop, checkpoints.
+
+* Takes are read, trimmed of their blend-in and resampled to the model's fps
+  (:func:`load_takes`), then split 80/20 **by take** (:func:`split_takes`): no grain of a
+  validation take is ever trained on. The split is a seeded permutation of the sorted
+  take names.
+* Training grains are cut with ``config.train_hop``; validation grains with ``config.hop``
+  (the hop a corpus uses), so the validation number is what ``gdance evaluate`` reports.
+  With ``config.mirror`` every training take is also used mirrored left/right.
+* One step = a discriminator update (encodings vs ``N(0, I)`` samples) and an autoencoder
+  update (reconstruction terms + adversarial term). All randomness of a step (input noise,
+  dropout, prior samples) comes from ``torch.manual_seed`` of (seed, epoch, step, rank), and
+  each epoch's order from ``numpy.random.default_rng([seed, epoch])``: a run resumed from a
+  checkpoint at any step continues bit-identically.
+* Early stopping keeps the weights with the lowest validation angle error.
+* Under ``torchrun`` (``WORLD_SIZE > 1``) it runs DistributedDataParallel with gloo; each
+  rank takes its slice of every global batch, rank 0 writes metrics and checkpoints.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from .atomic import atomic_path
+from .bvh import read_bvh
+from .errors import GdanceError
+from .evaluate import evaluate_model, latent_stats
+from .grains import Features, Grains, cut_grains, motion_features, prepare_take
+from .model import GrainModel, ModelConfig, ModelStats, detect_animated_joints, grain_channels
+from .motion import Motion, Skeleton
+
+__all__ = ["Take", "load_takes", "expand_inputs", "split_takes", "mirror_features", "mirror_map",
+           "concat_grains", "take_grains", "Trainer", "build_trainer", "load_checkpoint", "train"]
+
+
+@dataclass
+class Take:
+    name: str
+    motion: Motion      # trimmed and resampled
+    features: Features
+
+
+def expand_inputs(paths: list[str | os.PathLike]) -> list[Path]:
+    """BVH files named directly, plus every ``*.bvh`` inside named directories (sorted)."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(q for q in p.iterdir() if q.suffix.lower() == ".bvh")
+            if not found:
+                raise GdanceError("no .bvh files in directory", path=str(p))
+            out.extend(found)
+        elif p.exists():
+            out.append(p)
+        else:
+            raise GdanceError("no such file or directory", path=str(p))
+    return out
+
+
+def load_takes(paths: list[str | os.PathLike], fps: float, source_fps: float | None = None,
+               trim_start: int = 8) -> list[Take]:
+    """Read BVH files/directories; trim ``trim_start`` source frames, resample to ``fps``.
+
+    All takes must share one skeleton (:class:`GdanceError` naming the odd file otherwise).
+    """
+    takes: list[Take] = []
+    for path in expand_inputs(paths):
+        m = prepare_take(read_bvh(path, fps=source_fps), fps, trim_start)
+        if takes and not takes[0].motion.skeleton.same_hierarchy(m.skeleton):
+            raise GdanceError(f"skeleton differs from {takes[0].name}'s", path=str(path))
+        takes.append(Take(path.stem, m, motion_features(m)))
+    return takes
+
+
+def split_takes(names: list[str], val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
+    """Indices of training and validation takes: a seeded split of the sorted names.
+
+    ``round(val_fraction * n)`` validation takes, at least one when there are two or more
+    takes and ``val_fraction > 0``; with one take, it trains and validates on it.
+    """
+    n = len(names)
+    order = sorted(range(n), key=lambda i: names[i])
+    perm = np.random.default_rng([seed, 0x5EED]).permutation(n)
+    order = [order[i] for i in perm]
+    k = int(round(val_fraction * n))
+    if val_fraction > 0 and n >= 2:
+        k = min(max(k, 1), n - 1)
+    else:
+        k = 0
+    val = sorted(order[:k])
+    train = sorted(order[k:])
+    return train, (val if val else train)
+
+
+def mirror_map(skeleton: Skeleton, rtol: float = 0.005) -> np.ndarray | None:
+    """Left/right joint permutation for mirroring across the x = 0 plane, or None.
+
+    Joints pair by name (``l``/``r`` + capital, ``left``/``right``, ``Left``/``Right``).
+    Returns None when the rest offsets are not mirror images within ``rtol`` figure
+    heights (mirroring would not be a plausible motion of the same skeleton). The CMU
+    skeleton's head and eyes are off by up to 3 mm, well inside the default.
+    """
+    from .fk import figure_height
+
+    atol = rtol * figure_height(skeleton)
+    names = list(skeleton.names)
+    idx = {n: i for i, n in enumerate(names)}
+
+    def partner(n: str) -> str:
+        for a, b in (("left", "right"), ("Left", "Right"), ("LEFT", "RIGHT")):
+            if a in n:
+                return n.replace(a, b)
+            if b in n:
+                return n.replace(b, a)
+        if len(n) > 1 and n[0] in "lr" and n[1].isupper():
+            return ("r" if n[0] == "l" else "l") + n[1:]
+        if len(n) > 1 and n[0] in "LR" and n[1] in "_.":
+            return ("R" if n[0] == "L" else "L") + n[1:]
+        return n
+
+    perm = np.array([idx.get(partner(n), i) for i, n in enumerate(names)])
+    if not np.all(perm[perm] == np.arange(len(names))):
+        return None
+    if not np.all(skeleton.parents[1:] >= 0) or not np.array_equal(
+            np.where(skeleton.parents[perm] >= 0, perm[np.maximum(skeleton.parents[perm], 0)], -1),
+            skeleton.parents):
+        return None
+    mirrored = skeleton.offsets[perm] * np.array([-1.0, 1.0, 1.0], np.float32)
+    if not np.allclose(mirrored, skeleton.offsets, atol=atol):
+        return None
+    return perm
+
+
+def mirror_features(features: Features, perm: np.ndarray) -> Features:
+    """The left/right mirror image (reflection x -> -x) of a take's features."""
+    q = features.rotations[:, perm].copy()
+    q[..., 2] *= -1  # reflecting x: (w, x, y, z) -> (w, x, -y, -z)
+    q[..., 3] *= -1
+    vel = features.root_velocity.copy()
+    vel[:, 0] *= -1
+    return Features(q, features.root_height.copy(), vel, -features.yaw_rate, features.fps)
+
+
+def concat_grains(parts: list[Grains]) -> Grains:
+    return Grains(*(np.concatenate([getattr(g, k) for g in parts]) for k in
+                    ("rotations", "root_height", "root_velocity", "yaw_rate", "starts")), parts[0].fps)
+
+
+def take_grains(takes: list[Take], length: int, hop: int, mirror_perm: np.ndarray | None = None) -> Grains:
+    """Grains of every take (and their mirror images when ``mirror_perm`` is given)."""
+    parts = []
+    for t in takes:
+        parts.append(cut_grains(t.features, length, hop))
+        if mirror_perm is not None:
+            parts.append(cut_grains(mirror_features(t.features, mirror_perm), length, hop))
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        raise GdanceError(f"no take is long enough for grains of {length} frames")
+    return concat_grains(parts)
+
+
+# ----------------------------------------------------------------------------------------
+
+def _dist_info() -> tuple[int, int]:
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+def _step_seed(seed: int, epoch: int, step: int, rank: int) -> int:
+    return int(np.random.SeedSequence([seed, epoch, step, rank]).generate_state(1, np.uint64)[0] >> 1)
+
+
+class Trainer:
+    """A training run: model, optimizers, data, position, best weights; checkpointable."""
+
+    def __init__(self, model: GrainModel, train_x: np.ndarray, val_grains: Grains, seed: int,
+                 info: dict | None = None):
+        self.model = model
+        self.cfg = model.config
+        self.seed = int(seed)
+        self.train_x = torch.as_tensor(train_x)  # normalized (N, L, C)
+        self.val_grains = val_grains
+        self.info = dict(info or {})
+        self.rank, self.world = _dist_info()
+        ae, disc = model.autoencoder, model.discriminator
+        skip = [p for n, p in ae.named_parameters() if ".skip." in n]
+        other = [p for n, p in ae.named_parameters() if ".skip." not in n]
+        self.opt_ae = torch.optim.AdamW([{"params": other, "weight_decay": self.cfg.weight_decay},
+                                         {"params": skip, "weight_decay": 0.0}], lr=self.cfg.lr)
+        self.opt_disc = torch.optim.AdamW(disc.parameters(), lr=self.cfg.lr_disc, weight_decay=0.0)
+        if self.world > 1:
+            from torch.nn.parallel import DistributedDataParallel as DDP
+
+            self.ae = DDP(ae)
+            self.disc = DDP(disc)
+        else:
+            self.ae, self.disc = ae, disc
+        self.epoch = 0
+        self.step = 0          # step within the epoch
+        self.global_step = 0
+        self.best = math.inf
+        self.best_epoch = -1
+        self.bad_epochs = 0
+        self.best_state: dict[str, torch.Tensor] | None = None
+        self.history: list[dict] = []
+        self.elapsed = 0.0
+        self.done = False
+
+    # --- data order -------------------------------------------------------------------------
+    @property
+    def steps_per_epoch(self) -> int:
+        return max(len(self.train_x) // (self.cfg.batch_size * self.world), 1)
+
+    def batch_indices(self, epoch: int, step: int) -> np.ndarray:
+        n, b = len(self.train_x), self.cfg.batch_size
+        perm = np.random.default_rng([self.seed, epoch]).permutation(n)
+        if len(perm) < b * self.world:
+            perm = np.resize(perm, b * self.world)
+        start = (step * self.world + self.rank) * b
+        return perm[start:start + b]
+
+    # --- one step ---------------------------------------------------------------------------
+    def train_step(self) -> dict[str, float]:
+        cfg, model = self.cfg, self.model
+        torch.manual_seed(_step_seed(self.seed, self.epoch, self.step, self.rank))
+        x = self.train_x[torch.as_tensor(self.batch_indices(self.epoch, self.step))]
+        x_in = x + cfg.input_noise * torch.randn_like(x) if cfg.input_noise > 0 else x
+        self.ae.train()
+        self.disc.train()
+        use_prior = cfg.w_prior > 0
+        # Discriminator: encodings are "fake" (0), N(0, I) samples "real" (1).
+        if use_prior:
+            with torch.no_grad():
+                z_fake = model.autoencoder.encoder(x_in)
+            z_real = torch.randn_like(z_fake)
+            logits = self.disc(torch.cat([z_fake, z_real]))
+            labels = torch.cat([torch.zeros(len(z_fake)), torch.ones(len(z_real))])
+            loss_d = F.binary_cross_entropy_with_logits(logits, labels)
+            self.opt_disc.zero_grad(set_to_none=True)
+            loss_d.backward()
+            self.opt_disc.step()
+        # Autoencoder.
+        z, y = self.ae(x_in)
+        terms = model.loss_terms(y, x)
+        total = cfg.w_norm * terms["norm"] + cfg.w_quat * terms["quat"] + cfg.w_pos * terms["pos"] \
+            + cfg.w_root * terms["root"]
+        if use_prior:
+            for p in model.discriminator.parameters():
+                p.requires_grad_(False)
+            adv = F.binary_cross_entropy_with_logits(model.discriminator(z), torch.ones(len(z)))
+            for p in model.discriminator.parameters():
+                p.requires_grad_(True)
+            total = total + cfg.w_prior * adv
+            terms["adv"] = adv
+            terms["disc"] = loss_d
+        terms["total"] = total
+        self.opt_ae.zero_grad(set_to_none=True)
+        total.backward()
+        self.opt_ae.step()
+        self.step += 1
+        self.global_step += 1
+        return {k: float(v.detach()) for k, v in terms.items()}
+
+    # --- validation -------------------------------------------------------------------------
+    def validate(self) -> dict[str, float]:
+        return evaluate_model(self.model, self.val_grains)
+
+    # --- state ------------------------------------------------------------------------------
+    def weights(self) -> dict[str, torch.Tensor]:
+        return {k: v.detach().clone() for k, v in self.model.tensors().items() if not k.startswith("stats.")}
+
+    def load_weights(self, state: dict[str, torch.Tensor]) -> None:
+        self.model.autoencoder.load_state_dict({k[3:]: v for k, v in state.items() if k.startswith("ae.")})
+        self.model.discriminator.load_state_dict({k[5:]: v for k, v in state.items() if k.startswith("disc.")})
+
+    def state_dict(self) -> dict:
+        return {
+            "format": "gdance-train-checkpoint-1",
+            "config": self.cfg.to_dict(),
+            "seed": self.seed,
+            "weights": self.weights(),
+            "opt_ae": self.opt_ae.state_dict(),
+            "opt_disc": self.opt_disc.state_dict(),
+            "stats": self.model.stats.tensors(),
+            "epoch": self.epoch,
+            "step": self.step,
+            "global_step": self.global_step,
+            "best": self.best,
+            "best_epoch": self.best_epoch,
+            "bad_epochs": self.bad_epochs,
+            "best_state": self.best_state,
+            "history": json.dumps(self.history),
+            "info": json.dumps(self.info),
+            "elapsed": self.elapsed,
+            "done": self.done,
+            "world": self.world,
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_state_dict(self, ck: dict) -> None:
+        if ck.get("format") != "gdance-train-checkpoint-1":
+            raise GdanceError("not a gdance training checkpoint")
+        if ck["config"] != self.cfg.to_dict():
+            diff = sorted(k for k in ck["config"] if ck["config"][k] != self.cfg.to_dict().get(k))
+            raise GdanceError(f"checkpoint was made with a different configuration ({', '.join(diff)})")
+        if ck["world"] != self.world:
+            raise GdanceError(f"checkpoint was made with {ck['world']} process(es), this run has {self.world}")
+        self.load_weights(ck["weights"])
+        self.opt_ae.load_state_dict(ck["opt_ae"])
+        self.opt_disc.load_state_dict(ck["opt_disc"])
+        for k in ("epoch", "step", "global_step", "best", "best_epoch", "bad_epochs", "best_state",
+                  "elapsed", "done"):
+            setattr(self, k, ck[k])
+        self.seed = int(ck["seed"])
+        self.history = json.loads(ck["history"])
+        torch.set_rng_state(ck["torch_rng"])
+
+    def save_checkpoint(self, path: str | os.PathLike) -> None:
+        if self.rank != 0:
+            return
+        with atomic_path(path) as tmp:
+            torch.save(self.state_dict(), tmp)
+
+    # --- the loop ---------------------------------------------------------------------------
+    def run(self, epochs: int, checkpoint: str | os.PathLike | None = None, checkpoint_every: int = 1,
+            metrics: str | os.PathLike | None = None, progress: bool = True,
+            max_steps: int | None = None, on_epoch: Callable[[dict], None] | None = None) -> None:
+        """Train until ``epochs`` epochs, early stopping, or ``max_steps`` steps in this call.
+
+        Ctrl-C saves a checkpoint (when ``checkpoint`` is given) and re-raises.
+        """
+        from tqdm import tqdm
+
+        steps_this_call = 0
+        try:
+            while self.epoch < epochs and not self.done:
+                spe = self.steps_per_epoch
+                bar = tqdm(total=spe, initial=self.step, desc=f"epoch {self.epoch + 1}/{epochs}",
+                           disable=not progress or self.rank != 0, mininterval=2.0, leave=False)
+                sums: dict[str, float] = {}
+                t0 = time.perf_counter()
+                while self.step < spe:
+                    terms = self.train_step()
+                    for k, v in terms.items():
+                        sums[k] = sums.get(k, 0.0) + v
+                    bar.update(1)
+                    if bar.n % 10 == 0:
+                        bar.set_postfix(quat=f"{terms['quat']:.4f}", pos=f"{terms['pos']:.4f}",
+                                        adv=f"{terms.get('adv', 0):.3f}", refresh=False)
+                    steps_this_call += 1
+                    if max_steps is not None and steps_this_call >= max_steps and self.step < spe:
+                        self.elapsed += time.perf_counter() - t0
+                        bar.close()
+                        if checkpoint is not None:
+                            self.save_checkpoint(checkpoint)
+                        return
+                bar.close()
+                self.elapsed += time.perf_counter() - t0
+                self._end_epoch(sums, spe, metrics, on_epoch, progress)
+                if checkpoint is not None and (self.epoch % max(checkpoint_every, 1) == 0 or self.done
+                                               or self.epoch >= epochs):
+                    self.save_checkpoint(checkpoint)
+                if max_steps is not None and steps_this_call >= max_steps:
+                    return
+        except KeyboardInterrupt:
+            if checkpoint is not None:
+                self.save_checkpoint(checkpoint)
+            raise
+
+    def _end_epoch(self, sums, spe, metrics, on_epoch, progress) -> None:
+        val = self.validate()
+        rec = {"epoch": self.epoch + 1, "global_step": self.global_step, "elapsed_s": round(self.elapsed, 2)}
+        rec.update({f"train_{k}": v / spe for k, v in sums.items()})
+        rec.update({f"val_{k}": v for k, v in val.items()})
+        improved = val["angle_error_deg"] < self.best
+        if improved:
+            self.best = val["angle_error_deg"]
+            self.best_epoch = self.epoch + 1
+            self.bad_epochs = 0
+            self.best_state = self.weights()
+        else:
+            self.bad_epochs += 1
+            if self.bad_epochs >= self.cfg.patience:
+                self.done = True
+        rec["best_val_angle_error_deg"] = self.best
+        rec["best_epoch"] = self.best_epoch
+        self.history.append(rec)
+        self.epoch += 1
+        self.step = 0
+        if self.rank == 0:
+            if metrics is not None:
+                with open(metrics, "a") as fh:
+                    fh.write(json.dumps(rec) + "\n")
+            if progress:
+                from tqdm import tqdm
+
+                tqdm.write(f"epoch {rec['epoch']}: val {val['angle_error_deg']:.3f} deg "
+                           f"(pca {val['pca_angle_error_deg']:.3f}, ratio {val['angle_error_ratio']:.3f}) "
+                           f"train quat {rec.get('train_quat', 0):.4f} latent |mean| "
+                           f"{val['latent_mean_abs_max']:.2f} std {val['latent_std_min']:.2f}.."
+                           f"{val['latent_std_max']:.2f}{' *' if improved else ''}")
+        if on_epoch is not None:
+            on_epoch(rec)
+
+    def best_model(self) -> GrainModel:
+        """The model with the best validation weights loaded (current weights if none yet)."""
+        if self.best_state is not None:
+            self.load_weights(self.best_state)
+        m = self.model
+        m.info = dict(self.info, best_epoch=self.best_epoch, epochs_run=self.epoch,
+                      best_val_angle_error_deg=self.best, train_time_s=round(self.elapsed, 1),
+                      final_val=self.history[-1] if self.history else None)
+        return m
+
+
+def build_trainer(takes: list[Take], config: ModelConfig, seed: int = 0) -> Trainer:
+    """Split takes, cut grains, fit normalization/PCA on the training grains, build a Trainer."""
+    names = [t.name for t in takes]
+    tr, va = split_takes(names, config.val_fraction, seed)
+    skeleton = takes[0].motion.skeleton
+    config = config.replace(num_joints=skeleton.num_joints, fps=float(takes[0].motion.fps))
+    if not config.joint_indices:
+        config.joint_indices = detect_animated_joints([takes[i].features.rotations for i in tr])
+    perm = mirror_map(skeleton) if config.mirror else None
+    train_g = take_grains([takes[i] for i in tr], config.grain_length, config.train_hop, perm)
+    val_g = take_grains([takes[i] for i in va], config.grain_length, config.hop)
+    model = GrainModel.from_training_grains(config, skeleton, train_g, seed)
+    x = model.normalize(torch.as_tensor(grain_channels(train_g, config.joint_indices))).numpy()
+    info = {"train_takes": [names[i] for i in tr], "val_takes": [names[i] for i in va], "seed": seed,
+            "train_grains": int(len(train_g)), "val_grains": int(len(val_g)),
+            "mirror": perm is not None}
+    return Trainer(model, x, val_g, seed, info)
+
+
+def load_checkpoint(path: str | os.PathLike) -> dict:
+    """A training checkpoint, loaded with ``weights_only=True`` (no arbitrary pickle code)."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise GdanceError("checkpoint not found", path=str(path)) from None
+    except Exception as e:
+        raise GdanceError(f"cannot read checkpoint: {str(e).splitlines()[0]}", path=str(path)) from None
+
+
+def train(takes: list[Take], config: ModelConfig, seed: int = 0, epochs: int | None = None,
+          resume: str | os.PathLike | None = None, checkpoint: str | os.PathLike | None = None,
+          checkpoint_every: int = 1, metrics: str | os.PathLike | None = None,
+          progress: bool = True, max_steps: int | None = None) -> GrainModel:
+    """Train a model on ``takes`` and return it with its best validation weights."""
+    ck = load_checkpoint(resume) if resume is not None else None
+    if ck is not None:
+        seed = int(ck["seed"])  # the split and data order belong to the checkpointed run
+    trainer = build_trainer(takes, config, seed)
+    if ck is not None:
+        trainer.load_state_dict(ck)
+    trainer.run(epochs if epochs is not None else config.epochs, checkpoint, checkpoint_every, metrics,
+                progress, max_steps)
+    return trainer.best_model()

@@ -1,0 +1,60 @@
+"""``gdance preview``: a stick-figure video (MP4, GIF) or contact sheet (PNG) of a BVH file."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "preview",
+        help="render a BVH file as a stick-figure video (.mp4, .gif) or contact sheet (.png)",
+        description="Render every dancer of a BVH file as stick figures on a floor grid. A .mp4 or .gif "
+                    "output is a video whose camera follows the dancers; a .png output is a contact sheet "
+                    "of poses every N frames, side by side in rows.",
+    )
+    p.add_argument("file", help="BVH file (one dancer, or a gdance render holding several)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT", help="output file: .mp4, .gif or .png")
+    p.add_argument("--source-fps", type=float, default=None,
+                   help="true frame rate of the file when its header lies (CMU salsa takes: 60)")
+    p.add_argument("--fps", type=float, default=None,
+                   help="video frame rate (default the motion's; a GIF plays at most 50 fps)")
+    p.add_argument("--start", type=float, default=None, metavar="SECONDS", help="first moment to show")
+    p.add_argument("--end", type=float, default=None, metavar="SECONDS", help="last moment to show")
+    p.add_argument("--width", type=int, default=None, help="pixels (default 960 for MP4, 640 for GIF, 1600 for PNG)")
+    p.add_argument("--height", type=int, default=None,
+                   help="pixels (default 16:9 of the width for videos; what the rows need for PNG)")
+    p.add_argument("--every", type=int, default=None, metavar="N",
+                   help="PNG: a pose every N frames of the motion (default: about 24 poses)")
+    p.add_argument("--columns", type=int, default=8, help="PNG: poses per row (default 8)")
+    p.add_argument("--azimuth", type=float, default=None,
+                   help="view angle about the vertical in degrees, 0 = from +Z (default 20)")
+    p.add_argument("--elevation", type=float, default=None,
+                   help="view angle above the floor in degrees (default 20 for videos, 0 for PNG)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_preview)
+
+
+def cmd_preview(args: argparse.Namespace) -> int:
+    from corpus import read_bvh
+    from corpus.errors import GdanceError
+
+    try:
+        from engine.preview import DEFAULT_AZIMUTH, output_format, preview
+    except ImportError as e:  # matplotlib missing
+        raise GdanceError(f"preview needs matplotlib and imageio-ffmpeg: pip install 'gdance[preview]' ({e})") from None
+
+    output_format(args.output)  # a bad extension fails before the file is read
+    if args.source_fps is not None and not args.source_fps > 0:
+        raise GdanceError(f"--source-fps must be a positive number, got {args.source_fps:g}")
+    motion = read_bvh(args.file, fps=args.source_fps)
+    result = preview(
+        motion, args.output, every=args.every, columns=args.columns, progress=not args.no_progress,
+        fps=args.fps, start=args.start, end=args.end, width=args.width, height=args.height,
+        azimuth=DEFAULT_AZIMUTH if args.azimuth is None else args.azimuth, elevation=args.elevation,
+    )
+    if result.format == "png":
+        print(f"wrote {args.output}: {result.frames} poses, {result.width}x{result.height}")
+    else:
+        print(f"wrote {args.output}: {result.frames} frames at {result.fps:g} fps, {result.width}x{result.height}")
+    return 0

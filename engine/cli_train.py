@@ -1,0 +1,158 @@
+"""``gdance train`` and ``gdance evaluate``: fit a grain model, measure one against PCA."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train a grain autoencoder on BVH recordings",
+                       description="Train the recurrent adversarial autoencoder on BVH files or folders. "
+                                   "Takes are split 80/20 by take; the best validation weights are kept. "
+                                   "Runs unchanged under torchrun (DistributedDataParallel, gloo).")
+    p.add_argument("inputs", nargs="+", metavar="BVH_OR_DIR", help="BVH files or folders of them")
+    p.add_argument("--preset", default="model8", help="model8, model128, 8 or 64 (default: model8)")
+    p.add_argument("-o", "--output", required=True, help="model file to write (.safetensors)")
+    p.add_argument("--source-fps", type=float, default=None, help="true frame rate of the inputs (CMU salsa: 60)")
+    p.add_argument("--fps", type=float, default=None, help="model frame rate (default: the preset's, 50)")
+    p.add_argument("--epochs", type=int, default=None, help="maximum epochs (default: the preset's)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the split, init and data order (default 0)")
+    p.add_argument("--resume", metavar="CKPT", default=None, help="continue from a checkpoint exactly")
+    p.add_argument("--checkpoint", metavar="CKPT", default=None,
+                   help="checkpoint file to write (default: OUTPUT with .ckpt appended)")
+    p.add_argument("--checkpoint-every", type=int, default=1, metavar="N", help="checkpoint every N epochs (default 1)")
+    p.add_argument("--metrics", metavar="FILE.jsonl", default=None, help="append one JSON line per epoch")
+    p.add_argument("--max-steps", type=int, default=None, metavar="N", help="stop after N steps (for tests)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process")
+    p.add_argument("--half", action="store_true", help="store weights as float16")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="reconstruction error and prior fit of a model vs PCA",
+                       description="Encode and decode every grain of the given recordings and compare with "
+                                   "the PCA baseline stored in the model (same latent size).")
+    p.add_argument("--corpus", required=True, metavar="CORPUS_OR_MODEL",
+                   help="a model file, a corpus file, or 'default' (the embedded default models)")
+    p.add_argument("inputs", nargs="+", metavar="BVH", help="BVH files or folders")
+    p.add_argument("--source-fps", type=float, default=None, help="true frame rate of the inputs")
+    p.add_argument("--json", action="store_true", help="print {\"scales\": {name: metrics}}")
+    p.set_defaults(func=cmd_evaluate)
+
+
+def _positive(value, flag: str) -> None:
+    from corpus.errors import GdanceError
+
+    if value is not None and not value > 0:
+        raise GdanceError(f"{flag} must be a positive number, got {value:g}")
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import torch
+    import torch.distributed as dist
+
+    from corpus.errors import GdanceError
+    from corpus.model import preset, save_model
+    from corpus.train import load_takes, train
+
+    _positive(args.source_fps, "--source-fps")
+    _positive(args.fps, "--fps")
+    _positive(args.epochs, "--epochs")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        cfg = preset(args.preset)
+    except KeyError as e:
+        raise GdanceError(str(e.args[0]), path="--preset") from None
+    if args.fps is not None:
+        cfg = cfg.replace(fps=float(args.fps))
+    distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
+    if distributed and not dist.is_initialized():
+        dist.init_process_group("gloo")
+    torch.use_deterministic_algorithms(True)
+    try:
+        takes = load_takes(args.inputs, cfg.fps, args.source_fps, cfg.trim_start)
+        ckpt = args.checkpoint or (args.output + ".ckpt")
+        model = train(takes, cfg, seed=args.seed, epochs=args.epochs, resume=args.resume, checkpoint=ckpt,
+                      checkpoint_every=args.checkpoint_every, metrics=args.metrics,
+                      progress=not args.no_progress, max_steps=args.max_steps)
+        rank = dist.get_rank() if distributed else 0
+        if rank == 0:
+            save_model(model, args.output, half=args.half)
+            info = model.info
+            print(f"wrote {args.output}: {model!r}, best epoch {info.get('best_epoch')}, "
+                  f"val angle error {info.get('best_val_angle_error_deg', float('nan')):.3f} deg, "
+                  f"{info.get('train_time_s')} s", file=sys.stderr)
+    finally:
+        if distributed and dist.is_initialized():
+            dist.destroy_process_group()
+    return 0
+
+
+def load_models(spec: str) -> dict:
+    """Models by scale name from 'default', a model file, or a corpus file."""
+    from pathlib import Path
+
+    from corpus.errors import CorpusError
+    from corpus.model import load_default_models, load_model
+
+    if spec == "default":
+        return load_default_models()
+    path = Path(spec)
+    if not path.exists():
+        raise CorpusError("no such corpus or model file", path=spec)
+    with open(path, "rb") as fh:
+        head = fh.read(8)
+    if head.startswith(b"\x89HDF"):
+        try:
+            from corpus import store  # written by the corpus-store contributor
+        except ImportError:
+            raise CorpusError("corpus files are not supported by this build", path=spec) from None
+        return store.load_corpus_models(path)
+    m = load_model(path)
+    return {m.config.name: m}
+
+
+def evaluate_takes(models: dict, inputs: list[str], source_fps: float | None) -> dict:
+    """``{"scales": {name: metrics}}`` for every model on every grain of ``inputs``."""
+    from corpus.evaluate import evaluate_model
+    from corpus.train import load_takes, take_grains
+
+    out = {}
+    cache: dict = {}
+    for name, model in models.items():
+        key = (model.config.fps, model.config.trim_start)
+        if key not in cache:
+            cache[key] = load_takes(inputs, model.config.fps, source_fps, model.config.trim_start)
+        takes = cache[key]
+        if not takes[0].motion.skeleton.same_hierarchy(model.skeleton):
+            from corpus.errors import CorpusError
+
+            raise CorpusError(f"recordings do not use the skeleton model {name!r} was trained on",
+                              path=inputs[0])
+        grains = take_grains(takes, model.config.grain_length, model.config.hop)
+        out[name] = evaluate_model(model, grains)
+    return {"scales": out}
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    import torch
+
+    _positive(args.source_fps, "--source-fps")
+    torch.set_num_threads(min(torch.get_num_threads(), 2))
+    result = evaluate_takes(load_models(args.corpus), args.inputs, args.source_fps)
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    for name, m in result["scales"].items():
+        print(f"scale {name}: {m['num_grains']} grains")
+        print(f"  angle error   {m['angle_error_deg']:.3f} deg   (PCA {m['pca_angle_error_deg']:.3f}, "
+              f"ratio {m['angle_error_ratio']:.3f})")
+        print(f"  MPJPE/height  {m['mpjpe_rel']:.4f}       (PCA {m['pca_mpjpe_rel']:.4f})")
+        print(f"  root velocity {m['root_velocity_rmse']:.4f} /s     (PCA {m['pca_root_velocity_rmse']:.4f}), "
+              f"yaw rate {m['yaw_rate_rmse']:.4f} rad/s (PCA {m['pca_yaw_rate_rmse']:.4f})")
+        print(f"  latent        |mean| <= {m['latent_mean_abs_max']:.3f}, std {m['latent_std_min']:.3f}"
+              f"..{m['latent_std_max']:.3f}")
+    return 0

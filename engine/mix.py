@@ -1,0 +1,561 @@
+"""The mixer: windowed grains onto one dancer's timeline, order-independent, root carried along.
+
+A dancer's timeline has ``T`` frames. It starts as a *base pose* (heading-free local joint
+rotations and a root height, standing still). Each *grain event* puts a grain's per-frame
+features (:mod:`corpus.grains`: heading-free rotations, root height, heading-frame root
+velocity, yaw rate) onto the timeline from a start frame, with an *amount* per grain frame
+
+    a = gain * window[lag]          (window values in [0, 1], gain >= 0)
+
+The paper blends each grain in turn with ``SLERP(timeline, grain, a)``. With overlapping
+grains that depends on the order of blending. Here every frame ``t`` is instead the
+normalized weighted quaternion mean (per joint) of every grain frame that lands on ``t`` and of
+the base pose:
+
+    q(t) = normalize( b(t) * s_0 * base + sum_i a_i(t) * s_i * q_i(t) )
+
+* ``s_i = +-1`` puts every contribution on the hemisphere of the frame's *reference*: the
+  contribution with the largest amount at that frame (ties: the canonical order below), so
+  ``q`` and ``-q`` (the same rotation) never cancel.
+* The base weight ``b(t)`` is, by default (``base_rule="remainder"``),
+  ``max(0, 1 - sum_i a_i(t))``: the base fills whatever the grains leave. A single grain at
+  amount ``a`` gives ``normalize((1 - a) base + a grain)``, the normalized-lerp twin of the
+  paper's ``SLERP(base, grain, a)`` (identical at a = 0 and 1, within the nlerp error between);
+  wherever the amounts add up to 1 or more (a grain at full amount, or Hann windows at hop
+  L/2, which sum to ``1 + floor``) the base is hidden completely. ``base_rule="product"``
+  uses ``prod_i (1 - a_i)``, the base's share in the paper's sequential SLERP; it also equals
+  SLERP for one grain but leaks the base into covered regions (25 % of the weight mid-way
+  between two Hann grains at hop L/2, so dancers pulse towards the base pose twice per grain).
+
+Both rules are symmetric functions of the set of contributions, so the result does not depend
+on the order of the events. To make it *byte*-identical too, every floating-point sum runs
+in one canonical order: events are grouped by grain length (ascending), sorted by start frame,
+and events with the same start are ordered by a digest of their bytes (so only truly identical
+events, which are interchangeable, stay unordered).
+
+The root is blended with the same normalized weights: heights (the base contributes its
+height), heading-frame velocities and yaw rates (the base stands still: 0). The blended
+velocities are then integrated *once* over the whole timeline from the dancer's placement
+(:meth:`Mix.to_motion` via :func:`corpus.grains.features_to_motion`), so the dancer travels
+and turns continuously: no grain ever resets the position, and a seam between grains is at
+most a change of velocity, never a jump of position.
+
+Everything is vectorized over events x frames x joints; see :func:`mix` for the algorithm.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+import scipy.sparse as sp
+
+from corpus import quat
+from corpus.grains import Features, Grains, features_to_motion
+from corpus.motion import Motion, Skeleton
+
+__all__ = ["BasePose", "GrainEvent", "GrainBatch", "Mix", "mix", "batches_from_events", "BASE_RULES"]
+
+#: Accepted values of ``mix(..., base_rule=...)``.
+BASE_RULES = ("remainder", "product")
+
+#: Contributions processed together in the hemisphere pass: bounds its temporary arrays
+#: (2 x 8192 x J x 4 float32, about 11 MB for 43 joints).
+_CHUNK = 8192
+
+
+@dataclass(frozen=True)
+class BasePose:
+    """The pose a timeline starts from (shown wherever grains do not cover it).
+
+    rotations : ``(J, 4)`` heading-free local joint rotations (w, x, y, z), as in
+        :class:`corpus.grains.Features` (the root's entry holds only tilt and roll).
+    height : root height in file units (Y up).
+    """
+
+    rotations: np.ndarray
+    height: float
+
+    def __post_init__(self) -> None:
+        r = np.asarray(self.rotations, dtype=np.float32)
+        if r.ndim != 2 or r.shape[1] != 4 or r.shape[0] < 1:
+            raise ValueError(f"base pose rotations must have shape (J, 4), got {r.shape}")
+        if not np.all(np.isfinite(r)) or not np.isfinite(self.height):
+            raise ValueError("base pose must be finite")
+        object.__setattr__(self, "rotations", quat.normalize(r))
+        object.__setattr__(self, "height", float(self.height))
+
+    @property
+    def num_joints(self) -> int:
+        return self.rotations.shape[0]
+
+    @classmethod
+    def from_features(cls, features: Features, frame: int = 0) -> "BasePose":
+        """The pose of one frame of a take's features (e.g. its first frame)."""
+        return cls(features.rotations[frame], float(features.root_height[frame]))
+
+    @classmethod
+    def rest(cls, num_joints: int, height: float) -> "BasePose":
+        """The skeleton's rest pose (every rotation identity) at root ``height``."""
+        return cls(quat.identity((num_joints,)), height)
+
+
+@dataclass
+class GrainEvent:
+    """One grain placed on the timeline.
+
+    start : timeline frame of the grain's frame 0; may be negative or run past the end (the
+        frames outside the timeline are dropped).
+    rotations : ``(L, J, 4)`` heading-free local rotations (unit quaternions).
+    root_height : ``(L,)``; root_velocity : ``(L, 3)`` heading frame, units/s; yaw_rate :
+        ``(L,)`` rad/s -- the fields of :class:`corpus.grains.Features`.
+    window : ``(L,)`` amounts in [0, 1] (:func:`engine.windows.window`).
+    gain : scales the window, ``>= 0`` (a voice weight). Amounts above 1 are allowed and weigh
+        the grain more against other grains; they hide the base like an amount of 1.
+    """
+
+    start: int
+    rotations: np.ndarray
+    root_height: np.ndarray
+    root_velocity: np.ndarray
+    yaw_rate: np.ndarray
+    window: np.ndarray
+    gain: float = 1.0
+
+    @property
+    def length(self) -> int:
+        return int(np.shape(self.rotations)[0])
+
+
+@dataclass
+class GrainBatch:
+    """``E`` grain events of one length ``L``, stacked (the fast path: no per-event objects).
+
+    starts : ``(E,)`` int timeline start frames.
+    rotations : ``(E, L, J, 4)``; root_height : ``(E, L)``; root_velocity : ``(E, L, 3)``;
+        yaw_rate : ``(E, L)``.
+    windows : ``(L,)`` shared by all events, or ``(E, L)``.
+    gains : scalar or ``(E,)``.
+    See :class:`GrainEvent` for units and ranges.
+    """
+
+    starts: np.ndarray
+    rotations: np.ndarray
+    root_height: np.ndarray
+    root_velocity: np.ndarray
+    yaw_rate: np.ndarray
+    windows: np.ndarray
+    gains: np.ndarray | float = 1.0
+
+    @classmethod
+    def from_grains(cls, grains: Grains, starts: np.ndarray, window: np.ndarray,
+                    gains: np.ndarray | float = 1.0, select: np.ndarray | None = None) -> "GrainBatch":
+        """Events from a grain table: grain ``select[i]`` (default ``i``) starts at ``starts[i]``.
+
+        ``window`` is ``(L,)`` or ``(E, L)``. With ``select`` the grain arrays are gathered
+        (one copy); without it they are used as they are.
+        """
+        if select is None:
+            rot, h, v, y = grains.rotations, grains.root_height, grains.root_velocity, grains.yaw_rate
+        else:
+            sel = np.asarray(select, dtype=np.int64)
+            rot, h, v, y = (grains.rotations[sel], grains.root_height[sel],
+                            grains.root_velocity[sel], grains.yaw_rate[sel])
+        return cls(np.asarray(starts), rot, h, v, y, np.asarray(window), gains)
+
+    @property
+    def length(self) -> int:
+        return int(np.shape(self.rotations)[1])
+
+    def __len__(self) -> int:
+        return int(np.shape(self.rotations)[0])
+
+
+@dataclass
+class Mix:
+    """The mixed features of one dancer's timeline (``T`` frames).
+
+    rotations : ``(T, J, 4)`` float32 heading-free local rotations, continuous along time.
+    root_height : ``(T,)``; root_velocity : ``(T, 3)`` heading frame, units/s;
+    yaw_rate : ``(T,)`` rad/s -- all float32, the fields of :class:`corpus.grains.Features`.
+    weight : ``(T,)`` float32 sum of the grain amounts at each frame (0: only the base).
+    base_weight : ``(T,)`` float32 share of the base pose in each frame, in [0, 1]
+        (1 where no grain lands, 0 where grains hide it).
+    fps : frames per second.
+    """
+
+    rotations: np.ndarray
+    root_height: np.ndarray
+    root_velocity: np.ndarray
+    yaw_rate: np.ndarray
+    weight: np.ndarray
+    base_weight: np.ndarray
+    fps: float
+
+    @property
+    def num_frames(self) -> int:
+        return self.rotations.shape[0]
+
+    def features(self) -> Features:
+        """The mix as :class:`corpus.grains.Features` (arrays shared, not copied)."""
+        return Features(self.rotations, self.root_height, self.root_velocity, self.yaw_rate, self.fps)
+
+    def to_motion(self, skeleton: Skeleton, x: float = 0.0, z: float = 0.0, facing: float = 0.0,
+                  name: str = "") -> Motion:
+        """The dancer as a :class:`corpus.Motion`, placed on the floor.
+
+        The root path is integrated once over the whole timeline from ``(x, height[0], z)``
+        with initial heading ``facing`` (radians about +Y; 0 faces +Z), and the heading is
+        put back onto the root rotation. ``skeleton`` must have the mix's joint count.
+        """
+        j = self.rotations.shape[1]
+        if skeleton.num_joints != j:
+            raise ValueError(f"skeleton has {skeleton.num_joints} joints, the mix {j}")
+        template = Motion(skeleton, self.fps, np.zeros((0, 3)), np.zeros((0, j, 4)), name=name)
+        h0 = float(self.root_height[0]) if self.num_frames else 0.0
+        return features_to_motion(self.features(), template, np.array([x, h0, z]), facing)
+
+
+# --- input handling -----------------------------------------------------------------------
+def batches_from_events(events: Iterable[GrainEvent]) -> list[GrainBatch]:
+    """Stack single events into one :class:`GrainBatch` per grain length (ascending length)."""
+    by_len: dict[int, list[GrainEvent]] = {}
+    for k, ev in enumerate(events):
+        if not isinstance(ev, GrainEvent):
+            raise TypeError(f"event {k}: expected a GrainEvent, got {type(ev).__name__}")
+        by_len.setdefault(ev.length, []).append(ev)
+    out = []
+    for length in sorted(by_len):
+        evs = by_len[length]
+        try:
+            out.append(GrainBatch(
+                starts=np.array([e.start for e in evs]),
+                rotations=np.stack([np.asarray(e.rotations, np.float32) for e in evs]),
+                root_height=np.stack([np.asarray(e.root_height, np.float32) for e in evs]),
+                root_velocity=np.stack([np.asarray(e.root_velocity, np.float32) for e in evs]),
+                yaw_rate=np.stack([np.asarray(e.yaw_rate, np.float32) for e in evs]),
+                windows=np.stack([np.asarray(e.window, np.float32) for e in evs]),
+                gains=np.array([e.gain for e in evs], dtype=np.float64),
+            ))
+        except ValueError as err:  # ragged fields inside one length group
+            raise ValueError(f"events of length {length} have inconsistent field shapes: {err}") from None
+    return out
+
+
+@dataclass
+class _Batch:
+    """A validated batch in canonical event order (arrays of the caller are not copied)."""
+
+    length: int
+    starts: np.ndarray     # (E,) int64, original order
+    rot: np.ndarray        # (E * L, J * 4) float32 rows: event-major, lag-minor, original order
+    height: np.ndarray     # (E, L) float32
+    vel: np.ndarray        # (E, L, 3) float32
+    yaw: np.ndarray        # (E, L) float32
+    amount: np.ndarray     # (E, L) float64
+    order: np.ndarray      # (E,) canonical rank -> original event index
+
+
+def _check_batch(k: int, b: GrainBatch, num_joints: int) -> tuple:
+    where = f"grain batch {k}"
+    rot = np.asarray(b.rotations)
+    if rot.ndim != 4 or rot.shape[3] != 4:
+        raise ValueError(f"{where}: rotations must have shape (E, L, J, 4), got {rot.shape}")
+    e, length, j, _ = rot.shape
+    if j != num_joints:
+        raise ValueError(f"{where}: grains have {j} joints, the base pose {num_joints}")
+    starts = np.asarray(b.starts)
+    if starts.shape != (e,):
+        raise ValueError(f"{where}: starts must have shape ({e},), got {starts.shape}")
+    if e and not np.issubdtype(starts.dtype, np.integer):
+        if not (np.issubdtype(starts.dtype, np.floating) and np.all(starts == np.round(starts))):
+            raise ValueError(f"{where}: start frames must be whole numbers")
+    fields = {}
+    for name, shape in (("root_height", (e, length)), ("root_velocity", (e, length, 3)), ("yaw_rate", (e, length))):
+        a = np.asarray(getattr(b, name), dtype=np.float32)
+        if a.shape != shape:
+            raise ValueError(f"{where}: {name} must have shape {shape}, got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{where}: {name} has non-finite values (event {int(np.argwhere(~np.isfinite(a))[0, 0])})")
+        fields[name] = a
+    win = np.asarray(b.windows, dtype=np.float64)
+    if win.shape not in ((length,), (e, length)):
+        raise ValueError(f"{where}: windows must have shape ({length},) or ({e}, {length}), got {win.shape}")
+    if not np.all((win >= 0) & (win <= 1)):  # also rejects NaN
+        raise ValueError(f"{where}: window values must be in [0, 1]")
+    gains = np.broadcast_to(np.asarray(b.gains, dtype=np.float64), (e,)) if np.ndim(b.gains) == 0 \
+        else np.asarray(b.gains, dtype=np.float64)
+    if gains.shape != (e,):
+        raise ValueError(f"{where}: gains must be a number or have shape ({e},), got {gains.shape}")
+    if not np.all(np.isfinite(gains) & (gains >= 0)):
+        raise ValueError(f"{where}: gains must be finite and >= 0")
+    return rot, starts.astype(np.int64), fields, win, gains
+
+
+def _digest(parts: Sequence[np.ndarray]) -> bytes:
+    h = hashlib.blake2b(digest_size=16)
+    for p in parts:
+        h.update(np.ascontiguousarray(p).tobytes())
+    return h.digest()
+
+
+def _byte_keys(parts: Sequence[np.ndarray]) -> np.ndarray:
+    """One opaque byte string per row of the ``(n, ...)`` arrays in ``parts``, as a void array."""
+    rows = [np.ascontiguousarray(p).reshape(p.shape[0], -1).view(np.uint8) for p in parts]
+    b = np.ascontiguousarray(np.concatenate(rows, axis=1))
+    return b.view(np.dtype((np.void, b.shape[1]))).ravel()
+
+
+def _canonical_order(starts: np.ndarray, rot, fields, win, gains) -> np.ndarray:
+    """Event indices in a canonical order that depends only on the events' contents.
+
+    Sorted by start frame. Events sharing a start are ordered by the bytes of their gain,
+    window and first frame (one vectorized sort of byte strings); any still tied are ordered
+    by a digest of all their bytes. Events that remain tied are identical, so their order
+    cannot change any sum.
+    """
+    order = np.argsort(starts, kind="stable")
+    s = starts[order]
+    if s.size < 2:
+        return order
+    dup = np.zeros(s.size, dtype=bool)
+    same = s[1:] == s[:-1]
+    dup[1:] |= same
+    dup[:-1] |= same
+    if not dup.any():
+        return order
+    tied = order[dup]  # by start; now order each run of equal starts by content
+    big_endian_start = (starts[tied] ^ np.int64(-2 ** 63)).astype(">i8")  # byte order == numeric order
+    win_rows = win[tied] if win.ndim == 2 else np.zeros((tied.size, 0))
+    keys = _byte_keys([big_endian_start, gains[tied], win_rows, rot[tied, 0], fields["root_height"][tied, :1],
+                       fields["root_velocity"][tied, 0], fields["yaw_rate"][tied, :1]])
+    sub = np.argsort(keys, kind="stable")
+    tied, keys = tied[sub], keys[sub]
+    eq = np.flatnonzero(keys[1:] == keys[:-1])
+    if eq.size:  # equal starts, gains, windows and first frames: compare everything
+        runs = np.split(np.arange(tied.size), np.flatnonzero(keys[1:] != keys[:-1]) + 1)
+        for run in runs:
+            if run.size > 1:
+                idx = tied[run]
+                digests = [_digest([rot[i], fields["root_height"][i], fields["root_velocity"][i],
+                                    fields["yaw_rate"][i]]) for i in idx]
+                tied[run] = idx[sorted(range(idx.size), key=lambda n: digests[n])]
+    order[dup] = tied
+    return order
+
+
+def _prepare(batches: Sequence[GrainBatch], num_joints: int) -> list[_Batch]:
+    by_len: dict[int, list[tuple]] = {}
+    for k, b in enumerate(batches):
+        if not isinstance(b, GrainBatch):
+            raise TypeError(f"grain batch {k}: expected a GrainBatch, got {type(b).__name__}"
+                            " (use batches_from_events for GrainEvent lists)")
+        checked = _check_batch(k, b, num_joints)
+        if checked[0].shape[0]:
+            by_len.setdefault(checked[0].shape[1], []).append(checked)
+    out = []
+    for length in sorted(by_len):
+        group = by_len[length]
+        if len(group) == 1:
+            rot, starts, fields, win, gains = group[0]
+        else:  # same length from several batches: one batch (order is canonicalized below)
+            rot = np.concatenate([g[0] for g in group])
+            starts = np.concatenate([g[1] for g in group])
+            fields = {n: np.concatenate([g[2][n] for g in group]) for n in group[0][2]}
+            win = np.concatenate([np.broadcast_to(g[3], (g[0].shape[0], length)) for g in group])
+            gains = np.concatenate([g[4] for g in group])
+        e = rot.shape[0]
+        amount = gains[:, None] * np.broadcast_to(win, (e, length))
+        rows = np.ascontiguousarray(rot, dtype=np.float32).reshape(e * length, num_joints * 4)
+        order = _canonical_order(starts, rot, fields, win, gains)
+        out.append(_Batch(length, starts, rows, fields["root_height"], fields["root_velocity"],
+                          fields["yaw_rate"], amount, order))
+    return out
+
+
+# --- the mixer ----------------------------------------------------------------------------
+def mix(num_frames: int, base: BasePose, batches: Sequence[GrainBatch], fps: float,
+        base_rule: str = "remainder") -> Mix:
+    """Mix grain events onto a timeline of ``num_frames`` frames (see the module docstring).
+
+    Parameters
+    ----------
+    num_frames : timeline length ``T >= 0``.
+    base : the pose shown where grains leave room (:class:`BasePose`, ``J`` joints).
+    batches : :class:`GrainBatch` es (any number, any lengths, any order; use
+        :func:`batches_from_events` for a list of :class:`GrainEvent`). Grain frames before
+        frame 0 or after ``T - 1`` are dropped; frames with amount 0 contribute nothing.
+    fps : frame rate of the timeline (stored in the result; velocities are per second).
+    base_rule : ``"remainder"`` (default; base weight ``max(0, 1 - sum a)``) or ``"product"``
+        (``prod (1 - min(a, 1))``, the paper's sequential-SLERP share).
+
+    Returns
+    -------
+    :class:`Mix`. The result is byte-identical for any order or batching of the same events.
+
+    Algorithm (no loop over frames): for every batch, the (event, lag) pairs that land on the
+    timeline form a sparse ``T x (E L)`` matrix of amounts whose rows are in canonical order;
+    one sparse-dense product per batch sums ``a * q`` over all contributions at once. The
+    frame's reference contribution (largest amount) is found with ``np.maximum.at``; a pass over
+    the contributions in cache-sized blocks finds those in the opposite hemisphere of their
+    frame's reference (usually very few) and their doubled amount is subtracted with
+    ``np.bincount``. Root fields are summed with ``np.bincount`` in the same canonical order.
+    """
+    if base_rule not in BASE_RULES:
+        raise ValueError(f"base_rule must be one of {', '.join(BASE_RULES)}, got {base_rule!r}")
+    if not isinstance(base, BasePose):
+        raise TypeError(f"base must be a BasePose, got {type(base).__name__}")
+    if isinstance(num_frames, bool) or int(num_frames) != num_frames or num_frames < 0:
+        raise ValueError(f"num_frames must be a whole number >= 0, got {num_frames!r}")
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"fps must be positive, got {fps}")
+    t_len = int(num_frames)
+    j = base.num_joints
+    prepared = _prepare(batches, j)
+
+    # Flat contributions in canonical order: batches by length, events by rank, lags ascending.
+    frames_l, amount_l, col_l, batch_l, height_l, vel_l, yaw_l = [], [], [], [], [], [], []
+    for bi, b in enumerate(prepared):
+        o = b.order
+        fr = b.starts[o][:, None] + np.arange(b.length)
+        am = b.amount[o]
+        keep = (fr >= 0) & (fr < t_len) & (am > 0)
+        col = (o[:, None] * b.length + np.arange(b.length))
+        frames_l.append(fr[keep])
+        amount_l.append(am[keep])
+        col_l.append(col[keep])
+        batch_l.append(np.full(int(keep.sum()), bi, dtype=np.int64))
+        height_l.append(b.height[o][keep])
+        vel_l.append(b.vel[o][keep])
+        yaw_l.append(b.yaw[o][keep])
+    if prepared:
+        frames = np.concatenate(frames_l)
+        amount = np.concatenate(amount_l)
+        cols = np.concatenate(col_l)
+        bidx = np.concatenate(batch_l)
+    else:
+        frames = np.zeros(0, np.int64)
+        amount = np.zeros(0)
+        cols = np.zeros(0, np.int64)
+        bidx = np.zeros(0, np.int64)
+    k_total = frames.size
+
+    # Frame weights: total amount, base weight, normalizer.
+    coverage = np.bincount(frames, weights=amount, minlength=t_len)
+    if base_rule == "remainder":
+        base_w = np.maximum(0.0, 1.0 - coverage)
+    else:
+        with np.errstate(divide="ignore"):
+            logs = np.log1p(-np.minimum(amount, 1.0))
+        base_w = np.exp(np.bincount(frames, weights=logs, minlength=t_len))
+    total = base_w + coverage  # > 0 everywhere: base_w is 1 where coverage is 0
+
+    # Reference contribution per frame: largest amount, ties to the canonically first one.
+    maxa = np.zeros(t_len)
+    np.maximum.at(maxa, frames, amount)
+    cand = np.flatnonzero(amount == maxa[frames])
+    best = np.full(t_len, k_total, dtype=np.int64)
+    np.minimum.at(best, frames[cand], cand)
+    ref = np.broadcast_to(base.rotations.reshape(1, j * 4), (t_len, j * 4)).copy()
+    ref_frames = np.flatnonzero(best < k_total)
+    for bi, b in enumerate(prepared):
+        sel = ref_frames[bidx[best[ref_frames]] == bi]
+        ref[sel] = b.rot[cols[best[sel]]]
+
+    # Sum of a * q over all contributions: one sparse (T x E L) @ dense (E L x 4 J) per batch.
+    acc = np.zeros((t_len, j * 4), dtype=np.float32)
+    start = 0
+    for bi, b in enumerate(prepared):
+        n = len(frames_l[bi])
+        fr, am, cl = frames[start:start + n], amount[start:start + n], cols[start:start + n]
+        start += n
+        if n == 0:
+            continue
+        srt = np.argsort(fr, kind="stable")  # rows by frame; canonical order kept within a frame
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(fr, minlength=t_len))])
+        w = sp.csr_matrix((am[srt].astype(np.float32), cl[srt], indptr), shape=(t_len, b.rot.shape[0]))
+        acc += w @ b.rot
+
+    # Hemisphere: a contribution whose dot with its frame's reference is negative counts as -q.
+    # acc holds +a q for it, so subtract 2 a q below. (Skipping the dot where both w are far
+    # from 0 was tried: on real joints ~7 % of pairs still need it, and the gathers cost more.)
+    neg_k, neg_j = [], []
+    ref3 = ref.reshape(t_len, j, 4)
+    start = 0
+    for bi, b in enumerate(prepared):
+        n = len(frames_l[bi])
+        for c0 in range(start, start + n, _CHUNK):
+            c1 = min(c0 + _CHUNK, start + n)
+            dot = np.einsum("kjc,kjc->kj", b.rot[cols[c0:c1]].reshape(-1, j, 4), ref3[frames[c0:c1]])
+            kk, jj = np.nonzero(dot < 0)
+            if kk.size:
+                neg_k.append(kk + c0)
+                neg_j.append(jj)
+        start += n
+    acc = acc.reshape(t_len, j, 4)
+    if neg_k:
+        nk = np.concatenate(neg_k)
+        nj = np.concatenate(neg_j)
+        row = frames[nk] * j + nj
+        srt = np.lexsort((nk, row))  # canonical: by output cell, then contribution order
+        nk, nj, row = nk[srt], nj[srt], row[srt]
+        vals = _gather_rows(prepared, bidx[nk], cols[nk], nj, j)
+        wq = (-2.0 * amount[nk])[:, None] * vals
+        corr = np.stack([np.bincount(row, weights=wq[:, c], minlength=t_len * j) for c in range(4)], axis=-1)
+        acc += corr.reshape(t_len, j, 4).astype(np.float32)
+
+    # Base pose on the reference's hemisphere, then normalize (in place: these are T x J x 4).
+    coef = np.where(np.einsum("tjc,jc->tj", ref3, base.rotations) < 0, -base_w[:, None], base_w[:, None])
+    acc.reshape(t_len, j * 4)[:] += np.repeat(coef.astype(np.float32), 4, axis=1) * base.rotations.reshape(-1)
+    norm = np.sqrt(np.einsum("tjc,tjc->tj", acc, acc))
+    degenerate = norm < 1e-6 * total.astype(np.float32)[:, None]  # contributions cancelled out
+    np.divide(acc, np.where(degenerate, np.float32(1), norm)[..., None], out=acc)
+    if degenerate.any():
+        acc[degenerate] = ref3[degenerate]  # keep the reference there
+    if not np.all(np.isfinite(norm)):
+        raise ValueError(_non_finite_rotations(batches))
+    rotations = quat.make_continuous(acc, axis=0)
+
+    # Root: the same normalized weights; the base stands still at its height.
+    if k_total:
+        height = np.concatenate(height_l).astype(np.float64)
+        vel = np.concatenate(vel_l).astype(np.float64)
+        yaw = np.concatenate(yaw_l).astype(np.float64)
+    else:
+        height, vel, yaw = np.zeros(0), np.zeros((0, 3)), np.zeros(0)
+    root_height = (np.bincount(frames, weights=amount * height, minlength=t_len) + base_w * base.height) / total
+    root_velocity = np.stack([np.bincount(frames, weights=amount * vel[:, c], minlength=t_len) for c in range(3)],
+                             axis=-1) / total[:, None]
+    yaw_rate = np.bincount(frames, weights=amount * yaw, minlength=t_len) / total
+
+    return Mix(
+        rotations=rotations,
+        root_height=root_height.astype(np.float32),
+        root_velocity=root_velocity.astype(np.float32),
+        yaw_rate=yaw_rate.astype(np.float32),
+        weight=coverage.astype(np.float32),
+        base_weight=(base_w / total).astype(np.float32),
+        fps=float(fps),
+    )
+
+
+def _gather_rows(prepared: list[_Batch], bidx: np.ndarray, cols: np.ndarray, joints: np.ndarray,
+                 num_joints: int) -> np.ndarray:
+    """``(n, 4)`` float64 quaternions of joint ``joints[i]`` of contribution row ``cols[i]``."""
+    out = np.empty((bidx.size, 4))
+    for bi, b in enumerate(prepared):
+        m = np.flatnonzero(bidx == bi)
+        if m.size:
+            out[m] = b.rot.reshape(-1, num_joints, 4)[cols[m], joints[m]]
+    return out
+
+
+def _non_finite_rotations(batches: Sequence[GrainBatch]) -> str:
+    """Error message naming the first event with non-finite rotations (only on the error path)."""
+    for k, b in enumerate(batches):
+        bad = ~np.isfinite(np.asarray(b.rotations)).reshape(len(b), -1).all(axis=1)
+        if bad.any():
+            return f"grain batch {k}: rotations of event {int(np.argmax(bad))} are not finite"
+    return "mixed rotations are not finite"

@@ -1,0 +1,350 @@
+"""The score's syntax tree: what was written, as typed frozen dataclasses.
+
+The parser (:mod:`engine.score.parser`) builds these nodes; :mod:`engine.score.format` prints
+them back canonically; :mod:`engine.score.validate` resolves them into voice programs. A node
+keeps what the author wrote (numbers with their units, names unresolved); meaning is added
+later. Every node carries a :class:`Pos` that takes no part in equality, so two trees compare
+equal when they say the same thing, wherever it was written: ``parse(print(tree)) == tree``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Union
+
+__all__ = [
+    "Pos", "NOPOS", "Node",
+    # values
+    "Number", "Name", "Neg", "BinOp", "Range", "Curve", "Ramp", "Breakpoint", "Env", "Every",
+    "Seq", "Uniform", "Gauss", "Brown", "Lfo", "Midi", "Value",
+    # sources
+    "Ref", "Follow", "Point", "Origin", "Walk", "Interpolate", "Offset", "Vector", "Source",
+    # statements
+    "Window", "Decode", "Match", "Setting", "SourceStmt", "OffsetStmt", "Voice", "MixEntry", "Mix",
+    "Placement", "Dancer", "Header", "Let", "Include", "Comment", "Score",
+    "SETTING_KEYS", "HEADER_KEYS",
+]
+
+
+@dataclass(frozen=True)
+class Pos:
+    """Where a node was written: 1-based line and column of its first and last character."""
+
+    path: str | None
+    line: int
+    column: int
+    end_line: int
+    end_column: int
+
+
+NOPOS = Pos(None, 0, 0, 0, 0)
+
+
+@dataclass(frozen=True)
+class Node:
+    pos: Pos = field(default=NOPOS, compare=False, repr=False, kw_only=True)
+
+
+# ---- values: numbers and signals ---------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Number(Node):
+    """A literal number with an optional unit as written (``s``, ``ms``, ``/s``, ``deg`` ...)."""
+
+    value: float
+    unit: str | None = None
+
+
+@dataclass(frozen=True)
+class Name(Node):
+    """A reference to a ``let`` name."""
+
+    name: str
+
+
+@dataclass(frozen=True)
+class Neg(Node):
+    operand: "Value"
+
+
+@dataclass(frozen=True)
+class BinOp(Node):
+    op: str  # one of + - * /
+    left: "Value"
+    right: "Value"
+
+
+@dataclass(frozen=True)
+class Range(Node):
+    """``lo..hi``; a unit written on ``hi`` alone applies to both ends."""
+
+    lo: "Value"
+    hi: "Value"
+
+
+@dataclass(frozen=True)
+class Curve(Node):
+    kind: str  # linear | exp | sine | step
+    param: "Value | None" = None  # exp(curvature), step(count)
+
+
+@dataclass(frozen=True)
+class Ramp(Node):
+    start: "Value"
+    end: "Value"
+    span: Range | None = None  # score-time range; None: the whole score
+    curve: Curve | None = None
+
+
+@dataclass(frozen=True)
+class Breakpoint(Node):
+    level: "Value"
+    time: "Value"
+
+
+@dataclass(frozen=True)
+class Env(Node):
+    points: tuple[Breakpoint, ...]
+    curve: Curve | None = None
+
+
+@dataclass(frozen=True)
+class Every(Node):
+    """How often a random value or a sequence moves on: per grain event (``time`` None) or per span."""
+
+    time: "Value | None" = None
+
+
+@dataclass(frozen=True)
+class Seq(Node):
+    items: tuple["Value", ...]
+    order: str | None = None  # cycle | random | norepeat
+    every: Every | None = None
+
+
+@dataclass(frozen=True)
+class Uniform(Node):
+    range: Range
+    every: Every | None = None
+
+
+@dataclass(frozen=True)
+class Gauss(Node):
+    mean: "Value"
+    deviation: "Value"
+    every: Every | None = None
+
+
+@dataclass(frozen=True)
+class Brown(Node):
+    range: Range
+    step: "Value | None" = None
+    start: "Value | None" = None
+    every: Every | None = None
+
+
+@dataclass(frozen=True)
+class Lfo(Node):
+    shape: str  # sine | triangle | saw | square
+    rate: "Value"
+    range: Range
+    phase: "Value | None" = None
+
+
+@dataclass(frozen=True)
+class Midi(Node):
+    """``midi cc 1 ch 1 -> 2..40/s curve exp default 10``."""
+
+    cc: Number
+    range: Range  # of Numbers
+    channel: Number | None = None
+    curve: Curve | None = None
+    default: Number | None = None
+
+
+Value = Union[Number, Name, Neg, BinOp, Ramp, Env, Seq, Uniform, Gauss, Brown, Lfo, Midi]
+
+
+# ---- latent sources --------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Ref(Node):
+    """A voice of the same dancer (``a``), of another dancer (``lead.phrase``), or a let name."""
+
+    name: str
+    dancer: str | None = None
+
+
+@dataclass(frozen=True)
+class Follow(Node):
+    """``follow take "61_03" 10s..40s rate 1 at 0s loop``: a take's latent trajectory."""
+
+    take: str
+    span: Range | None = None
+    rate: "Value | None" = None
+    at: "Value | None" = None
+    loop: bool = False
+
+
+@dataclass(frozen=True)
+class Point(Node):
+    """``take "61_03" @ 12s``: the latent code of the grain of a take at a time."""
+
+    take: str
+    time: "Value"
+
+
+@dataclass(frozen=True)
+class Origin(Node):
+    """``origin``: the centre of latent space."""
+
+
+@dataclass(frozen=True)
+class Walk(Node):
+    origin: "Source"
+    step: "Value | None" = None
+    limit: "Value | None" = None
+    smooth: str | None = None  # position | velocity | acceleration
+
+
+@dataclass(frozen=True)
+class Interpolate(Node):
+    """``interpolate(a, b, t)`` or, with ``extrapolate`` True, ``extrapolate(a, b, x)``."""
+
+    a: "Source"
+    b: "Source"
+    t: "Value"
+    extrapolate: bool = False
+
+
+@dataclass(frozen=True)
+class Vector(Node):
+    items: tuple["Value", ...]
+
+
+@dataclass(frozen=True)
+class Offset(Node):
+    """``offset(source, amount)``: a source shifted by a value (every dimension) or a vector."""
+
+    source: "Source"
+    amount: "Value | Vector"
+
+
+Source = Union[Ref, Follow, Point, Origin, Walk, Interpolate, Offset]
+
+
+# ---- statements ----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Window(Node):
+    family: str  # hann | tukey | triangle | gaussian | rectangle
+    options: tuple[tuple[str, "Value"], ...] = ()  # (floor|alpha|sigma, value) in written order
+
+
+@dataclass(frozen=True)
+class Decode(Node):
+    pass
+
+
+@dataclass(frozen=True)
+class Match(Node):
+    """``resolve match k=4 taboo=2s target(speed_mean=0.8) weights(speed_mean=2) takes("61_01")``."""
+
+    options: tuple[tuple[str, "Value"], ...] = ()  # (k|radius|taboo|join|latent, value)
+    targets: tuple[tuple[str, "Value"], ...] | None = None
+    weights: tuple[tuple[str, "Value"], ...] | None = None
+    takes: tuple[str, ...] | None = None
+
+
+#: Settings a voice takes, also allowed in a dancer (defaults for its voices) and at the top.
+SETTING_KEYS = ("scale", "density", "hop", "overlap", "jitter", "window", "resolve", "gain")
+HEADER_KEYS = ("corpus", "fps", "duration", "seed", "tempo")
+
+
+@dataclass(frozen=True)
+class Setting(Node):
+    """One setting; ``value`` is a scale name (str), a Window, a Decode/Match, or a value."""
+
+    key: str
+    value: object
+
+
+@dataclass(frozen=True)
+class SourceStmt(Node):
+    """The voice's latent source, written ``follow ...``, ``walk ...`` or ``source ...``."""
+
+    source: Source
+
+
+@dataclass(frozen=True)
+class OffsetStmt(Node):
+    amount: "Value | Vector"
+
+
+@dataclass(frozen=True)
+class Voice(Node):
+    """``voice name { ... }`` or ``voice name = source { ... }``."""
+
+    name: str
+    source: Source | None = None
+    body: tuple = ()
+
+
+@dataclass(frozen=True)
+class MixEntry(Node):
+    name: str
+    weight: "Value | None" = None
+
+
+@dataclass(frozen=True)
+class Mix(Node):
+    entries: tuple[MixEntry, ...]
+
+
+@dataclass(frozen=True)
+class Placement(Node):
+    x: "Value"
+    y: "Value"
+    z: "Value"
+    facing: "Value | None" = None
+
+
+@dataclass(frozen=True)
+class Dancer(Node):
+    name: str
+    placement: Placement | None = None
+    body: tuple = ()  # Voice, Mix, Setting
+
+
+@dataclass(frozen=True)
+class Header(Node):
+    """``corpus``/``fps``/``duration``/``seed``/``tempo``; corpus: a path string or None (default)."""
+
+    key: str
+    value: object
+
+
+@dataclass(frozen=True)
+class Let(Node):
+    name: str
+    value: "Value | Source"
+
+
+@dataclass(frozen=True)
+class Include(Node):
+    path: str
+
+
+@dataclass(frozen=True)
+class Comment:
+    line: int
+    column: int
+    text: str  # including the leading '#'
+    standalone: bool  # alone on its line (else it trails code)
+
+
+@dataclass(frozen=True)
+class Score(Node):
+    items: tuple  # Header, Let, Include, Dancer, Setting in written order
+    comments: tuple[Comment, ...] = field(default=(), compare=False)
+    path: str | None = field(default=None, compare=False)

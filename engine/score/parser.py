@@ -1,0 +1,662 @@
+"""Text to syntax tree: Lark's LALR(1) parser over ``gds.lark``, building :mod:`engine.score.ast` nodes.
+
+The tree is built while parsing (Lark's inline transformer), so a score is read in one pass and
+no intermediate parse tree is made. Any input, including binary garbage and invalid UTF-8,
+either parses or raises a :class:`~engine.score.diagnostics.ScoreError` whose diagnostics say
+where and what was expected in words; nothing else escapes.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+from copy import copy
+from pathlib import Path
+
+from lark import Lark, Token, Transformer
+from lark.exceptions import UnexpectedCharacters, UnexpectedInput, UnexpectedToken
+
+from . import ast
+from .diagnostics import SYNTAX, Diagnostic, ScoreError, words
+
+__all__ = ["parse", "parse_file", "decode_source", "GRAMMAR_PATH", "MAX_DEPTH", "KEYWORDS"]
+
+GRAMMAR_PATH = Path(__file__).with_name("gds.lark")
+
+#: Deepest nesting of values and sources accepted; deeper input is refused with a clear error
+#: (the checker and printer walk trees recursively).
+MAX_DEPTH = 200
+
+#: Punctuation tokens dropped before building nodes (positions are taken before dropping).
+_PUNCT = frozenset({"(", ")", ",", "{", "}", "[", "]", "=", "->", "@", ".."})
+
+_WINDOW_OPTIONS = ("floor", "alpha", "sigma")
+_MATCH_OPTIONS = ("k", "radius", "taboo", "join", "latent")
+
+
+class _ParseState(threading.local):
+    path: str | None = None
+    text: str = ""
+    comments: list = []
+    depth: dict = {}
+
+
+_state = _ParseState()
+_lock = threading.Lock()
+
+
+def _tok_pos(t: Token) -> tuple[int, int, int, int]:
+    return t.line, t.column, t.end_line, t.end_column
+
+
+def _span(children: list) -> ast.Pos:
+    first = last = None
+    for c in children:
+        p = _child_pos(c)
+        if p is not None:
+            first = p
+            break
+    for c in reversed(children):
+        p = _child_pos(c)
+        if p is not None:
+            last = p
+            break
+    if first is None:
+        return ast.Pos(_state.path, 1, 1, 1, 1)
+    return ast.Pos(_state.path, first[0], first[1], last[2], last[3])
+
+
+def _child_pos(c) -> tuple[int, int, int, int] | None:
+    if isinstance(c, Token):
+        return _tok_pos(c) if c.line is not None else None
+    p = getattr(c, "pos", None)
+    if isinstance(p, ast.Pos) and p.line:
+        return p.line, p.column, p.end_line, p.end_column
+    return None
+
+
+class _Opt:
+    """An option inside a construct (``k=4``, ``rate 2``, ``order=random``) before it is placed."""
+
+    __slots__ = ("name", "value", "pos")
+
+    def __init__(self, name: str, value, pos: ast.Pos):
+        self.name, self.value, self.pos = name, value, pos
+
+
+def _syntax_error(message: str, pos: ast.Pos, expected: str | None = None) -> ScoreError:
+    return ScoreError(Diagnostic(message, pos.path, pos.line, pos.column,
+                                 _line_of(_state.text, pos.line), expected, SYNTAX))
+
+
+def _line_of(text: str, line: int | None) -> str | None:
+    if line is None or line < 1:
+        return None
+    lines = text.split("\n")
+    return lines[line - 1] if line <= len(lines) else ""
+
+
+def _unquote(tok: str) -> str:
+    body = tok[1:-1]
+    if "\\" not in body:
+        return body
+    out, i = [], 0
+    while i < len(body):
+        if body[i] == "\\" and i + 1 < len(body):
+            out.append(body[i + 1])
+            i += 2
+        else:
+            out.append(body[i])
+            i += 1
+    return "".join(out)
+
+
+def _args(children: list) -> list:
+    return [c for c in children if not (isinstance(c, Token) and c.type != "STRING" and c.value in _PUNCT)]
+
+
+def _options(opts: list, allowed: tuple[str, ...] | None, what: str) -> dict:
+    """Options by name, refusing repeats (and, if ``allowed`` is given, unknown names)."""
+    seen: dict[str, _Opt] = {}
+    for o in opts:
+        if allowed is not None and o.name not in allowed:
+            raise _syntax_error(f"{what} has no option '{o.name}'", o.pos, words([f"'{a}'" for a in allowed]))
+        if o.name in seen:
+            raise _syntax_error(f"'{o.name}' is given twice in {what}", o.pos,
+                                f"each option once (first given at line {seen[o.name].pos.line})")
+        seen[o.name] = o
+    return seen
+
+
+class _Builder(Transformer):
+    """Lark inline callbacks, one per grammar rule; each receives the rule's children."""
+
+    # -- helpers
+    def _node(self, cls, children, *args, **kw):
+        node = cls(*args, pos=_span(children), **kw)
+        depth = 1 + max((_state.depth.get(id(c.value if isinstance(c, _Opt) else c), 0)
+                         for c in children if not isinstance(c, Token)), default=0)
+        if depth > MAX_DEPTH:
+            raise _syntax_error(f"this is nested more than {MAX_DEPTH} levels deep", node.pos,
+                                "a flatter expression (use `let` names for parts)")
+        _state.depth[id(node)] = depth
+        return node
+
+    # -- file and header
+    def start(self, c):
+        return ast.Score(tuple(c), comments=tuple(_state.comments), path=_state.path,
+                         pos=ast.Pos(_state.path, 1, 1, 1, 1))
+
+    def corpus(self, c):
+        a = _args(c)
+        value = None if a[1].type != "STRING" else _unquote(a[1])
+        return self._node(ast.Header, c, "corpus", value)
+
+    def _header(self, c):
+        a = _args(c)
+        return self._node(ast.Header, c, a[0].value, a[1])
+
+    fps = duration = seed = tempo = _header
+
+    def include(self, c):
+        return self._node(ast.Include, c, _unquote(_args(c)[1]))
+
+    def let(self, c):
+        a = _args(c)
+        return self._node(ast.Let, c, str(a[1]), a[2])
+
+    # -- dancers, voices, mix
+    def dancer(self, c):
+        a = _args(c)
+        placement = a[2] if len(a) > 2 and isinstance(a[2], ast.Placement) else None
+        body = tuple(x for x in a[2:] if not isinstance(x, (ast.Placement, Token)))
+        return self._node(ast.Dancer, c, str(a[1]), placement, body)
+
+    def placement(self, c):
+        a = _args(c)
+        facing = a[5] if len(a) > 5 else None
+        return self._node(ast.Placement, c, a[1], a[2], a[3], facing)
+
+    def voice(self, c):
+        name = str(c[1])
+        source = None
+        rest = c[2:]
+        if rest and isinstance(rest[0], Token) and rest[0].value == "=":
+            source, rest = rest[1], rest[2:]
+        body = []
+        for x in _args(rest):
+            if isinstance(x, (ast.Follow, ast.Walk)):
+                x = ast.SourceStmt(x, pos=x.pos)
+            body.append(x)
+        return self._node(ast.Voice, c, name, source, tuple(body))
+
+    def source_stmt(self, c):
+        return self._node(ast.SourceStmt, c, _args(c)[1])
+
+    def offset_stmt(self, c):
+        return self._node(ast.OffsetStmt, c, _args(c)[1])
+
+    def mix(self, c):
+        return self._node(ast.Mix, c, tuple(_args(c)[1:]))
+
+    def mix_entry(self, c):
+        a = _args(c)
+        return self._node(ast.MixEntry, c, str(a[0]), a[1] if len(a) > 1 else None)
+
+    # -- settings
+    def scale(self, c):
+        a = _args(c)
+        name = _unquote(a[1]) if a[1].type == "STRING" else str(a[1])
+        return self._node(ast.Setting, c, "scale", name)
+
+    def _setting_value(self, c):
+        a = _args(c)
+        return self._node(ast.Setting, c, a[0].value, a[1])
+
+    density = hop = overlap = jitter = gain = _setting_value
+
+    def window_family(self, c):
+        return c[0]
+
+    def window(self, c):
+        a = _args(c)
+        opts = _options(a[2:], None, f"window {a[1]}")
+        options = tuple((k, opts[k].value) for k in _WINDOW_OPTIONS if k in opts)
+        return self._node(ast.Setting, c, "window", self._node(ast.Window, c[1:], str(a[1]), options))
+
+    def window_opt(self, c):
+        a = _args(c)
+        return _Opt(a[0].value, a[1], _span(c))
+
+    def resolve(self, c):
+        return self._node(ast.Setting, c, "resolve", _args(c)[1])
+
+    def decode(self, c):
+        return self._node(ast.Decode, c)
+
+    def match(self, c):
+        opts = _options(_args(c)[1:], None, "match")
+        options = tuple((k, opts[k].value) for k in _MATCH_OPTIONS if k in opts)
+        get = lambda k: opts[k].value if k in opts else None  # noqa: E731
+        return self._node(ast.Match, c, options, get("target"), get("weights"), get("takes"))
+
+    def match_opt(self, c):
+        a = _args(c)
+        kind = a[0].value
+        if kind in ("target", "weights"):
+            names = _options(a[1:], None, f"{kind}(...)")
+            value = tuple((k, o.value) for k, o in names.items())
+        elif kind == "takes":
+            value = tuple(_unquote(s) for s in a[1:])
+        else:
+            value = a[1]
+        return _Opt(kind, value, _span(c))
+
+    def descriptor_value(self, c):
+        a = _args(c)
+        return _Opt(str(a[0]), a[1], _span(c))
+
+    # -- sources
+    def ref(self, c):
+        t = c[0]
+        if t.type == "DOTTED_NAME":
+            dancer, name = t.value.split(".", 1)
+            return self._node(ast.Ref, c, name, dancer)
+        return self._node(ast.Ref, c, t.value)
+
+    def follow(self, c):
+        a = _args(c)
+        take = _unquote(a[2])
+        rest = a[3:]
+        span = rest.pop(0) if rest and isinstance(rest[0], ast.Range) else None
+        opts = _options(rest, None, "follow")
+        get = lambda k: opts[k].value if k in opts else None  # noqa: E731
+        return self._node(ast.Follow, c, take, span, get("rate"), get("at"), "loop" in opts)
+
+    def follow_opt(self, c):
+        a = _args(c)
+        return _Opt(a[0].value, a[1] if len(a) > 1 else True, _span(c))
+
+    def walk(self, c):
+        a = _args(c)
+        opts = _options(a[3:], None, "walk")
+        get = lambda k: opts[k].value if k in opts else None  # noqa: E731
+        return self._node(ast.Walk, c, a[2], get("step"), get("limit"), get("smooth"))
+
+    def walk_opt(self, c):
+        a = _args(c)
+        value = a[1].value if isinstance(a[1], Token) else a[1]
+        return _Opt(a[0].value, value, _span(c))
+
+    def point(self, c):
+        a = _args(c)
+        return self._node(ast.Point, c, _unquote(a[1]), a[2])
+
+    def origin(self, c):
+        return self._node(ast.Origin, c)
+
+    def interpolate(self, c):
+        a = _args(c)
+        return self._node(ast.Interpolate, c, a[1], a[2], a[3], False)
+
+    def extrapolate(self, c):
+        a = _args(c)
+        return self._node(ast.Interpolate, c, a[1], a[2], a[3], True)
+
+    def offset_fn(self, c):
+        a = _args(c)
+        return self._node(ast.Offset, c, a[1], a[2])
+
+    def vector(self, c):
+        return self._node(ast.Vector, c, tuple(_args(c)))
+
+    # -- values
+    def binop(self, c):
+        return self._node(ast.BinOp, c, c[1].value, c[0], c[2])
+
+    def neg(self, c):
+        operand = c[1]
+        if isinstance(operand, ast.Number):
+            return self._node(ast.Number, c, -operand.value, operand.unit)
+        return self._node(ast.Neg, c, operand)
+
+    def name(self, c):
+        return self._node(ast.Name, c, c[0].value)
+
+    def paren(self, c):
+        return c[1]
+
+    def quantity(self, c):
+        return self._node(ast.Number, c, self._number(c[0]), c[1].value if len(c) > 1 else None)
+
+    def _number(self, tok: Token) -> float:
+        v = float(tok.value)
+        if not math.isfinite(v):
+            raise _syntax_error(f"the number {tok.value} is too large", _span([tok]), "a number below 1e308")
+        return v
+
+    def literal(self, c):
+        sign = -1.0 if c[0].value == "-" else 1.0
+        a = c[1:] if sign < 0 else c
+        return self._node(ast.Number, c, sign * self._number(a[0]), a[1].value if len(a) > 1 else None)
+
+    def range(self, c):
+        return self._node(ast.Range, c, c[0], c[2])
+
+    literal_range = range
+
+    def ramp(self, c):
+        a = _args(c)
+        span = next((x for x in a[3:] if isinstance(x, ast.Range)), None)
+        curve = next((x for x in a[3:] if isinstance(x, ast.Curve)), None)
+        return self._node(ast.Ramp, c, a[1], a[2], span, curve)
+
+    def env(self, c):
+        a = _args(c)
+        points = tuple(x for x in a if isinstance(x, ast.Breakpoint))
+        curve = next((x for x in a if isinstance(x, ast.Curve)), None)
+        return self._node(ast.Env, c, points, curve)
+
+    def breakpoint(self, c):
+        return self._node(ast.Breakpoint, c, c[0], c[2])
+
+    def curve(self, c):
+        a = _args(c)
+        return self._node(ast.Curve, c, a[0].value, a[1] if len(a) > 1 else None)
+
+    def seq(self, c):
+        a = _args(c)[1:]
+        items = tuple(x for x in a if not isinstance(x, _Opt))
+        opts = _options([x for x in a if isinstance(x, _Opt)], None, "seq")
+        return self._node(ast.Seq, c, items, opts["order"].value if "order" in opts else None,
+                          opts["every"].value if "every" in opts else None)
+
+    def seq_opt(self, c):
+        if isinstance(c[0], _Opt):
+            return c[0]
+        a = _args(c)
+        return _Opt("order", a[1].value, _span(c))
+
+    def every(self, c):
+        a = _args(c)
+        time = None if isinstance(a[1], Token) and a[1].value == "event" else a[1]
+        return _Opt("every", self._node(ast.Every, c, time), _span(c))
+
+    def uniform(self, c):
+        a = _args(c)
+        every = a[2].value if len(a) > 2 else None
+        return self._node(ast.Uniform, c, a[1], every)
+
+    def gauss(self, c):
+        a = _args(c)
+        every = a[3].value if len(a) > 3 else None
+        return self._node(ast.Gauss, c, a[1], a[2], every)
+
+    def brown(self, c):
+        a = _args(c)
+        opts = _options(a[2:], None, "brown")
+        get = lambda k: opts[k].value if k in opts else None  # noqa: E731
+        return self._node(ast.Brown, c, a[1], get("step"), get("start"), get("every"))
+
+    def brown_opt(self, c):
+        if isinstance(c[0], _Opt):
+            return c[0]
+        a = _args(c)
+        return _Opt(a[0].value, a[1], _span(c))
+
+    def lfo_shape(self, c):
+        return c[0]
+
+    def lfo(self, c):
+        a = _args(c)
+        phase = a[5] if len(a) > 5 else None
+        return self._node(ast.Lfo, c, a[1].value, a[2], a[3], phase)
+
+    def midi(self, c):
+        a = _args(c)
+        cc = self._node(ast.Number, [a[2]], self._number(a[2]), None)
+        rest = a[3:]
+        channel = curve = default = None
+        i = 0
+        while i < len(rest):
+            x = rest[i]
+            if isinstance(x, Token) and x.value == "ch":
+                channel = self._node(ast.Number, [rest[i + 1]], self._number(rest[i + 1]), None)
+                i += 2
+                continue
+            if isinstance(x, ast.Range):
+                rng = x
+            elif isinstance(x, ast.Curve):
+                curve = x
+            elif isinstance(x, ast.Number):
+                default = x
+            i += 1
+        return self._node(ast.Midi, c, cc, rng, channel, curve, default)
+
+
+# ---- the parser object ---------------------------------------------------------------------------
+
+_lark: Lark | None = None
+_descriptions: dict[str, str] = {}
+
+
+def _on_comment(tok: Token) -> Token:
+    text = _state.text
+    line_start = text.rfind("\n", 0, tok.start_pos) + 1
+    standalone = text[line_start:tok.start_pos].strip() == ""
+    _state.comments.append(ast.Comment(tok.line, tok.column, tok.value.rstrip("\r"), standalone))
+    return tok
+
+
+def _get_lark() -> Lark:
+    global _lark
+    if _lark is None:
+        kw = dict(parser="lalr", lexer="contextual", keep_all_tokens=True, maybe_placeholders=False,
+                  transformer=_Builder(), lexer_callbacks={"COMMENT": _on_comment})
+        grammar = GRAMMAR_PATH.read_text(encoding="utf-8")
+        try:
+            # The grammar analysis takes ~0.3 s; Lark caches it in the temp folder keyed by its hash.
+            _lark = Lark(grammar, cache=True, **kw)
+        except OSError:
+            _lark = Lark(grammar, **kw)
+        _describe_terminals(_lark)
+    return _lark
+
+
+_REGEX_WORDS = {
+    "NAME": "a name",
+    "DOTTED_NAME": "dancer.voice",
+    "NUMBER": "a number",
+    "UNIT": "a unit (s, ms, min, h, beats, frames, /s, /min, /beat, deg, rad)",
+    "STRING": 'a "quoted string"',
+    "$END": "the end of the file",
+}
+
+
+def _describe_terminals(lark: Lark) -> None:
+    for t in lark.terminals:
+        if t.name in _REGEX_WORDS:
+            _descriptions[t.name] = _REGEX_WORDS[t.name]
+        elif t.pattern.type == "str":
+            _descriptions[t.name] = f"'{t.pattern.value}'"
+    _descriptions["$END"] = _REGEX_WORDS["$END"]
+
+
+#: Keywords of the language (every word the grammar spells out).
+def _keywords() -> frozenset[str]:
+    lark = _get_lark()
+    return frozenset(t.pattern.value for t in lark.terminals
+                     if t.pattern.type == "str" and t.pattern.value.isidentifier())
+
+
+class _Keywords:
+    def __contains__(self, word: str) -> bool:
+        return word in _keywords()
+
+    def __iter__(self):
+        return iter(sorted(_keywords()))
+
+
+KEYWORDS = _Keywords()
+
+# Groups of tokens that begin one kind of thing: named as that thing in "expected ...".
+_GROUPS = [
+    ({"a number", "a name", "'('", "'-'", "'ramp'", "'env'", "'seq'", "'uniform'", "'gauss'", "'brown'",
+      "'lfo'", "'midi'"},
+     "a value (a number, a name, '(', ramp(...), env(...), seq(...), uniform(...), gauss(...), brown(...), "
+     "lfo(...) or midi ...)"),
+    ({"'follow'", "'walk'", "'take'", "'origin'", "'interpolate'", "'extrapolate'", "'offset'"},
+     "a latent source (follow take ..., walk from ..., take \"...\" @ time, origin, interpolate(...), "
+     "extrapolate(...) or offset(...))"),
+    ({"'scale'", "'density'", "'hop'", "'overlap'", "'jitter'", "'window'", "'resolve'", "'gain'"},
+     "a setting (scale, density, hop, overlap, jitter, window, resolve or gain)"),
+    ({"'corpus'", "'fps'", "'duration'", "'seed'", "'tempo'", "'include'", "'let'", "'dancer'"},
+     "a header line (corpus, fps, duration, seed, tempo), include, let or dancer"),
+]
+
+
+def expected_words(names: set[str]) -> str:
+    """Terminal names the parser would have accepted, in words (never Lark's token names)."""
+    descs = {_descriptions.get(n, n.lower()) for n in names}
+    out = []
+    for members, label in _GROUPS:
+        if members <= descs:
+            descs -= members
+            out.append(label)
+    first = {"a name": 0, "dancer.voice": 1, "a number": 2}
+    rest = sorted(descs, key=lambda d: (d == _REGEX_WORDS["$END"], d not in first, first.get(d, 0),
+                                        d.startswith("'"), d))
+    out.extend(rest)
+    if len(out) > 12:
+        out = out[:11] + [f"{len(out) - 11} more"]
+    return words(out)
+
+
+def _token_words(tok: Token) -> str:
+    if tok.type == "$END":
+        return "end of file"
+    if tok.type == "NAME":
+        return f"name '{tok.value}'"
+    if tok.type == "NUMBER":
+        return f"number {tok.value}"
+    if tok.type == "STRING":
+        return f"string {tok.value}"
+    if tok.type == "DOTTED_NAME":
+        return f"'{tok.value}'"
+    return f"'{tok.value}'"
+
+
+def _char_words(ch: str) -> str:
+    if ch == "\n":
+        return "end of line"
+    if ch.isprintable() and not ch.isspace():
+        return f"character '{ch}'"
+    return f"character U+{ord(ch):04X}"
+
+
+def _state_accepts(parser_state) -> set[str]:
+    """Terminals that would really advance the parser from ``parser_state``.
+
+    The LALR table lists every lookahead of merged states; feeding each candidate to a copy of the
+    parser (without callbacks) keeps only those that lead somewhere, as Lark's InteractiveParser
+    does for token errors.
+    """
+    try:
+        conf = copy(parser_state.parse_conf)
+        conf.callbacks = {}
+        candidates = [t for t in parser_state.parse_conf.states[parser_state.position] if t.isupper()]
+    except Exception:  # not an LALR parser state: nothing better to offer
+        return set()
+    out = set()
+    for t in candidates:
+        s = parser_state.copy(deepcopy_values=False)
+        s.parse_conf = conf
+        try:
+            s.feed_token(Token(t, ""), is_end=(t == "$END"))
+        except UnexpectedToken:
+            continue
+        except Exception:  # reached the end state: the file may end here
+            pass
+        out.add(t)
+    return out
+
+
+def _lark_error(e: UnexpectedInput, text: str, path: str | None) -> ScoreError:
+    line = e.line if isinstance(e.line, int) else None
+    column = e.column if isinstance(e.column, int) else None
+    if isinstance(e, UnexpectedToken):
+        tok = e.token
+        try:
+            accepts = e.accepts or e.expected
+        except Exception:  # the interactive parser could not be rebuilt: fall back to the raw set
+            accepts = e.expected
+        expected = expected_words(set(accepts))
+        message = f"unexpected {_token_words(tok)}"
+        if tok.type == "$END":
+            lines = text.split("\n")
+            line, column = len(lines), len(lines[-1]) + 1
+        elif "NAME" in accepts and tok.value in KEYWORDS:
+            message += f" ('{tok.value}' is a keyword here, so it cannot be a name)"
+    elif isinstance(e, UnexpectedCharacters):
+        message = f"unexpected {_char_words(e.char)}"
+        accepts = _state_accepts(e.state) if e.state is not None else set(e.allowed or ())
+        expected = expected_words(accepts)
+    else:
+        message = "unexpected input"
+        expected = None
+    return ScoreError(Diagnostic(message, path, line, column, _line_of(text, line), expected or None, SYNTAX))
+
+
+def decode_source(data: bytes | str, path: str | None = None) -> str:
+    """Score text from bytes: UTF-8 (a leading byte-order mark is dropped), else a located error."""
+    if isinstance(data, str):
+        text = data
+    else:
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as e:
+            before = data[:e.start]
+            line = before.count(b"\n") + 1
+            line_bytes = before[before.rfind(b"\n") + 1:]
+            col = len(line_bytes.decode("utf-8", "replace")) + 1
+            end = data.find(b"\n", e.start)
+            shown = data[e.start - len(line_bytes):end if end >= 0 else len(data)].decode("utf-8", "replace")
+            raise ScoreError(Diagnostic(f"invalid UTF-8 byte 0x{data[e.start]:02x}", path, line, col, shown,
+                                        "a text file in UTF-8", SYNTAX)) from None
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    return text
+
+
+def parse(source: str | bytes, path: str | os.PathLike | None = None) -> ast.Score:
+    """Parse score text (or bytes) into a :class:`~engine.score.ast.Score`.
+
+    ``path`` is used in positions and error messages only. Raises ScoreError (exit code 2) on
+    any syntax error, with the position, the line and what was expected.
+    """
+    path = None if path is None else str(path)
+    text = decode_source(source, path)
+    lark = _get_lark()
+    with _lock:
+        _state.path, _state.text, _state.comments, _state.depth = path, text, [], {}
+        try:
+            return lark.parse(text)
+        except UnexpectedInput as e:
+            raise _lark_error(e, text, path) from None
+        except RecursionError:
+            raise ScoreError(Diagnostic("the score is nested too deeply to read", path, 1, 1,
+                                        _line_of(text, 1), None, SYNTAX)) from None
+        finally:
+            _state.text, _state.comments, _state.depth = "", [], {}
+
+
+def parse_file(path: str | os.PathLike) -> ast.Score:
+    """Read and parse a score file; a missing or unreadable file is a GdanceError naming it."""
+    from corpus.errors import GdanceError
+
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise GdanceError(f"cannot read score: {e.strerror or e}", path=str(path)) from None
+    return parse(data, path)

@@ -1,0 +1,333 @@
+"""Voice programs: a checked score, resolved into what the scheduler runs.
+
+Everything here is plain data: names are resolved, units converted (times in seconds, rates
+per second, angles in degrees), defaults filled in, and every parameter is a
+:class:`engine.signals.Signal` that is safe to evaluate (a value that could leave its
+parameter's range, such as a Gaussian draw, is wrapped in a :class:`~engine.signals.Clip`).
+
+Shape of a program::
+
+    ScoreProgram
+      dancers: DancerProgram (name, position x/y/z, facing, voices, mix)
+        voices: VoiceProgram (scale, density, jitter, window, gain, source tree, resolve)
+      voice_order: every voice's qualified name, each after the voices its source follows
+      midi_bindings(): the controllers the live engine must listen to
+
+Latent source trees (``VoiceProgram.source``) are made of :class:`FollowSource`,
+:class:`PointSource`, :class:`OriginSource`, :class:`WalkSource`, :class:`OffsetSource`,
+:class:`InterpolateSource` and :class:`VoiceSource` (another voice's trajectory).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Union
+
+import numpy as np
+
+from engine.signals import Const, Midi, Signal
+
+__all__ = [
+    "FollowSource", "PointSource", "OriginSource", "WalkSource", "OffsetSource", "InterpolateSource",
+    "VoiceSource", "SourceSpec", "WindowSpec", "MatchSpec", "DecodeSpec", "VoiceProgram", "MixEntry",
+    "DancerProgram", "MidiBinding", "ScoreProgram", "source_voices",
+]
+
+
+# ---- latent sources ---------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class FollowSource:
+    """A take's latent trajectory: the codes of its consecutive grains over take time ``start..end``.
+
+    At score time ``t >= at`` the trajectory is at take time ``start + integral of rate`` from
+    ``at`` to ``t``; before ``at`` it waits at ``start``. Past ``end`` it holds the last grain, or
+    with ``loop`` wraps back to ``start`` (a negative rate runs backwards and wraps or holds at
+    ``start``).
+    """
+
+    take: str
+    start: float  # take time, seconds
+    end: float
+    rate: Signal = field(default_factory=lambda: Const(1.0))
+    at: float = 0.0  # score time the trajectory starts moving
+    loop: bool = False
+
+
+@dataclass(frozen=True, eq=False)
+class PointSource:
+    """One grain's latent code: the grain of ``take`` that starts nearest ``time`` (take seconds)."""
+
+    take: str
+    time: float
+
+
+@dataclass(frozen=True, eq=False)
+class OriginSource:
+    """The centre of latent space (the zero vector, the mean of the Gaussian prior)."""
+
+
+@dataclass(frozen=True, eq=False)
+class WalkSource:
+    """A random walk around ``origin`` (a fixed point or a moving trajectory).
+
+    At each grain event of the walking voice a random direction (isotropic) is drawn and the walk
+    moves ``step`` latent units along it. ``smooth`` says what the random steps change:
+    ``position`` (a plain random walk), ``velocity`` (steps change the velocity, so the path
+    curves smoothly) or ``acceleration`` (smoother still). Whenever the walk is farther than
+    ``limit`` from the origin at that moment, it is reflected back toward it (for velocity and
+    acceleration walks the velocity is reflected too). ``limit`` None: unbounded.
+    """
+
+    origin: "SourceSpec"
+    step: Signal
+    limit: Signal | None
+    smooth: str = "position"
+
+
+@dataclass(frozen=True, eq=False)
+class OffsetSource:
+    """``source`` shifted by ``amount``: one signal added to every dimension, or one per dimension."""
+
+    source: "SourceSpec"
+    amount: Signal | tuple[Signal, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class InterpolateSource:
+    """``a + t * (b - a)``; ``t`` outside 0..1 extrapolates. ``extrapolate(a, b, x)`` is stored
+    as ``t = 1 + x`` with ``written_as`` 'extrapolate'."""
+
+    a: "SourceSpec"
+    b: "SourceSpec"
+    t: Signal
+    written_as: str = "interpolate"
+
+
+@dataclass(frozen=True, eq=False)
+class VoiceSource:
+    """The latent trajectory of another voice (``dancer.voice``): where its events aim."""
+
+    voice: str
+
+
+SourceSpec = Union[FollowSource, PointSource, OriginSource, WalkSource, OffsetSource, InterpolateSource,
+                   VoiceSource]
+
+
+def source_voices(src: SourceSpec) -> list[str]:
+    """Qualified names of the voices a source tree follows, in order."""
+    out: list[str] = []
+    stack = [src]
+    while stack:
+        s = stack.pop()
+        if isinstance(s, VoiceSource):
+            out.append(s.voice)
+        elif isinstance(s, WalkSource):
+            stack.append(s.origin)
+        elif isinstance(s, OffsetSource):
+            stack.append(s.source)
+        elif isinstance(s, InterpolateSource):
+            stack.extend([s.b, s.a])
+    return out
+
+
+# ---- windows and resolution ---------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class WindowSpec:
+    """A grain window: how strongly each frame of a grain blends in (peak 1).
+
+    ``floor`` lifts the window so its ends are not 0: ``floor + (1 - floor) * w``. ``alpha`` is the
+    Tukey taper fraction (0: rectangle, 1: Hann); ``sigma`` the Gaussian's standard deviation as a
+    fraction of half the grain.
+    """
+
+    family: str  # hann | tukey | triangle | gaussian | rectangle
+    floor: Signal = field(default_factory=lambda: Const(0.0))
+    alpha: Signal = field(default_factory=lambda: Const(0.5))
+    sigma: Signal = field(default_factory=lambda: Const(0.4))
+
+    def shape(self, n: int, floor: float = 0.0, alpha: float = 0.5, sigma: float = 0.4) -> np.ndarray:
+        """The window over ``n`` frames (float64), for parameter values taken at the event's time."""
+        x = (np.arange(n) + 0.5) / n  # frame centres in (0, 1): no frame gets exactly 0
+        if self.family == "hann":
+            w = 0.5 - 0.5 * np.cos(2 * np.pi * x)
+        elif self.family == "triangle":
+            w = 1.0 - np.abs(2.0 * x - 1.0)
+        elif self.family == "gaussian":
+            w = np.exp(-0.5 * ((x - 0.5) / (0.5 * sigma)) ** 2)
+        elif self.family == "tukey":
+            a = min(max(alpha, 0.0), 1.0)
+            w = np.ones(n)
+            if a > 0:
+                edge = np.minimum(x, 1.0 - x)
+                taper = edge < a / 2
+                w[taper] = 0.5 - 0.5 * np.cos(2 * np.pi * edge[taper] / a)
+        elif self.family == "rectangle":
+            w = np.ones(n)
+        else:
+            raise ValueError(f"unknown window {self.family!r}")
+        return floor + (1.0 - floor) * w
+
+
+@dataclass(frozen=True, eq=False)
+class MatchSpec:
+    """Best-match lookup: the ``k`` latent nearest neighbours of the target, re-ranked by cost.
+
+    cost = ``latent`` * latent distance + sum of ``weights[d]`` * |descriptor d - ``targets[d]``|
+    + ``join`` * join cost (pose distance from the end of the voice's previous grain). Grains of
+    the voice's own last ``taboo`` seconds are excluded; candidates farther than ``radius`` in
+    latent space are refused (the event is skipped); ``takes`` restricts the search.
+    """
+
+    k: Signal = field(default_factory=lambda: Const(8.0))
+    radius: Signal | None = None
+    taboo: Signal = field(default_factory=lambda: Const(0.0))
+    join: Signal = field(default_factory=lambda: Const(0.0))
+    latent: Signal = field(default_factory=lambda: Const(1.0))
+    targets: dict[str, Signal] = field(default_factory=dict)
+    weights: dict[str, Signal] = field(default_factory=dict)
+    takes: tuple[str, ...] | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class DecodeSpec:
+    """The autoencoder's decoder turns the latent target into frames."""
+
+
+# ---- voices, dancers, the score -------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class VoiceProgram:
+    """One stream of grain events.
+
+    Events: onsets ``1 / density(t)`` seconds apart, each moved by up to ``jitter(t) / 2`` of that
+    interval either way (uniformly). Each event aims at ``source`` at its time, is resolved by
+    ``resolve``, and blends ``scale``'s grain (``grain_frames`` corpus frames) onto the dancer
+    with ``window`` times ``gain(t)`` times the voice's mix weight.
+    """
+
+    dancer: str
+    name: str
+    scale: str
+    grain_frames: int
+    latent_dim: int
+    density: Signal  # grains per second
+    rate_from: str  # what the score gave: density | hop | overlap | default (overlap 4)
+    jitter: Signal  # 0..1, fraction of the interval between onsets
+    window: WindowSpec
+    gain: Signal  # 0..1
+    source: SourceSpec
+    resolve: MatchSpec | DecodeSpec
+
+    @property
+    def qualname(self) -> str:
+        return f"{self.dancer}.{self.name}"
+
+    def signals(self) -> list[Signal]:
+        """Every signal of this voice (parameters, window, resolve and source tree)."""
+        out = [self.density, self.jitter, self.gain, self.window.floor, self.window.alpha, self.window.sigma]
+        r = self.resolve
+        if isinstance(r, MatchSpec):
+            out += [r.k, r.taboo, r.join, r.latent] + ([r.radius] if r.radius is not None else [])
+            out += list(r.targets.values()) + list(r.weights.values())
+        stack = [self.source]
+        while stack:
+            s = stack.pop()
+            if isinstance(s, FollowSource):
+                out.append(s.rate)
+            elif isinstance(s, WalkSource):
+                out += [s.step] + ([s.limit] if s.limit is not None else [])
+                stack.append(s.origin)
+            elif isinstance(s, OffsetSource):
+                out += list(s.amount) if isinstance(s.amount, tuple) else [s.amount]
+                stack.append(s.source)
+            elif isinstance(s, InterpolateSource):
+                out.append(s.t)
+                stack += [s.a, s.b]
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class MixEntry:
+    voice: str  # voice name within the dancer
+    weight: Signal  # 0..1
+
+
+@dataclass(frozen=True, eq=False)
+class DancerProgram:
+    """A body on the stage: where it stands and which voices move it.
+
+    ``position``: x, y, z in scene units (y up); ``facing``: degrees about the vertical axis,
+    counter-clockwise seen from above, 0 keeping the corpus's own heading. ``mix``: the voices that
+    sound, with weights (every voice at 1 when the score has no ``mix``); the others still run so
+    that other voices can follow them.
+    """
+
+    name: str
+    position: tuple[Signal, Signal, Signal]
+    facing: Signal
+    voices: tuple[VoiceProgram, ...]
+    mix: tuple[MixEntry, ...]
+
+    def voice(self, name: str) -> VoiceProgram:
+        for v in self.voices:
+            if v.name == name:
+                return v
+        raise KeyError(name)
+
+
+@dataclass(frozen=True)
+class MidiBinding:
+    """A controller the score listens to, and which parameters it moves."""
+
+    channel: int
+    cc: int
+    used_by: tuple[str, ...]  # e.g. "follow.a density"
+    signals: tuple[Midi, ...] = field(compare=False, repr=False, default=())
+
+
+@dataclass(frozen=True, eq=False)
+class ScoreProgram:
+    path: str | None
+    corpus: str  # "default" or an absolute/relative-to-cwd path of the corpus file
+    fps: float
+    duration: float  # seconds
+    seed: int
+    tempo: float | None  # beats per minute, if the score gave one
+    dancers: tuple[DancerProgram, ...]
+    voice_order: tuple[str, ...]  # qualified voice names; followed voices first
+
+    def voices(self) -> list[VoiceProgram]:
+        return [v for d in self.dancers for v in d.voices]
+
+    def voice(self, qualname: str) -> VoiceProgram:
+        dancer, _, name = qualname.partition(".")
+        for d in self.dancers:
+            if d.name == dancer:
+                return d.voice(name)
+        raise KeyError(qualname)
+
+    def midi_bindings(self) -> tuple[MidiBinding, ...]:
+        """Every (channel, cc) the score binds, in order of first use, with what it moves."""
+        found: dict[tuple[int, int], tuple[list[str], list[Midi]]] = {}
+
+        def visit(sig: Signal, where: str) -> None:
+            for m in sig.midi_bindings():
+                users, sigs = found.setdefault((m.channel, m.cc), ([], []))
+                if where not in users:
+                    users.append(where)
+                if m not in sigs:
+                    sigs.append(m)
+
+        for d in self.dancers:
+            for i, s in enumerate(d.position):
+                visit(s, f"{d.name} position {'xyz'[i]}")
+            visit(d.facing, f"{d.name} facing")
+            for v in d.voices:
+                for s in v.signals():
+                    visit(s, f"{v.qualname}")
+            for m in d.mix:
+                visit(m.weight, f"{d.name} mix {m.voice}")
+        return tuple(MidiBinding(ch, cc, tuple(u), tuple(s)) for (ch, cc), (u, s) in found.items())

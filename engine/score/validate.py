@@ -1,0 +1,1114 @@
+"""Checking a score's meaning and resolving it into voice programs.
+
+:func:`load` parses a score and the files it includes; :func:`compile_score` checks the merged
+score against a corpus :class:`~corpus.catalog.Catalog` and returns a
+:class:`~engine.score.program.ScoreProgram`, or raises a
+:class:`~engine.score.diagnostics.ScoreError` listing every problem found (exit code 1), each
+at its file, line and column. Nothing here imports torch or FAISS.
+
+What is checked: header values (fps 1..1000, 0 < duration <= 24 h, whole seed, tempo), units
+(a time where a time belongs, beats only with a tempo), names (lets, voices, dancers, takes,
+scales, descriptors), time ranges against takes and the score's duration, the range of every
+parameter (a signal's whole static range must fit, e.g. a density ramp may not reach 0),
+reference cycles between voices, and that voices that follow each other share a latent space.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from corpus.catalog import Catalog
+from corpus.errors import GdanceError
+from engine import signals as S
+
+from . import ast
+from . import program as P
+from .diagnostics import MEANING, Diagnostic, ScoreError, words
+from .parser import KEYWORDS, parse
+
+__all__ = ["Loaded", "load", "load_text", "compile_score", "read_catalog", "MAX_DURATION"]
+
+MAX_DURATION = 24 * 3600.0
+
+# dimensions: (time exponent, angle exponent)
+NUM, TIME, RATE, ANGLE = (0, 0), (1, 0), (-1, 0), (0, 1)
+_DIM_WORDS = {NUM: "a plain number", TIME: "a time", RATE: "a rate", ANGLE: "an angle"}
+_DIM_UNITS = {TIME: "s, ms, min, h, beats or frames", RATE: "/s, /min or /beat", ANGLE: "deg or rad",
+              NUM: "no unit"}
+
+
+def _dim_words(d) -> str:
+    if d in _DIM_WORDS:
+        return _DIM_WORDS[d]
+    t, a = d
+    parts = ([f"s^{t}"] if t else []) + ([f"deg^{a}"] if a else [])
+    return "a value in " + "·".join(parts)
+
+
+@dataclass(frozen=True)
+class _Param:
+    """How a parameter is checked: its dimension, valid range and the range random values are clipped to."""
+
+    what: str
+    dim: tuple
+    lo: float
+    hi: float
+    lo_open: bool = False
+    hi_open: bool = False
+    whole: bool = False
+    clip: tuple[float, float] | None = None  # defaults to lo..hi
+
+    def words(self) -> str:
+        lo_w = ("greater than " if self.lo_open else "at least ") + _fmt(self.lo)
+        hi_w = ("less than " if self.hi_open else "at most ") + _fmt(self.hi)
+        if math.isinf(self.lo) and math.isinf(self.hi):
+            return "a finite number"
+        if math.isinf(self.lo):
+            return hi_w
+        if math.isinf(self.hi):
+            return lo_w
+        if not self.lo_open and not self.hi_open:
+            return f"between {_fmt(self.lo)} and {_fmt(self.hi)}"
+        return f"{lo_w} and {hi_w}"
+
+
+_INF = math.inf
+PARAMS = {
+    "density": _Param("density", RATE, 0, 1000, lo_open=True, clip=(1e-3, 1000)),
+    "hop": _Param("hop", TIME, 1e-3, 3600),
+    "overlap": _Param("overlap", NUM, 0, 64, lo_open=True, clip=(1e-3, 64)),
+    "jitter": _Param("jitter", NUM, 0, 1),
+    "gain": _Param("gain", NUM, 0, 1),
+    "weight": _Param("mix weight", NUM, 0, 1),
+    "k": _Param("k", NUM, 1, 1000, whole=True),
+    "radius": _Param("radius", NUM, 0, 1e6, lo_open=True, clip=(1e-9, 1e6)),
+    "taboo": _Param("taboo", TIME, 0, MAX_DURATION),
+    "join": _Param("join", NUM, 0, 1000),
+    "latent": _Param("latent", NUM, 0, 1000),
+    "target": _Param("descriptor target", NUM, 0, _INF),
+    "dweight": _Param("descriptor weight", NUM, 0, 1000),
+    "step": _Param("step", NUM, 0, 100),
+    "limit": _Param("limit", NUM, 0, 1e6, lo_open=True, clip=(1e-9, 1e6)),
+    "rate": _Param("rate", NUM, -64, 64),
+    "t": _Param("interpolation amount", NUM, -100, 100),
+    "offset": _Param("offset", NUM, -1000, 1000),
+    "position": _Param("position", NUM, -1e6, 1e6),
+    "facing": _Param("facing", ANGLE, -1e6, 1e6),
+    "floor": _Param("window floor", NUM, 0, 1, hi_open=True, clip=(0, 0.999)),
+    "alpha": _Param("tukey alpha", NUM, 0, 1),
+    "sigma": _Param("gaussian sigma", NUM, 0, 1, lo_open=True, clip=(1e-3, 1)),
+    "fps": _Param("fps", NUM, 1, 1000),
+    "duration": _Param("duration", TIME, 0, MAX_DURATION, lo_open=True),
+    "seed": _Param("seed", NUM, 0, 2 ** 63 - 1, whole=True),
+    "tempo": _Param("tempo", NUM, 0, 1000, lo_open=True),
+}
+
+_WINDOW_OPTIONS = {"hann": ("floor",), "tukey": ("alpha", "floor"), "triangle": ("floor",),
+                   "gaussian": ("sigma", "floor"), "rectangle": ()}
+_RATE_KEYS = ("density", "hop", "overlap")
+DEFAULT_OVERLAP = 4.0
+DEFAULT_STEP = 0.1
+
+
+def _fmt(v: float) -> str:
+    if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
+        return str(int(v))
+    return f"{v:.6g}"
+
+
+class _Fail(Exception):
+    """Unwinds out of a value or source whose problem has already been recorded."""
+
+
+# ---- loading files --------------------------------------------------------------------------------
+
+@dataclass
+class Loaded:
+    """A score and everything it includes, parsed; ``items`` is the merged top level."""
+
+    main: ast.Score
+    files: dict[str, ast.Score]  # path -> parsed file, main first
+    texts: dict[str, str]  # path -> text (for caret lines)
+    items: list = field(default_factory=list)
+    diagnostics: list[Diagnostic] = field(default_factory=list)  # include problems
+
+    @property
+    def path(self) -> str | None:
+        return self.main.path
+
+
+def _read_file(path: str) -> bytes:
+    return Path(path).read_bytes()
+
+
+def load(path: str | os.PathLike, read: Callable[[str], bytes] | None = None) -> Loaded:
+    """Parse ``path`` and, recursively, the files it includes (each once; a cycle is an error).
+
+    ``read`` maps a path to its bytes (default: the file system), so tests and editors can supply
+    unsaved text. A syntax error in any file raises ScoreError (exit code 2); a missing main file
+    raises GdanceError.
+    """
+    read = read or _read_file
+    path = str(path)
+    try:
+        data = read(path)
+    except OSError as e:
+        raise GdanceError(f"cannot read score: {e.strerror or e}", path=path) from None
+    return _load(parse(data, path), data, read)
+
+
+def load_text(text: str | bytes, path: str | None = None, read: Callable[[str], bytes] | None = None) -> Loaded:
+    """Like :func:`load` for text in memory; includes are resolved relative to ``path`` (or the cwd)."""
+    return _load(parse(text, path), text, read or _read_file)
+
+
+def _load(main: ast.Score, data, read) -> Loaded:
+    from .parser import decode_source
+
+    key = main.path or "<score>"
+    loaded = Loaded(main, {key: main}, {key: decode_source(data, main.path)})
+    active = [_norm(main.path) if main.path else None]
+    loaded.items = _expand(main, loaded, read, active)
+    return loaded
+
+
+def _norm(p: str) -> str:
+    return os.path.normcase(os.path.abspath(p))
+
+
+def _expand(score: ast.Score, loaded: Loaded, read, active: list) -> list:
+    out = []
+    base = os.path.dirname(score.path) if score.path else os.getcwd()
+    for item in score.items:
+        if not isinstance(item, ast.Include):
+            out.append(item)
+            continue
+        target = os.path.join(base, item.path)
+        norm = _norm(target)
+        if norm in active:
+            chain = [os.path.basename(p) for p in active if p] + [os.path.basename(target)]
+            loaded.diagnostics.append(_diag(loaded.texts, item.pos, f"include cycle: {' -> '.join(chain)}",
+                                            "an include chain that never comes back to a file already including it"))
+            continue
+        if any(_norm(p) == norm for p in loaded.files if p != "<score>"):
+            continue  # already included elsewhere: each file's definitions are made once
+        try:
+            data = read(target)
+        except OSError as e:
+            loaded.diagnostics.append(_diag(loaded.texts, item.pos, f"cannot include \"{item.path}\": "
+                                            f"{e.strerror or e}", f"a score file relative to {base or '.'}"))
+            continue
+        sub = parse(data, target)
+        from .parser import decode_source
+
+        loaded.files[target] = sub
+        loaded.texts[target] = decode_source(data, target)
+        out.extend(_expand(sub, loaded, read, active + [norm]))
+    return out
+
+
+def _diag(texts: dict, pos: ast.Pos, message: str, expected: str | None = None) -> Diagnostic:
+    text = texts.get(pos.path or "<score>")
+    line = None
+    if text is not None and pos.line:
+        lines = text.split("\n")
+        line = lines[pos.line - 1] if pos.line <= len(lines) else ""
+    return Diagnostic(message, pos.path or "<score>", pos.line or None, pos.column or None, line, expected, MEANING)
+
+
+# ---- catalogs ---------------------------------------------------------------------------------------
+
+def read_catalog(corpus: str, base_dir: str | None = None) -> Catalog:
+    """The catalog of a corpus: ``default`` (the embedded corpus) or a path (relative to ``base_dir``).
+
+    Uses ``corpus.store.read_catalog`` (h5py only). A missing store module or file is a GdanceError.
+    """
+    try:
+        from corpus import store  # lazy: h5py only, but not needed to parse or format
+    except ImportError as e:
+        raise GdanceError(f"cannot read the corpus catalog: the corpus store is not available ({e})") from None
+    if corpus == "default":
+        path = getattr(store, "DEFAULT_CORPUS", None)
+        if path is None or not os.path.exists(str(path)):
+            raise GdanceError("the embedded default corpus is missing (build it, or pass --corpus PATH)",
+                              path=None if path is None else str(path))
+    else:
+        path = corpus if os.path.isabs(corpus) or base_dir is None else os.path.join(base_dir, corpus)
+        if not os.path.exists(path):
+            raise GdanceError("corpus file not found", path=path)
+    return store.read_catalog(str(path))
+
+
+# ---- the checker ------------------------------------------------------------------------------------
+
+@dataclass
+class _VoiceCtx:
+    dancer: str | None
+    qualname: str | None
+    scale: object | None  # ScaleInfo
+    grain_seconds: float | None
+    edges: list = field(default_factory=list)  # (target qualname, pos)
+
+
+class _Checker:
+    def __init__(self, loaded: Loaded, catalog: Catalog, corpus_override: str | None = None):
+        self.loaded = loaded
+        self.catalog = catalog
+        self.corpus_override = corpus_override
+        self.diags: list[Diagnostic] = list(loaded.diagnostics)
+        self.tempo: float | None = None
+        self.fps: float = float(catalog.fps)
+        self.duration: float | None = None
+        self.seed = 0
+        self.corpus = "default"
+        self.lets: dict[str, ast.Let] = {}
+        self.let_values: dict[str, tuple] = {}
+        self.let_stack: list[str] = []
+        self.voices: dict[str, tuple[str, ast.Voice]] = {}  # qualname -> (dancer, node)
+        self.dancer_nodes: dict[str, ast.Dancer] = {}
+        self.voice_scale: dict[str, str | None] = {}
+        self.edges: dict[str, list] = {}  # voice -> [(followed voice, position of the reference)]
+
+    # -- reporting
+    def error(self, node, message: str, expected: str | None = None) -> None:
+        pos = node.pos if hasattr(node, "pos") else node
+        self.diags.append(_diag(self.loaded.texts, pos, message, expected))
+
+    def fail(self, node, message: str, expected: str | None = None):
+        self.error(node, message, expected)
+        raise _Fail
+
+    def suggest(self, name: str, options) -> str:
+        options = sorted(options)
+        close = difflib.get_close_matches(name, options, n=1)
+        listing = _listing(options)
+        return (f"{listing} (did you mean {close[0]}?)" if close else listing) if options else "nothing: none is defined"
+
+    # -- whole score
+    def run(self) -> P.ScoreProgram | None:
+        items = self.loaded.items
+        headers: dict[str, ast.Header] = {}
+        top: dict[str, ast.Setting] = {}
+        dancers: list[ast.Dancer] = []
+        for it in items:
+            if isinstance(it, ast.Header):
+                if it.key in headers:
+                    self.error(it, f"{it.key} is set twice", f"one {it.key} line (first at {_where(headers[it.key].pos)})")
+                else:
+                    headers[it.key] = it
+            elif isinstance(it, ast.Let):
+                if it.name in self.lets:
+                    self.error(it, f"let {it.name} is defined twice",
+                               f"one definition (first at {_where(self.lets[it.name].pos)})")
+                elif it.name in KEYWORDS:
+                    self.error(it, f"'{it.name}' is a keyword of the language and cannot name a let",
+                               "another name")
+                else:
+                    self.lets[it.name] = it
+            elif isinstance(it, ast.Setting):
+                self.layer_add(top, it)
+            elif isinstance(it, ast.Dancer):
+                if it.name in self.dancer_nodes:
+                    self.error(it, f"dancer {it.name} is defined twice",
+                               f"distinct dancer names (first at {_where(self.dancer_nodes[it.name].pos)})")
+                    continue
+                self.dancer_nodes[it.name] = it
+                dancers.append(it)
+        self.header(headers)
+        self.register_voices(dancers)
+        for name, let in self.lets.items():
+            clash = [q for q in self.voices if q.split(".", 1)[1] == name]
+            if clash:
+                self.error(let, f"let {name} has the same name as voice {clash[0]}", "a let name that no voice uses")
+        for name, let in self.lets.items():  # check every let, used or not
+            if not _is_source(let.value):
+                self.let_value(name, let)
+            else:
+                self.source_safe(let.value, _VoiceCtx(None, None, None, None), unused_let=True)
+        if not dancers:
+            self.error(self.loaded.main.pos, "the score has no dancer",
+                       "at least one `dancer NAME at (x, y, z) { voice ... }`")
+        for d in dancers:
+            self.voice_scales(d, top)
+        progs = [self.dancer(d, top) for d in dancers]
+        order = self.voice_order(progs)
+        if self.diags:
+            return None
+        return P.ScoreProgram(self.loaded.path, self.corpus, self.fps, self.duration or 0.0, self.seed,
+                              self.tempo, tuple(progs), tuple(order))
+
+    def header(self, headers: dict[str, ast.Header]) -> None:
+        if "tempo" in headers:
+            self.tempo = self.constant(headers["tempo"].value, PARAMS["tempo"])
+        if "fps" in headers:
+            fps = self.constant(headers["fps"].value, PARAMS["fps"])
+            if fps is not None:
+                self.fps = fps
+        if "duration" in headers:
+            self.duration = self.constant(headers["duration"].value, PARAMS["duration"])
+        else:
+            self.error(self.loaded.main.pos, "the score has no duration", "a header line such as `duration 60s`")
+        if "seed" in headers:
+            seed = self.constant(headers["seed"].value, PARAMS["seed"])
+            self.seed = int(seed) if seed is not None else 0
+        if self.corpus_override is not None:
+            self.corpus = self.corpus_override
+        elif "corpus" in headers and headers["corpus"].value is not None:
+            h = headers["corpus"]
+            base = os.path.dirname(h.pos.path) if h.pos.path else ""
+            self.corpus = os.path.normpath(os.path.join(base, h.value)) if not os.path.isabs(h.value) else h.value
+
+    # -- layers of settings (top, dancer, voice)
+    def layer_add(self, layer: dict, s: ast.Setting) -> None:
+        if s.key in layer:
+            self.error(s, f"{s.key} is set twice here", f"one {s.key} (first at {_where(layer[s.key].pos)})")
+            return
+        if s.key in _RATE_KEYS:
+            other = [k for k in _RATE_KEYS if k in layer]
+            if other:
+                self.error(s, f"{s.key} and {other[0]} are both set here",
+                           f"one of density, hop or overlap ({other[0]} at {_where(layer[other[0]].pos)})")
+                return
+        layer[s.key] = s
+
+    def effective(self, layers: list[dict], key: str):
+        for layer in layers:  # innermost first
+            if key in layer:
+                return layer[key]
+        return None
+
+    # -- lets
+    def let_value(self, name: str, let: ast.Let) -> tuple:
+        if name in self.let_values:
+            return self.let_values[name]
+        if name in self.let_stack:
+            cycle = self.let_stack[self.let_stack.index(name):] + [name]
+            self.fail(let, f"let {name} is defined in terms of itself: {' -> '.join(cycle)}",
+                      "lets that do not refer back to themselves")
+        self.let_stack.append(name)
+        try:
+            result = self.val(let.value)
+        except _Fail:
+            result = None
+        finally:
+            self.let_stack.pop()
+        self.let_values[name] = result
+        if result is None:
+            raise _Fail
+        return result
+
+    # -- values
+    def value(self, node, param: _Param, as_int: bool = False) -> S.Signal | None:
+        """A checked, clipped signal for a parameter, or None (problem recorded)."""
+        try:
+            sig, dim = self.val(node)
+            self.coerce(node, dim, param)
+            return self.in_range(node, sig, param)
+        except _Fail:
+            return None
+
+    def constant(self, node, param: _Param) -> float | None:
+        sig = self.value(node, param)
+        if sig is None:
+            return None
+        if not isinstance(sig, S.Const):
+            self.error(node, f"{param.what} must be a constant", f"{_dim_words(param.dim)} that does not change over time")
+            return None
+        return sig.value
+
+    def coerce(self, node, dim, param: _Param) -> None:
+        if dim == param.dim or dim == NUM:
+            return
+        hint = ""
+        if param.dim == TIME and dim == RATE:
+            hint = " (a rate such as 8/s belongs in density)"
+        elif param.dim == RATE and dim == TIME:
+            hint = " (a time between grains belongs in hop)"
+        self.fail(node, f"{param.what} needs {_dim_words(param.dim)}, but this is {_dim_words(dim)}{hint}",
+                  f"{_dim_words(param.dim)} ({_DIM_UNITS.get(param.dim, 'a unit')})")
+
+    def in_range(self, node, sig: S.Signal, p: _Param) -> S.Signal:
+        lo, hi = sig.bounds()
+        if isinstance(sig, S.Const):
+            v = sig.value
+            bad = (v < p.lo or (p.lo_open and v <= p.lo) or v > p.hi or (p.hi_open and v >= p.hi)
+                   or not math.isfinite(v))
+            if bad:
+                self.fail(node, f"{p.what} must be {p.words()}, got {_fmt(v)}", f"{p.what} {p.words()}")
+            if p.whole and not float(v).is_integer():
+                self.fail(node, f"{p.what} must be a whole number, got {_fmt(v)}", "a whole number")
+            return sig
+        too_low = math.isfinite(lo) and (lo < p.lo or (p.lo_open and lo <= p.lo))
+        too_high = math.isfinite(hi) and (hi > p.hi or (p.hi_open and hi >= p.hi))
+        if too_low or too_high:
+            self.fail(node, f"{p.what} must stay {p.words()}, but this can reach {_fmt(lo if too_low else hi)} "
+                            f"(its range is {_fmt(lo)}..{_fmt(hi)})", f"values {p.words()}")
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            c = p.clip or (p.lo, p.hi)
+            sig = S.Clip(sig, c[0], c[1])
+        if p.whole:
+            sig = S.Round(sig)
+        return sig
+
+    def val(self, node) -> tuple[S.Signal, tuple]:
+        """(signal in base units, dimension) of a value node; raises _Fail after recording a problem."""
+        m = getattr(self, "v_" + type(node).__name__, None)
+        if m is None:
+            self.fail(node, "this is a latent source, not a value", "a number or a signal")
+        return m(node)
+
+    def v_Number(self, n: ast.Number, unit: str | None = None):
+        unit = n.unit if unit is None else unit
+        v = n.value
+        if unit is None:
+            return S.Const(v), NUM
+        if unit in ("s",):
+            return S.Const(v), TIME
+        if unit == "ms":
+            return S.Const(v / 1000.0), TIME
+        if unit == "min":
+            return S.Const(v * 60.0), TIME
+        if unit == "h":
+            return S.Const(v * 3600.0), TIME
+        if unit in ("frame", "frames"):
+            return S.Const(v / self.fps), TIME
+        if unit in ("beat", "beats", "/beat", "/beats"):
+            if self.tempo is None:
+                self.fail(n, f"'{unit}' needs a tempo", "a header line such as `tempo 120` (beats per minute)")
+            return (S.Const(v * 60.0 / self.tempo), TIME) if unit[0] != "/" else (S.Const(v * self.tempo / 60.0), RATE)
+        if unit == "/s":
+            return S.Const(v), RATE
+        if unit == "/min":
+            return S.Const(v / 60.0), RATE
+        if unit == "deg":
+            return S.Const(v), ANGLE
+        if unit == "rad":
+            return S.Const(math.degrees(v)), ANGLE
+        self.fail(n, f"unknown unit '{unit}'", _DIM_UNITS[TIME])  # pragma: no cover (the grammar stops it)
+
+    def v_Name(self, n: ast.Name):
+        let = self.lets.get(n.name)
+        if let is None:
+            self.fail(n, f"unknown name '{n.name}'", "a let name: " + self.suggest(n.name, self.lets))
+        if _is_source(let.value):
+            self.fail(n, f"'{n.name}' is a latent source, not a value", "a let name that holds a value")
+        return self.let_value(n.name, let)
+
+    def v_Neg(self, n: ast.Neg):
+        sig, dim = self.val(n.operand)
+        return (S.Const(-sig.value) if isinstance(sig, S.Const) else S.Neg(sig)), dim
+
+    def v_BinOp(self, n: ast.BinOp):
+        a, da = self.val(n.left)
+        b, db = self.val(n.right)
+        if n.op in "+-":
+            dim = self.unify(n, [(n.left, da), (n.right, db)], f"'{n.op}'")
+        elif n.op == "*":
+            dim = (da[0] + db[0], da[1] + db[1])
+        else:
+            dim = (da[0] - db[0], da[1] - db[1])
+            lo, hi = b.bounds()
+            if lo <= 0 <= hi:
+                self.fail(n.right, "this divides by something that can be 0" if not isinstance(b, S.Const)
+                          else "division by 0", "a divisor that never reaches 0")
+        if isinstance(a, S.Const) and isinstance(b, S.Const):
+            v = {"+": a.value + b.value, "-": a.value - b.value, "*": a.value * b.value}.get(n.op)
+            if v is None:
+                v = a.value / b.value
+            if not math.isfinite(v):
+                self.fail(n, "this value is too large", "a finite number")
+            return S.Const(v), dim
+        return S.BinOp(n.op, a, b), dim
+
+    def unify(self, node, parts: list, what: str):
+        """One dimension for values that are combined (a bare number takes the others' unit)."""
+        dims = {d for _, d in parts if d != NUM}
+        if len(dims) > 1:
+            (n1, d1), (n2, d2) = [(x, d) for x, d in parts if d != NUM][:2]
+            self.fail(node, f"{what} mixes {_dim_words(d1)} and {_dim_words(d2)}", "values of one kind")
+        return dims.pop() if dims else NUM
+
+    def time_const(self, node, what: str, allow_after_end: bool = False) -> float:
+        sig, dim = self.val(node)
+        if dim not in (TIME, NUM):
+            self.fail(node, f"{what} must be a time, but this is {_dim_words(dim)}", f"a time ({_DIM_UNITS[TIME]})")
+        if not isinstance(sig, S.Const):
+            self.fail(node, f"{what} must be a constant time", "a time such as 10s or 4 beats")
+        v = sig.value
+        if v < 0:
+            self.fail(node, f"{what} must not be negative, got {_fmt(v)}s", "a time of 0s or later")
+        if self.duration is not None and v > self.duration + 1e-9 and not allow_after_end:
+            self.fail(node, f"{what} {_fmt(v)}s is after the end of the score ({_fmt(self.duration)}s)",
+                      f"a time between 0s and {_fmt(self.duration)}s")
+        return v
+
+    def span(self, rng: ast.Range, what: str) -> tuple[float, float]:
+        lo_node, hi_node = _range_ends(rng)
+        lo = self.time_const(lo_node, f"the start of {what}")
+        hi = self.time_const(hi_node, f"the end of {what}")
+        if hi < lo:
+            self.fail(rng, f"{what} ends ({_fmt(hi)}s) before it starts ({_fmt(lo)}s)", "start..end with start <= end")
+        return lo, hi
+
+    def curve(self, c: ast.Curve | None) -> S.Curve:
+        if c is None:
+            return S.Curve()
+        param = None
+        if c.param is not None:
+            sig, dim = self.val(c.param)
+            if dim != NUM or not isinstance(sig, S.Const):
+                self.fail(c.param, f"the {c.kind} curve's parameter must be a constant number", "a number")
+            param = sig.value
+            if c.kind == "exp" and not -50 <= param <= 50:
+                self.fail(c.param, f"exp curvature must be between -50 and 50, got {_fmt(param)}", "a curvature -50..50")
+            if c.kind == "step" and (not param.is_integer() or not 1 <= param <= 1000):
+                self.fail(c.param, f"step count must be a whole number 1..1000, got {_fmt(param)}", "a count of stairs")
+        return S.Curve(c.kind, param)
+
+    def v_Ramp(self, n: ast.Ramp):
+        a, da = self.val(n.start)
+        b, db = self.val(n.end)
+        dim = self.unify(n, [(n.start, da), (n.end, db)], "ramp")
+        t0, t1 = self.span(n.span, "the ramp") if n.span is not None else (0.0, self.duration or 0.0)
+        return S.Env((t0, t1), (a, b), self.curve(n.curve)), dim
+
+    def v_Env(self, n: ast.Env):
+        times, levels, parts = [], [], []
+        for bp in n.points:
+            t = self.time_const(bp.time, "an envelope breakpoint")
+            if times and t < times[-1]:
+                self.fail(bp.time, f"envelope breakpoints must not go back in time ({_fmt(t)}s after "
+                                   f"{_fmt(times[-1])}s)", "breakpoint times in order")
+            sig, dim = self.val(bp.level)
+            times.append(t)
+            levels.append(sig)
+            parts.append((bp.level, dim))
+        dim = self.unify(n, parts, "env")
+        return S.Env(tuple(times), tuple(levels), self.curve(n.curve)), dim
+
+    def every(self, e: ast.Every | None) -> float | None:
+        if e is None or e.time is None:
+            return None
+        v = self.time_const(e.time, "every", allow_after_end=True)
+        if v < 1e-3:
+            self.fail(e.time, f"every must be at least 1ms, got {_fmt(v)}s", "a span of 1ms or more, or event")
+        return v
+
+    def v_Seq(self, n: ast.Seq):
+        sigs, parts = [], []
+        for it in n.items:
+            s, d = self.val(it)
+            sigs.append(s)
+            parts.append((it, d))
+        dim = self.unify(n, parts, "seq")
+        order = n.order or "cycle"
+        if order == "norepeat" and len(sigs) < 2:
+            self.fail(n, "seq(order=norepeat) needs at least two values", "two or more values")
+        return S.Seq(tuple(sigs), order, self.every(n.every)), dim
+
+    def range_vals(self, rng: ast.Range, what: str):
+        lo_node, hi_node = _range_ends(rng)
+        lo, dl = self.val(lo_node)
+        hi, dh = self.val(hi_node)
+        dim = self.unify(rng, [(lo_node, dl), (hi_node, dh)], what)
+        if isinstance(lo, S.Const) and isinstance(hi, S.Const) and hi.value < lo.value:
+            self.fail(rng, f"{what}'s range goes down ({_fmt(lo.value)}..{_fmt(hi.value)})", "low..high")
+        return lo, hi, dim
+
+    def v_Uniform(self, n: ast.Uniform):
+        lo, hi, dim = self.range_vals(n.range, "uniform")
+        return S.Uniform(lo, hi, self.every(n.every)), dim
+
+    def v_Gauss(self, n: ast.Gauss):
+        mean, dm = self.val(n.mean)
+        dev, dd = self.val(n.deviation)
+        dim = self.unify(n, [(n.mean, dm), (n.deviation, dd)], "gauss")
+        if dev.bounds()[0] < 0:
+            self.fail(n.deviation, "gauss's deviation must not be negative", "a deviation of 0 or more")
+        return S.Gauss(mean, dev, self.every(n.every)), dim
+
+    def v_Brown(self, n: ast.Brown):
+        lo, hi, dim = self.range_vals(n.range, "brown")
+        if not (isinstance(lo, S.Const) and isinstance(hi, S.Const)):
+            self.fail(n.range, "brown's bounds must be constants", "constant bounds such as 0..1")
+        if hi.value <= lo.value:
+            self.fail(n.range, "brown needs a range with room to walk", "low..high with low < high")
+        if n.step is None:
+            step = S.Const((hi.value - lo.value) / 20.0)
+        else:
+            step, ds = self.val(n.step)
+            self.unify(n.step, [(n.range, dim), (n.step, ds)], "brown's step")
+            if step.bounds()[0] < 0:
+                self.fail(n.step, "brown's step must not be negative", "a step of 0 or more")
+        start = None
+        if n.start is not None:
+            s, d = self.val(n.start)
+            self.unify(n.start, [(n.range, dim), (n.start, d)], "brown's start")
+            if not isinstance(s, S.Const) or not lo.value <= s.value <= hi.value:
+                self.fail(n.start, "brown's start must be a constant inside its range",
+                          f"a value between {_fmt(lo.value)} and {_fmt(hi.value)}")
+            start = s.value
+        return S.Brown(lo.value, hi.value, step, start, self.every(n.every)), dim
+
+    def v_Lfo(self, n: ast.Lfo):
+        rate, dr = self.val(n.rate)
+        if dr not in (RATE, NUM) or not isinstance(rate, S.Const):
+            self.fail(n.rate, "lfo's rate must be a constant rate", "a rate such as 0.5/s or 2/beat")
+        if not 0 < rate.value <= 1000:
+            self.fail(n.rate, f"lfo's rate must be greater than 0 and at most 1000/s, got {_fmt(rate.value)}",
+                      "a rate 0..1000/s")
+        lo, hi, dim = self.range_vals(n.range, "lfo")
+        phase = 0.0
+        if n.phase is not None:
+            ph, dp = self.val(n.phase)
+            if dp != NUM or not isinstance(ph, S.Const) or not 0 <= ph.value <= 1:
+                self.fail(n.phase, "lfo's phase must be a constant between 0 and 1 (cycles)", "a phase 0..1")
+            phase = ph.value
+        return S.Lfo(n.shape, rate.value, lo, hi, phase), dim
+
+    def v_Midi(self, n: ast.Midi):
+        cc = n.cc.value
+        if not cc.is_integer() or not 0 <= cc <= 127:
+            self.fail(n.cc, f"a controller number must be a whole number 0..127, got {_fmt(cc)}", "cc 0..127")
+        ch = 1.0 if n.channel is None else n.channel.value
+        if not ch.is_integer() or not 1 <= ch <= 16:
+            self.fail(n.channel, f"a MIDI channel must be a whole number 1..16, got {_fmt(ch)}", "ch 1..16")
+        lo_node, hi_node = _range_ends(n.range)
+        lo, dl = self.val(lo_node)
+        hi, dh = self.val(hi_node)
+        dim = self.unify(n.range, [(lo_node, dl), (hi_node, dh)], "the controller's range")
+        default = None
+        if n.default is not None:
+            unit = n.default.unit if n.default.unit is not None else (hi_node.unit if isinstance(hi_node, ast.Number)
+                                                                       else None)
+            d, dd = self.v_Number(n.default, unit)
+            self.unify(n.default, [(n.range, dim), (n.default, dd)], "the controller's default")
+            a, b = sorted((lo.value, hi.value))
+            if not a - 1e-12 <= d.value <= b + 1e-12:
+                self.fail(n.default, f"the default {_fmt(d.value)} is outside the controller's range "
+                                     f"{_fmt(lo.value)}..{_fmt(hi.value)}", "a default inside the range")
+            default = d.value
+        return S.Midi(int(ch), int(cc), lo.value, hi.value, self.curve(n.curve), default), dim
+
+    # -- voices
+    def register_voices(self, dancers: list[ast.Dancer]) -> None:
+        for d in dancers:
+            names: dict[str, ast.Voice] = {}
+            for item in d.body:
+                if isinstance(item, ast.Voice):
+                    if item.name in names:
+                        self.error(item, f"dancer {d.name} has two voices named {item.name}",
+                                   f"distinct voice names (first at {_where(names[item.name].pos)})")
+                        continue
+                    names[item.name] = item
+                    self.voices[f"{d.name}.{item.name}"] = (d.name, item)
+
+    def voice_scales(self, d: ast.Dancer, top: dict) -> None:
+        """Each voice's scale name, known before sources are resolved (references compare scales)."""
+        dl: dict = {}
+        for item in d.body:
+            if isinstance(item, ast.Setting) and item.key == "scale" and "scale" not in dl:
+                dl["scale"] = item
+        for item in d.body:
+            if isinstance(item, ast.Voice):
+                own = next((s for s in item.body if isinstance(s, ast.Setting) and s.key == "scale"), None)
+                chosen = own or dl.get("scale") or top.get("scale")
+                self.voice_scale[f"{d.name}.{item.name}"] = chosen.value if chosen else None
+
+    def dancer(self, d: ast.Dancer, top: dict) -> P.DancerProgram:
+        layer: dict = {}
+        mixes = []
+        for item in d.body:
+            if isinstance(item, ast.Setting):
+                self.layer_add(layer, item)
+            elif isinstance(item, ast.Mix):
+                mixes.append(item)
+        if d.placement is not None:
+            pl = d.placement
+            pos = tuple(self.value(c, PARAMS["position"]) or S.Const(0.0) for c in (pl.x, pl.y, pl.z))
+            facing = (self.value(pl.facing, PARAMS["facing"]) if pl.facing is not None else None) or S.Const(0.0)
+        else:
+            pos, facing = (S.Const(0.0), S.Const(0.0), S.Const(0.0)), S.Const(0.0)
+        voices = []
+        for item in d.body:
+            if isinstance(item, ast.Voice) and self.voices.get(f"{d.name}.{item.name}", (None, None))[1] is item:
+                v = self.voice(d, item, [layer, top])
+                if v is not None:
+                    voices.append(v)
+        names = [item.name for item in d.body if isinstance(item, ast.Voice)]
+        if not names:
+            self.error(d, f"dancer {d.name} has no voices", "at least one `voice NAME { ... }`")
+        if len(mixes) > 1:
+            self.error(mixes[1], f"dancer {d.name} has two mix lines", f"one mix (first at {_where(mixes[0].pos)})")
+        mix = []
+        if mixes:
+            seen = set()
+            for e in mixes[0].entries:
+                if e.name not in names:
+                    self.error(e, f"dancer {d.name} has no voice {e.name}", "a voice of this dancer: "
+                               + self.suggest(e.name, names))
+                    continue
+                if e.name in seen:
+                    self.error(e, f"voice {e.name} is in the mix twice", "each voice once")
+                    continue
+                seen.add(e.name)
+                w = S.Const(1.0) if e.weight is None else self.value(e.weight, PARAMS["weight"])
+                mix.append(P.MixEntry(e.name, w or S.Const(1.0)))
+        else:
+            mix = [P.MixEntry(n, S.Const(1.0)) for n in names]
+        return P.DancerProgram(d.name, pos, facing, tuple(voices), tuple(mix))
+
+    def voice(self, d: ast.Dancer, v: ast.Voice, outer: list[dict]) -> P.VoiceProgram | None:
+        qual = f"{d.name}.{v.name}"
+        layer: dict = {}
+        sources = [] if v.source is None else [("=", v.source, v)]
+        offsets = []
+        for s in v.body:
+            if isinstance(s, ast.Setting):
+                self.layer_add(layer, s)
+            elif isinstance(s, ast.SourceStmt):
+                sources.append(("stmt", s.source, s))
+            elif isinstance(s, ast.OffsetStmt):
+                offsets.append(s)
+        layers = [layer] + outer
+        n_before = len(self.diags)
+        # scale
+        scale_name = self.voice_scale.get(qual)
+        scale = None
+        if scale_name is None:
+            if len(self.catalog.scales) == 1:
+                scale = next(iter(self.catalog.scales.values()))
+            else:
+                self.error(v, f"voice {qual} has no scale",
+                           f"`scale NAME` in the voice, its dancer or at the top; the corpus has "
+                           f"{_listing(self.catalog.scales, 'scale')}")
+        else:
+            scale = self.catalog.scales.get(scale_name)
+            if scale is None:
+                node = self.effective(layers, "scale")
+                self.error(node, f"unknown scale {scale_name}", "a scale of the corpus: "
+                           + self.suggest(scale_name, self.catalog.scales))
+        grain_seconds = scale.length / self.catalog.fps if scale is not None else None
+        ctx = _VoiceCtx(d.name, qual, scale, grain_seconds)
+        # source
+        source = None
+        if not sources:
+            self.error(v, f"voice {qual} has no latent source",
+                       "follow take \"...\", walk from ..., or source ... in the voice")
+        else:
+            if len(sources) > 1:
+                self.error(sources[1][2], f"voice {qual} has two latent sources",
+                           f"one source (the first is at {_where(sources[0][2].pos)})")
+            source = self.source_safe(sources[0][1], ctx)
+        if len(offsets) > 1:
+            self.error(offsets[1], f"voice {qual} has two offset lines", "one offset (combine them with +)")
+        if offsets and source is not None:
+            amount = self.amount(offsets[0].amount, ctx)
+            source = P.OffsetSource(source, amount) if amount is not None else None
+        self.edges[qual] = ctx.edges
+        # rate of events
+        rate_setting = next((layer_[k] for layer_ in layers for k in _RATE_KEYS if k in layer_), None)
+        if rate_setting is None:
+            rate_from = "default"
+            density = S.Const(DEFAULT_OVERLAP / grain_seconds) if grain_seconds else S.Const(1.0)
+        else:
+            rate_from = rate_setting.key
+            sig = self.value(rate_setting.value, PARAMS[rate_setting.key])
+            if sig is None:
+                density = None
+            elif rate_setting.key == "density":
+                density = sig
+            elif rate_setting.key == "hop":
+                density = S.Const(1.0 / sig.value) if isinstance(sig, S.Const) else S.BinOp("/", S.Const(1.0), sig)
+            else:
+                g = grain_seconds or 1.0
+                density = S.Const(sig.value / g) if isinstance(sig, S.Const) else S.BinOp("*", sig, S.Const(1.0 / g))
+                if isinstance(density, S.Const) and density.value > 1000:
+                    self.error(rate_setting.value, f"overlap {_fmt(sig.value)} makes {_fmt(density.value)} grains "
+                               "per second, more than 1000", "a smaller overlap")
+        jitter = self.param_setting(layers, "jitter", S.Const(0.0))
+        gain = self.param_setting(layers, "gain", S.Const(1.0))
+        window = self.window(self.effective(layers, "window"))
+        resolve = self.resolve(self.effective(layers, "resolve"), ctx)
+        if len(self.diags) > n_before or scale is None or source is None or density is None:
+            return None
+        return P.VoiceProgram(d.name, v.name, scale.name, scale.length, scale.latent_dim, density, rate_from,
+                              jitter, window, gain, source, resolve)
+
+    def param_setting(self, layers, key: str, default: S.Signal) -> S.Signal:
+        s = self.effective(layers, key)
+        if s is None:
+            return default
+        return self.value(s.value, PARAMS[key]) or default
+
+    def window(self, s: ast.Setting | None) -> P.WindowSpec:
+        if s is None:
+            return P.WindowSpec("hann")
+        w: ast.Window = s.value
+        allowed = _WINDOW_OPTIONS[w.family]
+        kw = {}
+        for name, val in w.options:
+            if name not in allowed:
+                self.error(w, f"window {w.family} has no option {name}",
+                           (f"{words(allowed)}" if allowed else "no options: rectangle(...) takes none"))
+                continue
+            sig = self.value(val, PARAMS[name])
+            if sig is not None:
+                kw[name] = sig
+        return P.WindowSpec(w.family, **kw)
+
+    def resolve(self, s: ast.Setting | None, ctx: _VoiceCtx) -> P.MatchSpec | P.DecodeSpec:
+        if s is None:
+            return P.MatchSpec()
+        r = s.value
+        if isinstance(r, ast.Decode):
+            return P.DecodeSpec()
+        kw = {}
+        for name, val in r.options:
+            sig = self.value(val, PARAMS[name])
+            if sig is not None:
+                kw[name] = sig
+        descriptors = tuple(self.catalog.descriptors)
+        targets, weights = {}, {}
+        for name, val in (r.targets or ()):
+            if name not in descriptors:
+                self.error(val, f"unknown descriptor {name}", "a descriptor: " + self.suggest(name, descriptors))
+                continue
+            sig = self.value(val, PARAMS["target"])
+            if sig is not None:
+                targets[name] = sig
+        for name, val in (r.weights or ()):
+            if name not in descriptors:
+                self.error(val, f"unknown descriptor {name}", "a descriptor: " + self.suggest(name, descriptors))
+                continue
+            if r.targets is None or name not in dict(r.targets):
+                self.error(val, f"a weight for {name}, which has no target", f"target({name}=...) as well")
+                continue
+            sig = self.value(val, PARAMS["dweight"])
+            if sig is not None:
+                weights[name] = sig
+        for name in targets:
+            weights.setdefault(name, S.Const(1.0))
+        takes = None
+        if r.takes is not None:
+            for t in r.takes:
+                if t not in self.catalog.takes:
+                    self.error(r, f"unknown take \"{t}\" in takes(...)", "a take of the corpus: "
+                               + self.suggest(t, self.catalog.takes))
+            takes = tuple(r.takes)
+        return P.MatchSpec(targets=targets, weights=weights, takes=takes, **kw)
+
+    # -- latent sources
+    def source_safe(self, node, ctx: _VoiceCtx, unused_let: bool = False):
+        try:
+            return self.source(node, ctx, unused_let)
+        except _Fail:
+            return None
+
+    def source(self, node, ctx: _VoiceCtx, unused_let: bool = False):
+        if isinstance(node, ast.Ref):
+            return self.ref(node, ctx, unused_let)
+        if isinstance(node, ast.Follow):
+            take = self.take(node, node.take)
+            if node.span is not None:
+                lo_node, hi_node = _range_ends(node.span)
+                start = self.take_time(lo_node, take, "the start of the take range")
+                end = self.take_time(hi_node, take, "the end of the take range")
+            else:
+                start, end = 0.0, take.duration
+            if end <= start:
+                self.fail(node.span, f"the take range ends ({_fmt(end)}s) before it starts ({_fmt(start)}s)",
+                          "start..end with start < end")
+            if ctx.grain_seconds is not None and end - start < ctx.grain_seconds - 1e-9:
+                self.fail(node.span or node, f"the take range is {_fmt(end - start)}s, shorter than one grain of "
+                          f"scale {ctx.scale.name} ({_fmt(ctx.grain_seconds)}s)", "a longer range")
+            rate = S.Const(1.0) if node.rate is None else self.value(node.rate, PARAMS["rate"])
+            at = 0.0 if node.at is None else self.time_const(node.at, "at")
+            if rate is None:
+                raise _Fail
+            return P.FollowSource(take.name, start, end, rate, at, node.loop)
+        if isinstance(node, ast.Point):
+            take = self.take(node, node.take)
+            return P.PointSource(take.name, self.take_time(node.time, take, "the grain's time"))
+        if isinstance(node, ast.Origin):
+            return P.OriginSource()
+        if isinstance(node, ast.Walk):
+            origin = self.source(node.origin, ctx, unused_let)
+            step = S.Const(DEFAULT_STEP) if node.step is None else self.value(node.step, PARAMS["step"])
+            limit = None if node.limit is None else self.value(node.limit, PARAMS["limit"])
+            if step is None or (node.limit is not None and limit is None):
+                raise _Fail
+            return P.WalkSource(origin, step, limit, node.smooth or "position")
+        if isinstance(node, ast.Interpolate):
+            a = self.source_safe(node.a, ctx, unused_let)
+            b = self.source_safe(node.b, ctx, unused_let)
+            t = self.value(node.t, PARAMS["t"])
+            if a is None or b is None or t is None:
+                raise _Fail
+            if node.extrapolate:
+                t = S.Const(1.0 + t.value) if isinstance(t, S.Const) else S.BinOp("+", S.Const(1.0), t)
+            return P.InterpolateSource(a, b, t, "extrapolate" if node.extrapolate else "interpolate")
+        if isinstance(node, ast.Offset):
+            src = self.source(node.source, ctx, unused_let)
+            amount = self.amount(node.amount, ctx)
+            if amount is None:
+                raise _Fail
+            return P.OffsetSource(src, amount)
+        self.fail(node, "this is a value, not a latent source", "a voice name, follow take ..., walk from ..., "
+                  "take \"...\" @ time, origin, interpolate(...), extrapolate(...) or offset(...)")
+
+    def amount(self, node, ctx: _VoiceCtx):
+        if isinstance(node, ast.Vector):
+            dim = ctx.scale.latent_dim if ctx.scale is not None else None
+            if dim is not None and len(node.items) != dim:
+                self.error(node, f"the offset vector has {len(node.items)} values, but scale {ctx.scale.name} "
+                           f"has {dim} latent dimensions", f"{dim} values, or one value for every dimension")
+                return None
+            sigs = [self.value(x, PARAMS["offset"]) for x in node.items]
+            return None if any(s is None for s in sigs) else tuple(sigs)
+        return self.value(node, PARAMS["offset"])
+
+    def take(self, node, name: str):
+        take = self.catalog.takes.get(name)
+        if take is None:
+            self.fail(node, f"unknown take \"{name}\"", "a take of the corpus: " + self.suggest(name, self.catalog.takes))
+        return take
+
+    def take_time(self, node, take, what: str) -> float:
+        sig, dim = self.val(node)
+        if dim not in (TIME, NUM) or not isinstance(sig, S.Const):
+            self.fail(node, f"{what} must be a constant time", "a time such as 12s")
+        v = sig.value
+        if not 0 <= v <= take.duration + 1e-9:
+            self.fail(node, f"{what} {_fmt(v)}s is outside take {take.name} (0s..{_fmt(round(take.duration, 3))}s)",
+                      f"a time between 0s and {_fmt(round(take.duration, 3))}s")
+        return v
+
+    def ref(self, node: ast.Ref, ctx: _VoiceCtx, unused_let: bool):
+        if node.dancer is not None:
+            qual = f"{node.dancer}.{node.name}"
+            if qual not in self.voices:
+                if node.dancer not in self.dancer_nodes:
+                    self.fail(node, f"unknown dancer {node.dancer}", "a dancer: " + self.suggest(node.dancer,
+                                                                                                 self.dancer_nodes))
+                options = [q.split(".", 1)[1] for q in self.voices if q.startswith(node.dancer + ".")]
+                self.fail(node, f"dancer {node.dancer} has no voice {node.name}",
+                          f"a voice of {node.dancer}: " + self.suggest(node.name, options))
+            return self.voice_ref(node, qual, ctx)
+        if ctx.dancer is not None and f"{ctx.dancer}.{node.name}" in self.voices:
+            return self.voice_ref(node, f"{ctx.dancer}.{node.name}", ctx)
+        let = self.lets.get(node.name)
+        if let is not None:
+            if not _is_source(let.value):
+                self.fail(node, f"'{node.name}' is a value, not a latent source", "a voice or a let that holds a source")
+            if node.name in self.let_stack:
+                cycle = self.let_stack[self.let_stack.index(node.name):] + [node.name]
+                self.fail(node, f"let {node.name} refers to itself: {' -> '.join(cycle)}", "lets without cycles")
+            self.let_stack.append(node.name)
+            try:
+                return self.source(let.value, ctx, unused_let)
+            finally:
+                self.let_stack.pop()
+        if unused_let or ctx.dancer is None:
+            raise _Fail  # a let nobody uses: its bare voice names can only be resolved where it is used
+        options = [q.split(".", 1)[1] for q in self.voices if q.startswith(ctx.dancer + ".")]
+        self.fail(node, f"unknown voice or source '{node.name}'",
+                  f"a voice of {ctx.dancer} ({_listing(options) or 'none'}), dancer.voice, or a let name")
+
+    def voice_ref(self, node, qual: str, ctx: _VoiceCtx):
+        if qual == ctx.qualname:
+            self.fail(node, f"voice {qual} follows itself", "another voice")
+        theirs = self.voice_scale.get(qual)
+        if ctx.scale is not None and theirs is not None and theirs != ctx.scale.name:
+            self.fail(node, f"voice {ctx.qualname} (scale {ctx.scale.name}) follows {qual}, whose scale is {theirs}: "
+                            "different scales have different latent spaces", f"a voice of scale {ctx.scale.name}")
+        ctx.edges.append((qual, node.pos))
+        return P.VoiceSource(qual)
+
+    def voice_order(self, progs: list[P.DancerProgram]) -> list[str]:
+        """Voices in an order where each comes after the voices it follows; reports cycles."""
+        edges = self.edges
+        order: list[str] = []
+        state: dict[str, int] = {}  # 1 visiting, 2 done
+        reported = set()
+
+        def visit(q: str, path: list[tuple[str, ast.Pos | None]]):
+            if state.get(q) == 2:
+                return
+            if state.get(q) == 1:
+                names = [p[0] for p in path]
+                cycle = names[names.index(q):] + [q]
+                key = frozenset(cycle)
+                if key not in reported:
+                    reported.add(key)
+                    pos = path[-1][1]
+                    self.error(pos, f"voices follow each other in a circle: {' -> '.join(cycle)}",
+                               "voices that do not come back to themselves through what they follow")
+                return
+            state[q] = 1
+            for target, pos in edges.get(q, []):
+                visit(target, path + [(target, pos)])
+            state[q] = 2
+            order.append(q)
+
+        for q in self.voices:
+            visit(q, [(q, None)])
+        return [q for q in order if q in {v.qualname for d in progs for v in d.voices}]
+
+
+def _is_source(node) -> bool:
+    return isinstance(node, (ast.Ref, ast.Follow, ast.Point, ast.Origin, ast.Walk, ast.Interpolate, ast.Offset))
+
+
+def _range_ends(rng: ast.Range):
+    """The ends of a range; a unit written only on the upper end applies to the lower one too."""
+    lo, hi = rng.lo, rng.hi
+    if isinstance(lo, ast.Number) and lo.unit is None and isinstance(hi, ast.Number) and hi.unit is not None:
+        lo = ast.Number(lo.value, hi.unit, pos=lo.pos)
+    return lo, hi
+
+
+def _where(pos: ast.Pos) -> str:
+    return f"{os.path.basename(pos.path) if pos.path else '<score>'}:{pos.line}"
+
+
+def _listing(names, what: str = "") -> str:
+    names = sorted(names)
+    if len(names) > 16:
+        names = names[:15] + [f"... ({len(names)} in all)"]
+    return words([str(n) for n in names], "and" if what else "or")
+
+
+def compile_score(loaded: Loaded, catalog: Catalog, corpus: str | None = None) -> P.ScoreProgram:
+    """Check a loaded score against ``catalog``; return its program or raise ScoreError with every problem.
+
+    ``corpus`` overrides the score's ``corpus`` line in the program (``--corpus`` on the command line).
+    """
+    checker = _Checker(loaded, catalog, corpus)
+    try:
+        prog = checker.run()
+    except RecursionError:
+        checker.error(loaded.main.pos, "the score is nested too deeply to check", "a flatter score")
+        prog = None
+    diags = _dedupe(checker.diags, loaded)
+    if diags:
+        raise ScoreError(diags)
+    assert prog is not None
+    return prog
+
+
+def _dedupe(diags: list[Diagnostic], loaded: Loaded) -> list[Diagnostic]:
+    order = {p: i for i, p in enumerate(loaded.files)}
+    seen, out = set(), []
+    for d in diags:
+        key = (d.path, d.line, d.column, d.message)
+        if key not in seen:
+            seen.add(key)
+            out.append(d)
+    out.sort(key=lambda d: (order.get(d.path, len(order)), d.line or 0, d.column or 0))
+    return out

@@ -1,0 +1,123 @@
+"""Evaluation metrics on cases with known answers, and ``gdance evaluate``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from corpus import quat, read_bvh
+from corpus.evaluate import angle_error_deg, evaluate_model, latent_stats, mpjpe_rel, reconstruction_metrics
+from corpus.fk import figure_height
+from corpus.grains import Grains, cut_grains, motion_features, prepare_take
+from corpus.model import GrainModel, ModelConfig, save_model
+from engine.cli import main
+
+DATA = Path(__file__).parent / "data" / "cmu_salsa"
+
+
+@pytest.fixture(scope="module")
+def real():
+    torch.set_num_threads(1)
+    m = prepare_take(read_bvh(DATA / "61_10_scaled.bvh", fps=60), 50)
+    return m, cut_grains(motion_features(m), 8, 4)
+
+
+def _with_rotations(g: Grains, rot: np.ndarray) -> Grains:
+    return Grains(rot, g.root_height, g.root_velocity, g.yaw_rate, g.starts, g.fps)
+
+
+def test_identity_reconstruction_is_zero(real):
+    m, g = real
+    sk = m.skeleton
+    out = reconstruction_metrics(g, g, sk.parents, sk.offsets, figure_height(sk))
+    assert out["angle_error_deg"] < 1e-4 and out["mpjpe_rel"] < 1e-9
+    # q and -q are the same rotation
+    assert angle_error_deg(g.rotations, -g.rotations) < 1e-4
+
+
+def test_known_rotation_offset_gives_that_angle(real):
+    _, g = real
+    axis = np.array([0.3, -1.0, 0.5])
+    offset = quat.from_axis_angle(axis / np.linalg.norm(axis), np.radians(12.5))
+    rotated = quat.multiply(g.rotations.astype(np.float64), offset).astype(np.float32)
+    assert angle_error_deg(g.rotations, rotated) == pytest.approx(12.5, abs=1e-3)
+    # only joints 1 and 2 rotated: averaging over joints (1, 2) gives 12.5, over (1, 2, 3, 4) half
+    part = g.rotations.copy()
+    part[:, :, [1, 2]] = rotated[:, :, [1, 2]]
+    assert angle_error_deg(g.rotations, part, joints=[1, 2]) == pytest.approx(12.5, abs=1e-3)
+    assert angle_error_deg(g.rotations, part, joints=[1, 2, 3, 4]) == pytest.approx(6.25, abs=1e-3)
+
+
+def test_mpjpe_rel_known_shift():
+    p = np.random.default_rng(0).standard_normal((4, 3, 5, 3))
+    shift = np.array([0.3, 0.0, 0.4])  # length 0.5
+    assert mpjpe_rel(p, p + shift, 2.0) == pytest.approx(0.25)
+
+
+def test_root_height_error_shows_in_mpjpe(real):
+    m, g = real
+    sk = m.skeleton
+    lifted = Grains(g.rotations, g.root_height + 0.1, g.root_velocity, g.yaw_rate, g.starts, g.fps)
+    out = reconstruction_metrics(g, lifted, sk.parents, sk.offsets, 2.0)
+    assert out["angle_error_deg"] < 1e-6
+    assert out["mpjpe_rel"] == pytest.approx(0.05)
+
+
+def test_root_channel_rmse_known(real):
+    m, g = real
+    sk = m.skeleton
+    vel = g.root_velocity + np.array([0.3, 0.0, 0.4], np.float32)  # error of length 0.5 every frame
+    moved = Grains(g.rotations, g.root_height, vel, g.yaw_rate - 2.0, g.starts, g.fps)
+    out = reconstruction_metrics(g, moved, sk.parents, sk.offsets, 1.0)
+    assert out["root_velocity_rmse"] == pytest.approx(0.5, rel=1e-5)
+    assert out["yaw_rate_rmse"] == pytest.approx(2.0, rel=1e-5)
+    assert out["mpjpe_rel"] < 1e-9
+
+
+def test_latent_stats_known():
+    z = np.stack([np.array([-1.0, 1.0] * 50), np.array([1.0, 3.0] * 50)], axis=1)  # means 0, 2; std 1, 1
+    s = latent_stats(z)
+    assert s["latent_mean_abs_max"] == pytest.approx(2.0)
+    assert s["latent_std_min"] == pytest.approx(1.0) and s["latent_std_max"] == pytest.approx(1.0)
+
+
+TINY = ModelConfig(name="t8", grain_length=8, hop=4, latent_dim=8, hidden=16, dense=16, train_hop=4)
+
+
+def test_fresh_model_equals_its_pca_baseline(real):
+    m, g = real
+    model = GrainModel.from_training_grains(TINY, m.skeleton, g, seed=0)
+    r = evaluate_model(model, g)
+    assert r["angle_error_deg"] == pytest.approx(r["pca_angle_error_deg"], rel=1e-3)
+    assert r["mpjpe_rel"] == pytest.approx(r["pca_mpjpe_rel"], rel=1e-3)
+    assert 0 < r["pca_angle_error_deg"] < 30
+    # on its own training grains whitened PCA coefficients fit N(0, I) exactly
+    assert r["latent_mean_abs_max"] < 1e-3 and abs(r["latent_std_min"] - 1) < 0.01
+    assert r["num_grains"] == len(g)
+
+
+def test_cli_evaluate_json(real, tmp_path, capsys):
+    m, g = real
+    model = GrainModel.from_training_grains(TINY, m.skeleton, g, seed=0)
+    path = tmp_path / "m.safetensors"
+    save_model(model, path)
+    assert main(["evaluate", "--corpus", str(path), str(DATA / "61_10_scaled.bvh"), "--source-fps", "60",
+                 "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    s = out["scales"]["t8"]
+    for k in ("angle_error_deg", "mpjpe_rel", "pca_angle_error_deg", "pca_mpjpe_rel", "latent_mean_abs_max",
+              "latent_std_min", "latent_std_max"):
+        assert np.isfinite(s[k])
+    assert s["angle_error_deg"] == pytest.approx(s["pca_angle_error_deg"], rel=1e-3)
+
+
+def test_cli_evaluate_bad_model_is_one_line_error(tmp_path, capsys):
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not a model at all")
+    assert main(["evaluate", "--corpus", str(bad), str(DATA / "61_10_scaled.bvh")]) == 1
+    err = capsys.readouterr().err
+    assert "bad.safetensors" in err and "Traceback" not in err

@@ -1,0 +1,168 @@
+"""The grain model: FK in torch, starting at PCA, serialization without pickle, decoding."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from corpus import quat, read_bvh
+from corpus.errors import CorpusError
+from corpus.fk import forward_kinematics
+from corpus.grains import cut_grains, motion_features, prepare_take
+from corpus.model import (DEFAULT_MODELS, GrainModel, ModelConfig, detect_animated_joints, load_model,
+                          preset, save_model)
+from corpus.torch_fk import TorchFK
+
+DATA = Path(__file__).parent / "data" / "cmu_salsa"
+
+TINY = ModelConfig(name="t", grain_length=8, hop=4, latent_dim=8, hidden=16, dense=16, train_hop=4,
+                   batch_size=32, lr=2e-3, w_prior=0.01, mirror=False, dropout=0.0, input_noise=0.0)
+
+
+@pytest.fixture(scope="module")
+def take():
+    torch.set_num_threads(1)
+    m = prepare_take(read_bvh(DATA / "61_10_scaled.bvh", fps=60), 50)
+    return m, motion_features(m)
+
+
+@pytest.fixture(scope="module")
+def fitted(take):
+    m, f = take
+    g = cut_grains(f, 8, 4)
+    return GrainModel.from_training_grains(TINY, m.skeleton, g, seed=3), g
+
+
+def test_torch_fk_matches_numpy_fk(take):
+    m, _ = take
+    sk = m.skeleton
+    rot = m.rotations[:20].astype(np.float64)
+    root = m.root_positions[:20].astype(np.float64)
+    want, _ = forward_kinematics(sk.parents, rot, sk.offsets.astype(np.float64), root)
+    got = TorchFK(sk.parents, sk.offsets)(torch.from_numpy(rot), torch.from_numpy(root))
+    np.testing.assert_allclose(got.numpy(), want, atol=1e-12)
+
+
+def test_animated_joints_detected_on_real_take(take):
+    m, f = take
+    joints = detect_animated_joints(f.rotations)
+    names = [m.skeleton.names[j] for j in joints]
+    assert "lShldr" in names and "rShin" in names
+    assert "lIndex1" not in names  # finger joints never move in these takes
+    assert len(joints) < m.skeleton.num_joints
+
+
+def test_fresh_model_is_pca(fitted):
+    model, g = fitted
+    rec = model.decode(model.encode(g))
+    pca = model.pca_reconstruct(g)
+    np.testing.assert_allclose(rec.rotations, pca.rotations, atol=2e-4)
+    np.testing.assert_allclose(rec.root_velocity, pca.root_velocity, atol=2e-3)
+    z = model.encode(g)  # whitened PCA coefficients of the training grains
+    np.testing.assert_allclose(z.mean(axis=0), 0, atol=1e-3)
+    np.testing.assert_allclose(z.std(axis=0), 1, atol=0.01)
+
+
+def test_decode_fills_all_joints_with_unit_quaternions(fitted):
+    model, g = fitted
+    z = np.random.default_rng(0).standard_normal((5, model.config.latent_dim)).astype(np.float32)
+    out = model.decode(z)
+    j = model.skeleton.num_joints
+    assert out.rotations.shape == (5, 8, j, 4) and out.rotations.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(out.rotations, axis=-1), 1, atol=1e-5)
+    const = sorted(set(range(j)) - set(model.config.joint_indices))
+    np.testing.assert_allclose(out.rotations[:, :, const], np.broadcast_to(
+        model.stats.constant_rotations[const], out.rotations[:, :, const].shape), atol=1e-6)
+    assert out.root_velocity.shape == (5, 8, 3) and np.all(out.starts == 0)
+    assert model.decode(z[0]).rotations.shape == (1, 8, j, 4)
+    with pytest.raises(CorpusError, match="latent vectors of size 8"):
+        model.decode(np.zeros((2, 3)))
+
+
+def test_bytes_round_trip_without_pickle(fitted, monkeypatch):
+    model, g = fitted
+    model.info = {"note": "x"}
+    data = model.to_bytes()
+
+    def no_pickle(*a, **k):
+        raise AssertionError("pickle used")
+
+    monkeypatch.setattr(pickle, "loads", no_pickle)
+    monkeypatch.setattr(pickle, "load", no_pickle)
+    monkeypatch.setattr(pickle, "Unpickler", no_pickle)
+    back = GrainModel.from_bytes(data)
+    assert back.config == model.config and back.info == {"note": "x"}
+    assert back.skeleton.same_hierarchy(model.skeleton)
+    np.testing.assert_array_equal(back.encode(g), model.encode(g))
+    half = GrainModel.from_bytes(model.to_bytes(half=True))
+    assert np.abs(half.encode(g) - model.encode(g)).max() < 0.05
+
+
+@pytest.mark.parametrize("blob", [b"", b"garbage!", b"\x10\x00\x00\x00\x00\x00\x00\x00{not json}xxxxxx",
+                                  pickle.dumps({"a": 1})])
+def test_from_bytes_refuses_non_models(blob):
+    with pytest.raises(CorpusError):
+        GrainModel.from_bytes(blob)
+
+
+def test_from_bytes_refuses_foreign_safetensors():
+    from safetensors.torch import save
+
+    with pytest.raises(CorpusError, match="no gdance model metadata"):
+        GrainModel.from_bytes(save({"a": torch.zeros(2)}))
+    with pytest.raises(CorpusError, match="not a gdance model"):
+        GrainModel.from_bytes(save({"a": torch.zeros(2)}, metadata={"format": "other"}))
+
+
+def test_save_and_load_model_files(fitted, tmp_path):
+    model, g = fitted
+    path = tmp_path / "m.safetensors"
+    save_model(model, path)
+    assert [p.name for p in tmp_path.iterdir()] == ["m.safetensors"]  # no temporary left behind
+    np.testing.assert_array_equal(load_model(path).encode(g), model.encode(g))
+    with pytest.raises(CorpusError, match="not found"):
+        load_model(tmp_path / "missing.safetensors")
+
+
+def test_create_without_stats_and_config_json():
+    from corpus.motion import Skeleton
+
+    sk = Skeleton(("a", "b"), [-1, 0], [[0, 0, 0], [0, 1, 0]], (("Xrotation",), ("Xrotation",)))
+    m = GrainModel.create(preset("8").replace(hidden=8, dense=8), sk, seed=1)
+    assert m.config.joint_indices == [0, 1]
+    assert ModelConfig.from_dict(m.config.to_dict()) == m.config
+    with pytest.raises(CorpusError, match="unknown model config"):
+        ModelConfig.from_dict({"bogus": 1})
+
+
+def _max_angular_speed(rotations: np.ndarray, fps: float) -> np.ndarray:
+    """Per-joint max angular speed (rad/s) of ``(..., L, J, 4)`` sequences."""
+    a = quat.angle_between(rotations[..., :-1, :, :], rotations[..., 1:, :, :]) * fps
+    return a.reshape(-1, rotations.shape[-2]).max(axis=0)
+
+
+def test_random_latents_decode_to_plausible_motion(take, fitted):
+    """N(0, I) latents give unit quaternions moving no faster than the corpus ever does.
+
+    Uses the embedded default models when they exist, else the small fitted model.
+    """
+    models = [load_model(p) for p in DEFAULT_MODELS.values() if p.exists()] or [fitted[0]]
+    _, f = take
+    corpus_max = _max_angular_speed(f.rotations[None], f.fps)
+    rng = np.random.default_rng(11)
+    for model in models:
+        z = rng.standard_normal((256, model.config.latent_dim)).astype(np.float32)
+        out = model.decode(z)
+        np.testing.assert_allclose(np.linalg.norm(out.rotations, axis=-1), 1, atol=1e-5)
+        joints = model.config.joint_indices
+        speed = _max_angular_speed(out.rotations, out.fps)[joints]
+        if model is fitted[0]:
+            limit = corpus_max[joints]
+        else:  # default models: compare with all takes they were trained on
+            limit = np.max([_max_angular_speed(motion_features(prepare_take(read_bvh(p, fps=60), 50)).rotations[None], 50)
+                            for p in sorted(DATA.glob("*.bvh"))], axis=0)[joints]
+        assert np.all(speed <= limit), (model.config.name, speed, limit)

@@ -1,0 +1,282 @@
+"""Stick-figure previews: dancers found, camera keeps them in frame, files are what they say."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import imageio_ffmpeg  # a test dependency (pyproject [test]), like matplotlib and its Pillow
+import numpy as np
+import pytest
+from PIL import Image
+
+from corpus import quat, read_bvh, write_bvh
+from corpus.errors import GdanceError
+from corpus.motion import EndSite, Motion, Skeleton
+from engine import preview as pv
+from engine.cli import main
+
+DATA = Path(__file__).parent / "data" / "cmu_salsa"
+
+
+def duet_motion(takes: list[Motion], names: list[str], offsets: list[tuple[float, float, float]]) -> Motion:
+    """A multi-dancer motion laid out like a gdance render: a static root ``world`` (no
+    channels) with one subtree per take, joints renamed ``<name>:<joint>``, each take's root
+    moved by its offset. Frames: the shortest take's."""
+    f = min(m.num_frames for m in takes)
+    names_, parents, offs, chans, ends = ["world"], [-1], [(0.0, 0.0, 0.0)], [()], []
+    rots, trans = [quat.identity((f, 1))], [np.zeros((f, 1, 3), np.float32)]
+    for m, name, off in zip(takes, names, offsets):
+        s, base = m.skeleton, len(names_)
+        names_ += [f"{name}:{j}" for j in s.names]
+        parents += [0 if p < 0 else int(p) + base for p in s.parents]
+        offs += [tuple(o) for o in s.offsets]
+        chans += list(s.channels)
+        ends += [EndSite(e.parent + base, e.offset) for e in s.end_sites]
+        rots.append(m.rotations[:f])
+        t = m.local_translations()[:f].copy()
+        t[:, 0] += np.asarray(off, np.float32)
+        trans.append(t)
+    skel = Skeleton(tuple(names_), np.array(parents), np.array(offs, np.float32), tuple(chans), tuple(ends))
+    return Motion(skel, takes[0].fps, np.zeros((f, 3), np.float32), np.concatenate(rots, 1),
+                  np.concatenate(trans, 1), name="duet")
+
+
+@pytest.fixture(scope="module")
+def take() -> Motion:
+    return read_bvh(DATA / "61_09_scaled.bvh", fps=60)
+
+
+@pytest.fixture(scope="module")
+def duet_file(tmp_path_factory) -> Path:
+    """A two-dancer BVH file built from two real takes, 12 s long."""
+    a = read_bvh(DATA / "61_01_scaled.bvh", fps=60).slice(0, 720)
+    b = read_bvh(DATA / "61_05_scaled.bvh", fps=60).slice(0, 720)
+    path = tmp_path_factory.mktemp("duet") / "duet.bvh"
+    write_bvh(duet_motion([a, b], ["lead", "follow"], [(0, 0, 0), (1.2, 0, 0)]), path)
+    return path
+
+
+def figure_mask(rgb: np.ndarray) -> np.ndarray:
+    """Pixels of a dancer's colour: saturated, where background, grid, shadow and text are
+    grey."""
+    rgb = rgb.astype(np.int16)
+    return (rgb.max(axis=-1) - rgb.min(axis=-1)) > 60
+
+
+def touches_border(mask: np.ndarray, px: int = 2) -> bool:
+    return bool(mask[:px].any() or mask[-px:].any() or mask[:, :px].any() or mask[:, -px:].any())
+
+
+def decode(path: Path) -> list[np.ndarray]:
+    gen = imageio_ffmpeg.read_frames(str(path))
+    meta = next(gen)
+    w, h = meta["size"]
+    return [np.frombuffer(f, np.uint8).reshape(h, w, 3) for f in gen]
+
+
+# --- dancers --------------------------------------------------------------------------------
+def test_a_take_is_one_dancer_named_after_the_file(take):
+    (d,) = pv.find_dancers(take.skeleton, take.name)
+    assert d.name == "61_09_scaled"
+    assert np.array_equal(d.joints, np.arange(take.skeleton.num_joints))
+    assert len(pv.bone_segments(take.skeleton, d)) == take.skeleton.num_joints - 1 + len(take.skeleton.end_sites)
+
+
+def test_a_two_dancer_file_splits_into_its_takes(duet_file):
+    m = read_bvh(duet_file)
+    lead, follow = pv.find_dancers(m.skeleton, m.name)
+    assert (lead.name, follow.name) == ("lead", "follow")
+    assert 0 not in lead.joints and 0 not in follow.joints  # the shared root is nobody's
+    assert len(lead.joints) == len(follow.joints) == 43
+    assert all(m.skeleton.names[j].startswith("follow:") for j in follow.joints)
+    # The split's points are the original takes' points (the follower moved 1.2 along x).
+    pts = pv.figure_points(m)
+    b = read_bvh(DATA / "61_05_scaled.bvh", fps=60).slice(0, 720)
+    want = pv.figure_points(b) + np.array([1.2, 0, 0], np.float32)
+    got = pts[:, np.concatenate([follow.joints, 1 + 2 * 43 + 14 + np.arange(14)])]
+    assert np.abs(got - want).max() < 1e-3
+
+
+def test_position_channels_inside_a_dancer_do_not_make_a_second_dancer(take):
+    chans = list(take.skeleton.channels)
+    chans[3] = ("Xposition", "Yposition", "Zposition") + chans[3]  # the neck carries positions too
+    dancers = pv.find_dancers(take.skeleton.with_channels(tuple(chans)))
+    assert len(dancers) == 1 and len(dancers[0].joints) == take.skeleton.num_joints
+
+
+def test_a_skeleton_without_position_channels_is_one_dancer(take):
+    chans = tuple(tuple(c for c in ch if c.endswith("rotation")) for ch in take.skeleton.channels)
+    (d,) = pv.find_dancers(take.skeleton.with_channels(chans), "x")
+    assert d.name == "x" and len(d.joints) == take.skeleton.num_joints
+
+
+# --- camera ---------------------------------------------------------------------------------
+def test_camera_keeps_every_point_in_view_and_moves_smoothly(take):
+    xy = pv.project(pv.figure_points(take.slice(0, 1200)), 20.0, 20.0)
+    aspect = 16 / 9
+    center, half = pv.frame_camera(xy, aspect, take.fps, min_half_height=0.5)
+    dx = np.abs(xy[..., 0] - center[:, None, 0]).max(axis=1)
+    dy = np.abs(xy[..., 1] - center[:, None, 1]).max(axis=1)
+    assert np.all(dx <= half * aspect + 1e-9) and np.all(dy <= half + 1e-9)
+    assert half.min() >= 0.5
+    raw = (xy.min(axis=1) + xy.max(axis=1)) / 2
+
+    def accel(c: np.ndarray) -> float:
+        return float(np.abs(np.diff(c, 2, axis=0)).max())
+
+    assert accel(center) < accel(raw) / 10  # an arm flung out does not jerk the camera
+    assert np.ptp(center[:, 0]) > 1.0  # ...but it follows the dancer across the room
+
+
+# --- videos ---------------------------------------------------------------------------------
+def test_mp4_of_a_duet_shows_both_dancers_in_every_frame(duet_file, tmp_path):
+    out = tmp_path / "duet.mp4"
+    m = read_bvh(duet_file)
+    r = pv.preview(m, out, fps=10, start=2.0, end=4.0, width=320, height=180, progress=False)
+    data = out.read_bytes()
+    assert data[4:8] == b"ftyp" and b"moov" in data
+    frames = decode(out)
+    assert len(frames) == r.frames == 21
+    assert imageio_ffmpeg.count_frames_and_secs(str(out))[0] == 21
+    assert frames[0].shape == (180, 320, 3)
+    for rgb in frames:
+        c = rgb.astype(np.int16)
+        blue = (c[..., 2] - c[..., 0] > 60) & figure_mask(rgb)
+        red = (c[..., 0] - c[..., 2] > 60) & figure_mask(rgb)
+        assert blue.sum() > 100 and red.sum() > 100  # both dancers drawn
+        assert not touches_border(figure_mask(rgb))
+    assert not list(tmp_path.glob(".*"))  # no temporary file left
+
+
+def test_a_travelling_dancer_stays_in_frame(tmp_path):
+    take = read_bvh(DATA / "61_05_scaled.bvh", fps=60)
+    # The 5 s of the take in which the root travels farthest across the screen.
+    win = int(5 * take.fps)
+    screen_x = pv.project(take.root_positions, pv.DEFAULT_AZIMUTH, 20.0)[:, 0]
+    travel = np.ptp(np.lib.stride_tricks.sliding_window_view(screen_x, win + 1), axis=1)
+    s = int(np.argmax(travel))
+    assert travel[s] > 1.8  # metres, more than a body height
+    out = tmp_path / "walk.mp4"
+    pv.preview(take, out, fps=8, start=s / take.fps, end=(s + win) / take.fps, width=320, height=180,
+               elevation=20, progress=False)
+    frames = decode(out)
+    assert len(frames) == 41
+    heights, centres = [], []
+    for rgb in frames:
+        mask = figure_mask(rgb)
+        assert mask.sum() > 100
+        assert not touches_border(mask)
+        ys, xs = np.nonzero(mask)
+        heights.append(ys.max() - ys.min())
+        centres.append(xs.mean())
+    # The camera frames the dancer (it does not just show the whole room)...
+    body_px = float(np.median(heights))
+    assert body_px > 0.45 * 180
+    # ...and follows it: a fixed camera at this zoom would move the figure by the travel in
+    # pixels; on screen it moves far less.
+    travel_px = travel[s] / 1.45 * body_px
+    assert travel_px > 0.5 * 320
+    assert np.ptp(centres) < 0.25 * travel_px
+
+
+def test_gif_plays_at_whole_centiseconds(take, tmp_path):
+    out = tmp_path / "clip.gif"
+    r = pv.preview(take, out, start=10, end=10.5, width=200, progress=False)
+    assert r.fps == 50.0  # 60 fps does not fit GIF's centisecond delays
+    with Image.open(out) as im:
+        assert im.format == "GIF" and im.size == (200, 112)
+        assert im.n_frames == r.frames == 26
+        assert im.info["duration"] == 20
+        im.seek(5)
+        rgb = np.asarray(im.convert("RGB"))
+    assert figure_mask(rgb).sum() > 50 and not touches_border(figure_mask(rgb))
+
+
+def test_a_failed_render_leaves_no_file(take, tmp_path, monkeypatch):
+    calls = {"n": 0}
+    real = pv._rgba
+
+    def failing(*a):
+        calls["n"] += 1
+        if calls["n"] > 4:
+            raise RuntimeError("disk on fire")
+        return real(*a)
+
+    monkeypatch.setattr(pv, "_rgba", failing)
+    out = tmp_path / "x.mp4"
+    with pytest.raises(RuntimeError):
+        pv.preview(take, out, fps=10, start=1, end=3, width=160, height=90, progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+# --- contact sheet --------------------------------------------------------------------------
+def test_png_contact_sheet_of_a_duet(duet_file, tmp_path):
+    out = tmp_path / "sheet.png"
+    assert main(["preview", str(duet_file), "-o", str(out), "--every", "60", "--start", "0", "--end", "9.99",
+                 "--columns", "5", "--width", "1000"]) == 0
+    with Image.open(out) as im:
+        assert im.format == "PNG"
+        assert im.size[0] == 1000 and im.size[1] >= 300
+        rgb = np.asarray(im.convert("RGB"))
+    mask = figure_mask(rgb)
+    assert not touches_border(mask)
+    # 10 poses in 5 columns: two rows of figures, five figure groups across each row.
+    rows = np.nonzero(mask.any(axis=1))[0]
+    gaps = np.nonzero(np.diff(rows) > 10)[0]
+    assert len(gaps) >= 1  # the legend line, then pose rows separated by white space
+    band = mask[rows[gaps[-1] + 1]:]  # the last row of poses
+    cols = np.nonzero(band.any(axis=0))[0]
+    assert 5 <= 1 + np.count_nonzero(np.diff(cols) > 8) <= 10
+
+
+def test_contact_sheet_pose_count_and_size(take, tmp_path):
+    out = tmp_path / "s.png"
+    r = pv.preview(take, out, every=30, start=0, end=5, columns=4, width=600)
+    assert r.frames == 11  # frames 0, 30, ..., 300
+    with Image.open(out) as im:
+        assert im.size == (600, r.height) and r.height >= 300
+
+
+# --- errors ---------------------------------------------------------------------------------
+def test_unknown_extension_is_one_clear_error(take, tmp_path, capsys):
+    with pytest.raises(GdanceError, match=r"\.mp4, \.gif or \.png"):
+        pv.preview(take, tmp_path / "out.avi")
+    assert main(["preview", str(DATA / "61_01_scaled.bvh"), "-o", str(tmp_path / "o.avi")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and ".avi" in err[0]
+
+
+def test_missing_and_broken_files_are_one_clear_error(tmp_path, capsys):
+    assert main(["preview", str(tmp_path / "nope.bvh"), "-o", str(tmp_path / "o.png")]) == 1
+    assert "nope.bvh: file not found" in capsys.readouterr().err
+    broken = tmp_path / "broken.bvh"
+    text = (DATA / "61_01_scaled.bvh").read_text().splitlines()
+    broken.write_text("\n".join(text[:-3] + ["1 2 3"]) + "\n")
+    assert main(["preview", str(broken), "-o", str(tmp_path / "o.png")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"broken.bvh:{len(text) - 2}:" in err[0]
+    assert not (tmp_path / "o.png").exists()
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(end=99.0), "past the end"),
+    (dict(start=5.0, end=4.0), "before --start"),
+    (dict(fps=0), "--fps"),
+    (dict(width=10), "--width"),
+    (dict(every=0, fps=None), "--every"),
+])
+def test_bad_options_are_user_errors(take, tmp_path, kwargs, message):
+    suffix = ".png" if "every" in kwargs else ".mp4"
+    with pytest.raises(GdanceError, match=message):
+        pv.preview(take, tmp_path / f"o{suffix}", progress=False, **kwargs)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_options_that_do_not_fit_the_output_are_user_errors(take, tmp_path):
+    with pytest.raises(GdanceError, match="--fps applies to videos"):
+        pv.preview(take, tmp_path / "o.png", fps=10)
+    with pytest.raises(GdanceError, match="--every applies to a .png"):
+        pv.preview(take, tmp_path / "o.mp4", every=10, progress=False)
+    with pytest.raises(GdanceError, match="output folder does not exist"):
+        pv.preview(take, tmp_path / "missing" / "o.png")
+    assert list(tmp_path.iterdir()) == []

@@ -1,0 +1,143 @@
+"""Training: split by take, mirroring, loss falls, exact resume, CLI and a 2-process torchrun."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from corpus.errors import GdanceError
+from corpus.grains import cut_grains
+from corpus.model import ModelConfig, load_model
+from corpus.train import (Trainer, build_trainer, load_checkpoint, load_takes, mirror_features, mirror_map,
+                          split_takes)
+from engine.cli import main
+
+DATA = Path(__file__).parent / "data" / "cmu_salsa"
+TAKE = DATA / "61_10_scaled.bvh"
+
+TINY = ModelConfig(name="t", grain_length=8, hop=4, latent_dim=8, hidden=16, dense=16, train_hop=4,
+                   batch_size=32, lr=1e-3, lr_disc=1e-3, w_pos=1.0, w_prior=0.01, dropout=0.0,
+                   input_noise=0.01, mirror=False, patience=100)
+
+
+@pytest.fixture(scope="module")
+def takes():
+    torch.set_num_threads(1)
+    return load_takes([TAKE], 50, 60)
+
+
+def test_split_is_by_take_and_deterministic():
+    names = [f"take{i:02d}" for i in range(12)]
+    tr, va = split_takes(names, 0.2, seed=5)
+    assert len(va) == 2 and len(tr) == 10 and not set(tr) & set(va)
+    tr2, va2 = split_takes(names, 0.2, seed=5)
+    assert (tr2, va2) == (tr, va)
+    assert split_takes(names, 0.2, seed=6) != (tr, va)
+    assert split_takes(["only"], 0.2, 0) == ([0], [0])  # one take: train and validate on it
+
+
+def test_validation_takes_never_trained_on(takes):
+    two = load_takes([DATA / "61_10_scaled.bvh", DATA / "61_05_scaled.bvh"], 50, 60)
+    tr = build_trainer(two, TINY.replace(val_fraction=0.5), seed=0)
+    assert len(tr.info["train_takes"]) == 1 and tr.info["val_takes"] != tr.info["train_takes"]
+    val_take = next(t for t in two if t.name in tr.info["val_takes"])
+    train_take = next(t for t in two if t.name in tr.info["train_takes"])
+    n_train = len(cut_grains(train_take.features, 8, TINY.train_hop))
+    assert len(tr.train_x) == n_train
+    assert len(tr.val_grains) == len(cut_grains(val_take.features, 8, TINY.hop))
+
+
+def test_mirror_is_an_involution_on_the_real_skeleton(takes):
+    sk = takes[0].motion.skeleton
+    perm = mirror_map(sk)
+    assert perm is not None
+    assert sk.names[perm[sk.index("lShldr")]] == "rShldr" and perm[0] == 0
+    f = takes[0].features
+    twice = mirror_features(mirror_features(f, perm), perm)
+    np.testing.assert_array_equal(twice.rotations, f.rotations)
+    np.testing.assert_array_equal(twice.yaw_rate, f.yaw_rate)
+    once = mirror_features(f, perm)
+    np.testing.assert_array_equal(once.root_velocity[:, 0], -f.root_velocity[:, 0])
+
+
+def test_loss_falls_on_a_real_take(takes):
+    tr = build_trainer(takes, TINY, seed=1)
+    start = tr.validate()
+    tr.run(epochs=4, progress=False)
+    totals = [h["train_total"] for h in tr.history]
+    assert totals[-1] < 0.93 * totals[0]
+    assert all(b < a for a, b in zip(totals, totals[1:]))
+    # it started at PCA and has not wandered off from it
+    assert tr.history[-1]["val_angle_error_deg"] < 1.1 * start["angle_error_deg"]
+
+
+def _weights(tr: Trainer) -> dict:
+    return {k: v.clone() for k, v in tr.weights().items()}
+
+
+def test_resume_is_bit_identical(takes, tmp_path):
+    straight = build_trainer(takes, TINY, seed=2)
+    straight.run(epochs=2, progress=False)
+    spe = straight.steps_per_epoch
+    ck = tmp_path / "c.ckpt"
+    first = build_trainer(takes, TINY, seed=2)
+    first.run(epochs=2, checkpoint=ck, progress=False, max_steps=spe + 3)  # stops mid-epoch 2
+    assert first.epoch == 1 and first.step == 3
+    resumed = build_trainer(takes, TINY, seed=2)
+    resumed.load_state_dict(load_checkpoint(ck))
+    resumed.run(epochs=2, progress=False)
+    a, b = _weights(straight), _weights(resumed)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    assert [h["val_angle_error_deg"] for h in straight.history] == [h["val_angle_error_deg"] for h in resumed.history]
+
+
+def test_checkpoint_refuses_other_config(takes, tmp_path):
+    tr = build_trainer(takes, TINY, seed=0)
+    tr.run(epochs=1, checkpoint=tmp_path / "c.ckpt", progress=False, max_steps=2)
+    other = build_trainer(takes, TINY.replace(lr=1e-4), seed=0)
+    with pytest.raises(GdanceError, match="different configuration"):
+        other.load_state_dict(load_checkpoint(tmp_path / "c.ckpt"))
+
+
+def test_cli_train_and_resume(tmp_path):
+    out = tmp_path / "m.safetensors"
+    args = ["train", str(TAKE), "--preset", "8", "--source-fps", "60", "-o", str(out), "--max-steps", "3",
+            "--no-progress", "--metrics", str(tmp_path / "m.jsonl"), "--threads", "1"]
+    assert main(args) == 0
+    model = load_model(out)
+    assert model.config.name == "8" and model.config.grain_length == 8
+    ck = Path(str(out) + ".ckpt")
+    assert ck.exists()
+    assert load_checkpoint(ck)["global_step"] == 3
+    assert main(args + ["--resume", str(ck)]) == 0
+    assert load_checkpoint(ck)["global_step"] == 6
+
+
+def test_cli_train_bad_preset(tmp_path, capsys):
+    assert main(["train", str(TAKE), "--preset", "nope", "-o", str(tmp_path / "m.safetensors")]) == 1
+    assert "unknown preset" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(shutil.which("torchrun") is None and not hasattr(torch.distributed, "run"),
+                    reason="torchrun unavailable")
+def test_torchrun_two_processes(tmp_path):
+    out = tmp_path / "m.safetensors"
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "engine.cli", "train", str(TAKE), "--preset", "8", "--source-fps", "60", "-o", str(out),
+           "--max-steps", "3", "--no-progress", "--threads", "1"]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120,
+                       cwd=Path(__file__).parent.parent)
+    assert r.returncode == 0, r.stderr[-3000:]
+    ck = load_checkpoint(Path(str(out) + ".ckpt"))
+    assert ck["world"] == 2 and ck["global_step"] == 3
+    load_model(out)
