@@ -83,6 +83,11 @@ class ModelConfig:
     Loss weights: ``w_norm`` (quaternion unit-norm deviation), ``w_quat`` (joint-orientation
     geodesic difference), ``w_pos`` (FK joint-position difference, in figure heights),
     ``w_root`` (root channels, normalized units), ``w_prior`` (adversarial).
+    Regularization: ``dropout``, ``input_noise`` (std of Gaussian noise added to the
+    normalized input), ``weight_decay`` (AdamW, not on the PCA skip paths), ``mirror``
+    (also train on left/right mirrored takes), ``speeds`` (also train on every take played
+    at these speed factors, e.g. ``[0.9, 1.1]``), ``ema`` (validate and keep an exponential
+    moving average of the autoencoder weights with this decay per step; 0 = off).
     """
 
     name: str = "8"
@@ -112,6 +117,8 @@ class ModelConfig:
     epochs: int = 100
     patience: int = 10
     mirror: bool = False
+    ema: float = 0.0
+    speeds: list[float] = field(default_factory=list)
     val_fraction: float = 0.2
     trim_start: int = 8
 
@@ -130,6 +137,7 @@ class ModelConfig:
             raise CorpusError(f"unknown model config field(s): {', '.join(sorted(unknown))}")
         cfg = cls(**d)
         cfg.joint_indices = [int(j) for j in cfg.joint_indices]
+        cfg.speeds = [float(s) for s in cfg.speeds]
         return cfg
 
     def replace(self, **changes) -> "ModelConfig":

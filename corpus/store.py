@@ -64,6 +64,7 @@ __all__ = [
     "DEFAULT_FPS",
     "resolve_corpus",
     "read_catalog",
+    "read_info",
     "take_name",
     "Take",
     "Scale",
@@ -426,12 +427,15 @@ def _open_h5(path: Path):
     try:
         f = h5py.File(path, "r", locking=False)
     except Exception as e:  # h5py raises OSError/RuntimeError with HDF5's message
-        raise CorpusError(f"corrupt or truncated corpus file ({_first_line(e)})", path=str(path)) from None
+        raise CorpusError(f"damaged or truncated corpus file ({_damage(e)})", path=str(path)) from None
     try:
         _check_format(f, path)
-    except BaseException:
+    except CorpusError:
         f.close()
         raise
+    except Exception as e:
+        f.close()
+        raise CorpusError(f"damaged corpus file ({_damage(e)})", path=str(path)) from None
     return f
 
 
@@ -475,15 +479,32 @@ def _check_format(f, path: Path) -> int:
     return version
 
 
+def _damage(e: BaseException) -> str:
+    """HDF5's reason for a failed read, in words a user can act on."""
+    msg = _first_line(e)
+    m = re.search(r"truncated file: eof = (\d+).*stored_eof = (\d+)", msg)
+    if m:
+        return f"truncated: {int(m.group(1)):,} of {int(m.group(2)):,} bytes"
+    if "filter returned failure" in msg:
+        return "checksum mismatch: overwritten or corrupted bytes"
+    if "checksum" in msg:
+        return "metadata checksum mismatch: overwritten or corrupted bytes"
+    return msg
+
+
 def _read(f, name: str, path: Path) -> np.ndarray:
     try:
         ds = f[name]
-    except KeyError:
-        raise CorpusError(f"missing dataset /{name}", path=str(path)) from None
+    except KeyError as e:
+        if "not found" in str(e) or "doesn't exist" in str(e):
+            raise CorpusError(f"missing dataset /{name}", path=str(path)) from None
+        raise CorpusError(f"damaged corpus file at /{name} ({_damage(e)})", path=str(path)) from None
+    except Exception as e:
+        raise CorpusError(f"damaged corpus file at /{name} ({_damage(e)})", path=str(path)) from None
     try:
         return ds[()]
     except Exception as e:
-        raise CorpusError(f"corrupt dataset /{name} ({_first_line(e)})", path=str(path)) from None
+        raise CorpusError(f"damaged dataset /{name} ({_damage(e)})", path=str(path)) from None
 
 
 def _strings(a: np.ndarray) -> list[str]:
@@ -522,6 +543,44 @@ def read_catalog(path_or_default: str | os.PathLike) -> Catalog:
         f.close()
 
 
+def read_info(path_or_default: str | os.PathLike) -> dict[str, Any]:
+    """A JSON-ready summary of a corpus file (h5py only, no frame data read).
+
+    Keys: ``file``, ``format_version``, ``fps``, ``takes`` (count), ``frames``,
+    ``duration_s``, ``size_bytes``, ``trim_start``, ``writer``, ``scales`` (per name:
+    ``grains``, ``latent_dim``, ``grain_length``, ``hop``, ``model_sha256``) and
+    ``take_list`` (per take: ``name``, ``frames``, ``source_file``, ``source_sha256``).
+    """
+    path = resolve_corpus(path_or_default)
+    cat = read_catalog(path)
+    f = _open_h5(path)
+    try:
+        version = _check_format(f, path)
+        files = _strings(_read(f, "takes/source_file", path))
+        shas = _strings(_read(f, "takes/source_sha256", path))
+        scales = {}
+        for name, s in cat.scales.items():
+            scales[name] = {"grains": s.grains, "latent_dim": s.latent_dim, "grain_length": s.length,
+                            "hop": s.hop, "model_sha256": _attr(f["scales"][name], "model_sha256", path, str)}
+        frames = sum(t.frames for t in cat.takes.values())
+        return {
+            "file": str(path),
+            "format_version": version,
+            "fps": cat.fps,
+            "takes": len(cat.takes),
+            "frames": frames,
+            "duration_s": frames / cat.fps,
+            "size_bytes": path.stat().st_size,
+            "trim_start": _attr(f, "trim_start", path, int),
+            "writer": _attr(f, "writer", path, str),
+            "scales": scales,
+            "take_list": [{"name": t.name, "frames": t.frames, "source_file": fl, "source_sha256": sh}
+                          for t, fl, sh in zip(cat.takes.values(), files, shas)],
+        }
+    finally:
+        f.close()
+
+
 def _scale_names(f, path: Path) -> list[str]:
     if "scales" not in f:
         raise CorpusError("missing group /scales", path=str(path))
@@ -538,7 +597,7 @@ def _read_corpus(path: Path) -> Corpus:
     except CorpusError:
         raise
     except Exception as e:  # any other failure inside a damaged file: still one clear line
-        raise CorpusError(f"corrupt corpus file ({_first_line(e)})", path=str(path)) from None
+        raise CorpusError(f"damaged corpus file ({_damage(e)})", path=str(path)) from None
     finally:
         f.close()
 
@@ -664,7 +723,10 @@ def _put(g, name: str, data: np.ndarray, compress: bool = False):
     if data.size == 0:
         return g.create_dataset(name, data=data, track_times=False)
     row = max(1, int(data.nbytes // max(data.shape[0], 1)))
-    rows = int(min(data.shape[0], max(1, _CHUNK_BYTES // row)))
+    n = data.shape[0]
+    # Equal chunks of at most ~1 MB: a partly filled last chunk would still take full space.
+    pieces = -(-n // max(1, _CHUNK_BYTES // row))
+    rows = -(-n // pieces)
     kw: dict[str, Any] = dict(chunks=(rows,) + data.shape[1:], fletcher32=True, track_times=False)
     if compress:
         kw.update(compression="gzip", compression_opts=_GZIP_LEVEL, shuffle=True)
@@ -803,7 +865,9 @@ def _progress(iterable, desc: str, total: int | None, enabled: bool):
         return iterable
     from tqdm import tqdm
 
-    return tqdm(iterable, desc=desc, total=total, unit="take", file=sys.stderr, leave=False, dynamic_ncols=True)
+    # disable=None: bars only when stderr is a terminal (not in logs or pipes).
+    return tqdm(iterable, desc=desc, total=total, unit="take", file=sys.stderr, leave=False, dynamic_ncols=True,
+                disable=None)
 
 
 def expand_inputs(inputs: Sequence[str | os.PathLike]) -> list[Path]:

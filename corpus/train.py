@@ -40,7 +40,7 @@ from .model import GrainModel, ModelConfig, ModelStats, detect_animated_joints, 
 from .motion import Motion, Skeleton
 
 __all__ = ["Take", "load_takes", "expand_inputs", "split_takes", "mirror_features", "mirror_map",
-           "concat_grains", "take_grains", "Trainer", "build_trainer", "load_checkpoint", "train"]
+           "concat_grains", "take_grains", "speed_variant", "Trainer", "build_trainer", "load_checkpoint", "train"]
 
 
 @dataclass
@@ -150,6 +150,16 @@ def mirror_features(features: Features, perm: np.ndarray) -> Features:
     return Features(q, features.root_height.copy(), vel, -features.yaw_rate, features.fps)
 
 
+def speed_variant(take: Take, factor: float) -> Take:
+    """``take`` played ``factor`` times as fast (SLERP-resampled, same frame rate)."""
+    from .resample import resample
+
+    fps = take.motion.fps
+    m = resample(take.motion, fps / factor)
+    m.fps = fps
+    return Take(f"{take.name}@{factor:g}x", m, motion_features(m))
+
+
 def concat_grains(parts: list[Grains]) -> Grains:
     return Grains(*(np.concatenate([getattr(g, k) for g in parts]) for k in
                     ("rotations", "root_height", "root_velocity", "yaw_rate", "starts")), parts[0].fps)
@@ -215,6 +225,9 @@ class Trainer:
         self.history: list[dict] = []
         self.elapsed = 0.0
         self.done = False
+        #: exponential moving average of the autoencoder's weights (``config.ema > 0``)
+        self.ema_state: dict[str, torch.Tensor] | None = (
+            {k: v.detach().clone() for k, v in ae.state_dict().items()} if self.cfg.ema > 0 else None)
 
     # --- data order -------------------------------------------------------------------------
     @property
@@ -267,13 +280,37 @@ class Trainer:
         self.opt_ae.zero_grad(set_to_none=True)
         total.backward()
         self.opt_ae.step()
+        if self.ema_state is not None:
+            with torch.no_grad():
+                for k, v in model.autoencoder.state_dict().items():
+                    e = self.ema_state[k]
+                    if e.is_floating_point():
+                        e.mul_(cfg.ema).add_(v, alpha=1.0 - cfg.ema)
+                    else:
+                        e.copy_(v)
         self.step += 1
         self.global_step += 1
         return {k: float(v.detach()) for k, v in terms.items()}
 
     # --- validation -------------------------------------------------------------------------
     def validate(self) -> dict[str, float]:
-        return evaluate_model(self.model, self.val_grains)
+        """Metrics on the validation grains (of the EMA weights when ``config.ema > 0``)."""
+        if self.ema_state is None:
+            return evaluate_model(self.model, self.val_grains)
+        ae = self.model.autoencoder
+        current = {k: v.detach().clone() for k, v in ae.state_dict().items()}
+        ae.load_state_dict(self.ema_state)
+        try:
+            return evaluate_model(self.model, self.val_grains)
+        finally:
+            ae.load_state_dict(current)
+
+    def _selected_weights(self) -> dict[str, torch.Tensor]:
+        """The weights a best model keeps: EMA autoencoder weights when enabled."""
+        w = self.weights()
+        if self.ema_state is not None:
+            w.update({"ae." + k: v.clone() for k, v in self.ema_state.items()})
+        return w
 
     # --- state ------------------------------------------------------------------------------
     def weights(self) -> dict[str, torch.Tensor]:
@@ -305,13 +342,15 @@ class Trainer:
             "done": self.done,
             "world": self.world,
             "torch_rng": torch.get_rng_state(),
+            "ema_state": self.ema_state,
         }
 
     def load_state_dict(self, ck: dict) -> None:
         if ck.get("format") != "gdance-train-checkpoint-1":
             raise GdanceError("not a gdance training checkpoint")
-        if ck["config"] != self.cfg.to_dict():
-            diff = sorted(k for k in ck["config"] if ck["config"][k] != self.cfg.to_dict().get(k))
+        saved = ModelConfig.from_dict(ck["config"]).to_dict()  # fields added since: defaults
+        if saved != self.cfg.to_dict():
+            diff = sorted(k for k in saved if saved[k] != self.cfg.to_dict().get(k))
             raise GdanceError(f"checkpoint was made with a different configuration ({', '.join(diff)})")
         if ck["world"] != self.world:
             raise GdanceError(f"checkpoint was made with {ck['world']} process(es), this run has {self.world}")
@@ -324,6 +363,8 @@ class Trainer:
         self.seed = int(ck["seed"])
         self.history = json.loads(ck["history"])
         torch.set_rng_state(ck["torch_rng"])
+        if self.ema_state is not None:
+            self.ema_state = ck["ema_state"]
 
     def save_checkpoint(self, path: str | os.PathLike) -> None:
         if self.rank != 0:
@@ -387,7 +428,7 @@ class Trainer:
             self.best = val["angle_error_deg"]
             self.best_epoch = self.epoch + 1
             self.bad_epochs = 0
-            self.best_state = self.weights()
+            self.best_state = self._selected_weights()
         else:
             self.bad_epochs += 1
             if self.bad_epochs >= self.cfg.patience:
@@ -432,13 +473,15 @@ def build_trainer(takes: list[Take], config: ModelConfig, seed: int = 0) -> Trai
     if not config.joint_indices:
         config.joint_indices = detect_animated_joints([takes[i].features.rotations for i in tr])
     perm = mirror_map(skeleton) if config.mirror else None
-    train_g = take_grains([takes[i] for i in tr], config.grain_length, config.train_hop, perm)
+    train_takes = [takes[i] for i in tr]
+    train_takes += [speed_variant(t, f) for f in config.speeds for t in train_takes]
+    train_g = take_grains(train_takes, config.grain_length, config.train_hop, perm)
     val_g = take_grains([takes[i] for i in va], config.grain_length, config.hop)
     model = GrainModel.from_training_grains(config, skeleton, train_g, seed)
     x = model.normalize(torch.as_tensor(grain_channels(train_g, config.joint_indices))).numpy()
     info = {"train_takes": [names[i] for i in tr], "val_takes": [names[i] for i in va], "seed": seed,
             "train_grains": int(len(train_g)), "val_grains": int(len(val_g)),
-            "mirror": perm is not None}
+            "mirror": perm is not None, "speeds": list(config.speeds)}
     return Trainer(model, x, val_g, seed, info)
 
 

@@ -22,6 +22,9 @@ COMMAND_MODULES = [
     "engine.cli_motion",
     "engine.cli_train",
     "engine.cli_preview",
+    "engine.cli_score",
+    "engine.cli_corpus",
+    "engine.cli_render",
 ]
 
 

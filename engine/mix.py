@@ -61,9 +61,13 @@ __all__ = ["BasePose", "GrainEvent", "GrainBatch", "Mix", "mix", "batches_from_e
 #: Accepted values of ``mix(..., base_rule=...)``.
 BASE_RULES = ("remainder", "product")
 
-#: Contributions processed together in the hemisphere pass: bounds its temporary arrays
-#: (2 x 8192 x J x 4 float32, about 11 MB for 43 joints).
-_CHUNK = 8192
+#: Grain rows processed together in the hemisphere pass: small blocks stay in cache.
+_CHUNK = 2048
+
+#: A unit quaternion with w above this lies within 41 degrees of the identity on the 3-sphere
+#: (cos 45 deg = 0.707, with room for quaternion norms up to 1.06), so two such quaternions
+#: are less than 90 degrees apart there: their dot is positive.
+_CAP = 0.75
 
 
 @dataclass(frozen=True)
@@ -479,21 +483,43 @@ def mix(num_frames: int, base: BasePose, batches: Sequence[GrainBatch], fps: flo
         acc += w @ b.rot
 
     # Hemisphere: a contribution whose dot with its frame's reference is negative counts as -q.
-    # acc holds +a q for it, so subtract 2 a q below. (Skipping the dot where both w are far
-    # from 0 was tried: on real joints ~7 % of pairs still need it, and the gathers cost more.)
+    # acc holds +a q for it, so subtract 2 a q below. Joints whose every contribution and
+    # reference has w > cos 45 deg (all within 45 degrees of identity on the 3-sphere, so no
+    # pair is more than 90 degrees apart) cannot have a negative dot and are skipped: on the
+    # CMU takes that is 33 of 43 joints (fingers, eyes, spine), a 3x smaller pass.
     neg_k, neg_j = [], []
     ref3 = ref.reshape(t_len, j, 4)
+    w_min = np.full(j, np.inf, dtype=np.float32)
+    for b in prepared:
+        if b.rot.shape[0]:
+            w_min = np.minimum(w_min, b.rot[:, 0::4].min(axis=0))
+    if t_len:
+        w_min = np.minimum(w_min, ref3[..., 0].min(axis=0))
+    risky = np.flatnonzero(w_min <= _CAP)
+    ref_risky = np.ascontiguousarray(ref3[:, risky])
     start = 0
     for bi, b in enumerate(prepared):
         n = len(frames_l[bi])
-        for c0 in range(start, start + n, _CHUNK):
-            c1 = min(c0 + _CHUNK, start + n)
-            dot = np.einsum("kjc,kjc->kj", b.rot[cols[c0:c1]].reshape(-1, j, 4), ref3[frames[c0:c1]])
+        if n == 0 or risky.size == 0:
+            start += n
+            continue
+        # Walk the batch's rows in memory order (no gather of the grain data); k_of_row maps a
+        # row to its flat contribution index, -1 for rows off the timeline or at amount 0.
+        k_of_row = np.full(b.rot.shape[0], -1, dtype=np.int64)
+        k_of_row[cols[start:start + n]] = np.arange(start, start + n)
+        start += n
+        frame_of_row = np.where(k_of_row >= 0, frames[np.maximum(k_of_row, 0)], 0)
+        rot3 = b.rot.reshape(-1, j, 4)
+        for r0 in range(0, rot3.shape[0], _CHUNK):
+            r1 = min(r0 + _CHUNK, rot3.shape[0])
+            q = rot3[r0:r1, risky] if risky.size < j else rot3[r0:r1]
+            dot = np.einsum("kjc,kjc->kj", q, ref_risky[frame_of_row[r0:r1]])
             kk, jj = np.nonzero(dot < 0)
             if kk.size:
-                neg_k.append(kk + c0)
-                neg_j.append(jj)
-        start += n
+                kk_flat = k_of_row[r0 + kk]
+                on = kk_flat >= 0
+                neg_k.append(kk_flat[on])
+                neg_j.append(risky[jj[on]])
     acc = acc.reshape(t_len, j, 4)
     if neg_k:
         nk = np.concatenate(neg_k)

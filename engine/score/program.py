@@ -71,12 +71,13 @@ class OriginSource:
 class WalkSource:
     """A random walk around ``origin`` (a fixed point or a moving trajectory).
 
-    At each grain event of the walking voice a random direction (isotropic) is drawn and the walk
-    moves ``step`` latent units along it. ``smooth`` says what the random steps change:
-    ``position`` (a plain random walk), ``velocity`` (steps change the velocity, so the path
-    curves smoothly) or ``acceleration`` (smoother still). Whenever the walk is farther than
-    ``limit`` from the origin at that moment, it is reflected back toward it (for velocity and
-    acceleration walks the velocity is reflected too). ``limit`` None: unbounded.
+    The walk is ``origin`` plus an offset that starts at 0 and takes one random step per grain
+    event of the walking voice (``engine.navigate.random_walk`` from the zero vector): ``step``
+    is the RMS distance moved per event in latent units, in a uniformly random direction.
+    ``smooth`` says what the randomness changes: ``position`` (a plain random walk, jagged),
+    ``velocity`` (the walk keeps its direction for a while) or ``acceleration`` (smoother
+    still). A step that would take the walk farther than ``limit`` from the origin (at that
+    moment) is reflected back toward it; ``limit`` None: unbounded.
     """
 
     origin: "SourceSpec"
@@ -136,39 +137,20 @@ def source_voices(src: SourceSpec) -> list[str]:
 
 @dataclass(frozen=True, eq=False)
 class WindowSpec:
-    """A grain window: how strongly each frame of a grain blends in (peak 1).
+    """A grain window (see :mod:`engine.windows`): its family and a signal per parameter.
 
-    ``floor`` lifts the window so its ends are not 0: ``floor + (1 - floor) * w``. ``alpha`` is the
-    Tukey taper fraction (0: rectangle, 1: Hann); ``sigma`` the Gaussian's standard deviation as a
-    fraction of half the grain.
+    ``params`` holds every parameter the family takes (``floor``, ``alpha``, ``sigma``), defaults
+    filled in; evaluate them at an event's time and pass the values to :meth:`shape`.
     """
 
     family: str  # hann | tukey | triangle | gaussian | rectangle
-    floor: Signal = field(default_factory=lambda: Const(0.0))
-    alpha: Signal = field(default_factory=lambda: Const(0.5))
-    sigma: Signal = field(default_factory=lambda: Const(0.4))
+    params: dict[str, Signal] = field(default_factory=dict)
 
-    def shape(self, n: int, floor: float = 0.0, alpha: float = 0.5, sigma: float = 0.4) -> np.ndarray:
-        """The window over ``n`` frames (float64), for parameter values taken at the event's time."""
-        x = (np.arange(n) + 0.5) / n  # frame centres in (0, 1): no frame gets exactly 0
-        if self.family == "hann":
-            w = 0.5 - 0.5 * np.cos(2 * np.pi * x)
-        elif self.family == "triangle":
-            w = 1.0 - np.abs(2.0 * x - 1.0)
-        elif self.family == "gaussian":
-            w = np.exp(-0.5 * ((x - 0.5) / (0.5 * sigma)) ** 2)
-        elif self.family == "tukey":
-            a = min(max(alpha, 0.0), 1.0)
-            w = np.ones(n)
-            if a > 0:
-                edge = np.minimum(x, 1.0 - x)
-                taper = edge < a / 2
-                w[taper] = 0.5 - 0.5 * np.cos(2 * np.pi * edge[taper] / a)
-        elif self.family == "rectangle":
-            w = np.ones(n)
-        else:
-            raise ValueError(f"unknown window {self.family!r}")
-        return floor + (1.0 - floor) * w
+    def shape(self, length: int, **values: float) -> np.ndarray:
+        """The window over ``length`` frames, ``(length,)`` float32 in 0..1 (``engine.windows.window``)."""
+        from engine.windows import window
+
+        return window(self.family, length, **values)
 
 
 @dataclass(frozen=True, eq=False)
@@ -227,7 +209,7 @@ class VoiceProgram:
 
     def signals(self) -> list[Signal]:
         """Every signal of this voice (parameters, window, resolve and source tree)."""
-        out = [self.density, self.jitter, self.gain, self.window.floor, self.window.alpha, self.window.sigma]
+        out = [self.density, self.jitter, self.gain] + list(self.window.params.values())
         r = self.resolve
         if isinstance(r, MatchSpec):
             out += [r.k, r.taboo, r.join, r.latent] + ([r.radius] if r.radius is not None else [])

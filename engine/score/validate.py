@@ -18,6 +18,7 @@ from __future__ import annotations
 import difflib
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -25,6 +26,7 @@ from typing import Callable
 from corpus.catalog import Catalog
 from corpus.errors import GdanceError
 from engine import signals as S
+from engine.windows import window_params
 
 from . import ast
 from . import program as P
@@ -99,17 +101,12 @@ PARAMS = {
     "offset": _Param("offset", NUM, -1000, 1000),
     "position": _Param("position", NUM, -1e6, 1e6),
     "facing": _Param("facing", ANGLE, -1e6, 1e6),
-    "floor": _Param("window floor", NUM, 0, 1, hi_open=True, clip=(0, 0.999)),
-    "alpha": _Param("tukey alpha", NUM, 0, 1),
-    "sigma": _Param("gaussian sigma", NUM, 0, 1, lo_open=True, clip=(1e-3, 1)),
     "fps": _Param("fps", NUM, 1, 1000),
     "duration": _Param("duration", TIME, 0, MAX_DURATION, lo_open=True),
     "seed": _Param("seed", NUM, 0, 2 ** 63 - 1, whole=True),
     "tempo": _Param("tempo", NUM, 0, 1000, lo_open=True),
 }
 
-_WINDOW_OPTIONS = {"hann": ("floor",), "tukey": ("alpha", "floor"), "triangle": ("floor",),
-                   "gaussian": ("sigma", "floor"), "rectangle": ()}
 _RATE_KEYS = ("density", "hop", "overlap")
 DEFAULT_OVERLAP = 4.0
 DEFAULT_STEP = 0.1
@@ -284,10 +281,12 @@ class _Checker:
         raise _Fail
 
     def suggest(self, name: str, options) -> str:
-        options = sorted(options)
+        options = list(options)
+        if not options:
+            return "(there are none)"
         close = difflib.get_close_matches(name, options, n=1)
         listing = _listing(options)
-        return (f"{listing} (did you mean {close[0]}?)" if close else listing) if options else "nothing: none is defined"
+        return f"{listing} (did you mean {close[0]}?)" if close else listing
 
     # -- whole score
     def run(self) -> P.ScoreProgram | None:
@@ -848,19 +847,25 @@ class _Checker:
 
     def window(self, s: ast.Setting | None) -> P.WindowSpec:
         if s is None:
-            return P.WindowSpec("hann")
+            return P.WindowSpec("hann", {k: S.Const(p.default) for k, p in window_params("hann").items()})
         w: ast.Window = s.value
-        allowed = _WINDOW_OPTIONS[w.family]
-        kw = {}
+        spec = window_params(w.family)
+        given = dict(w.options)
         for name, val in w.options:
-            if name not in allowed:
-                self.error(w, f"window {w.family} has no option {name}",
-                           (f"{words(allowed)}" if allowed else "no options: rectangle(...) takes none"))
+            if name not in spec:
+                self.error(val, f"window {w.family} has no parameter {name}",
+                           f"{words(list(spec))}" if spec else "no parameters: rectangle takes none")
+        params = {}
+        for name, p in spec.items():
+            if name not in given:
+                params[name] = S.Const(p.default)
                 continue
-            sig = self.value(val, PARAMS[name])
-            if sig is not None:
-                kw[name] = sig
-        return P.WindowSpec(w.family, **kw)
+            hi = p.high if math.isfinite(p.high) else 1e6
+            param = _Param(f"{w.family}'s {name}", NUM, p.low, hi, p.low_open, p.high_open and math.isfinite(p.high),
+                           clip=(p.low + (1e-3 if p.low_open else 0.0), hi - (1e-3 if p.high_open else 0.0)))
+            sig = self.value(given[name], param)
+            params[name] = sig if sig is not None else S.Const(p.default)
+        return P.WindowSpec(w.family, params)
 
     def resolve(self, s: ast.Setting | None, ctx: _VoiceCtx) -> P.MatchSpec | P.DecodeSpec:
         if s is None:
@@ -1042,7 +1047,7 @@ class _Checker:
                 return
             if state.get(q) == 1:
                 names = [p[0] for p in path]
-                cycle = names[names.index(q):] + [q]
+                cycle = names[names.index(q):]
                 key = frozenset(cycle)
                 if key not in reported:
                     reported.add(key)
@@ -1077,8 +1082,12 @@ def _where(pos: ast.Pos) -> str:
     return f"{os.path.basename(pos.path) if pos.path else '<score>'}:{pos.line}"
 
 
+def _natural(name: str):
+    return [int(p) if p.isdigit() else p for p in re.split(r"(\d+)", str(name))]
+
+
 def _listing(names, what: str = "") -> str:
-    names = sorted(names)
+    names = sorted(names, key=_natural)
     if len(names) > 16:
         names = names[:15] + [f"... ({len(names)} in all)"]
     return words([str(n) for n in names], "and" if what else "or")

@@ -6,12 +6,15 @@ Usage::
 
 ``JOB.json`` is ``{"files": [BVH paths], "out": directory}``. Every file is imported with
 Blender's own BVH importer exactly as a user would (``global_scale=1``,
-``rotate_mode='NATIVE'``, ``update_scene_fps=True``, default Y-up to Z-up axes), every
-frame of the imported action is evaluated with ``scene.frame_set`` and the world position of
-every bone head and tail is written as raw little-endian float64 to ``out/K.f64`` (frame,
-bone, head/tail, xyz), where K is the file's index in the job. ``out/result.json`` records
-per file the bone names, the frame range, the scene frame rate the importer set and the
-axis-conversion matrix, so pytest (which has numpy; Blender's Python does not) can compare.
+``rotate_mode='NATIVE'``, ``update_scene_fps=True``, default Y-up to Z-up axes
+``axis_forward='-Z', axis_up='Y'``) into an emptied scene; every keyed frame is evaluated
+with ``scene.frame_set`` and the world position (``matrix_world @ pose_bone.head`` and
+``.tail``) of every bone is written as raw little-endian float32 (Blender's own precision)
+to ``out/K.f32``, shape (frames, bones, head/tail, xyz), K being the file's index in the
+job. ``out/result.json`` records per file the bone names, the frame range and keyframe
+counts of the action, the scene frame rate the importer set (``render.fps``,
+``render.fps_base``), and once the axis-conversion matrix, so that pytest (which has numpy;
+Blender's Python does not) can compare.
 
 Runs inside Blender's Python, so it uses only the standard library and bpy.
 """
@@ -63,8 +66,8 @@ def dump(path, out_path):
     keys = sorted({len(fc.keyframe_points) for fc in action.fcurves})
     mw = arm.matrix_world
     bones = list(arm.pose.bones)
-    buf = array("d")
-    for f in range(f0, f1 + 1):
+    buf = array("f")
+    for f in range(f0, f0 + max(keys, default=0)):  # every keyed frame
         scene.frame_set(f)
         for pb in bones:
             buf.extend(mw @ pb.head)
@@ -95,7 +98,7 @@ def main():
     conv = axis_conversion(from_forward="-Z", from_up="Y")
     results = []
     for k, path in enumerate(job["files"]):
-        results.append(dump(path, os.path.join(job["out"], "%d.f64" % k)))
+        results.append(dump(path, os.path.join(job["out"], "%d.f32" % k)))
     with _open(os.path.join(job["out"], "result.json"), "w") as fh:
         json.dump({"files": results, "axis_conversion": [list(row) for row in conv],
                    "blender_version": bpy.app.version_string}, fh)

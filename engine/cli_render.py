@@ -1,0 +1,42 @@
+"""``gdance render``: a score and a corpus in, a BVH (or .npz) out."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("render", help="render a score to BVH (or .npz)",
+                       description="Render a .gds score on a corpus into one BVH holding every dancer.")
+    p.add_argument("score", help="score file (.gds)")
+    p.add_argument("-o", "--output", required=True, help="output file: .bvh (all dancers) or .npz (arrays)")
+    p.add_argument("--seed", type=int, default=None, help="override the score's seed")
+    p.add_argument("--duration", type=float, default=None, metavar="SECONDS", help="override the score's duration")
+    p.add_argument("--corpus", default=None, help="corpus file, or 'default' (overrides the score's corpus line)")
+    p.add_argument("--split", action="store_true", help="one BVH file per dancer (OUT_<dancer>.bvh)")
+    p.add_argument("--midi-file", default=None, metavar="FILE.mid",
+                   help="apply a MIDI file's controller stream as if it were played live")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_render)
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from engine.api import load_score, open_corpus_for
+    from engine.output import write_output
+    from engine.render import render_program
+
+    program = load_score(args.score, corpus=args.corpus)
+    corpus = open_corpus_for(program, args.corpus)
+    controllers = None
+    if args.midi_file:
+        from engine.midi import read_midi_file
+
+        controllers = read_midi_file(args.midi_file, fps=program.fps)
+    result = render_program(program, corpus, seed=args.seed, duration=args.duration,
+                            controllers=controllers, progress=not args.no_progress and sys.stderr.isatty())
+    paths = write_output(args.output, result.dancers, split=args.split)
+    for path in paths:
+        print(f"wrote {path}")
+    print(result.stats.summary())
+    return 0

@@ -1,0 +1,142 @@
+"""Latent targets: where in latent space each grain event of a voice aims.
+
+A voice's source tree (:mod:`engine.score.program`) is evaluated at the voice's event times and
+gives one latent vector per event, ``(E, D)``:
+
+* ``follow take T a..b`` reads the take's latent trajectory -- the codes of its consecutive
+  grains -- at take time ``a + integral of rate`` (linear between neighbouring grains);
+* ``take T @ t`` is one grain's code; ``origin`` the zero vector;
+* ``walk`` is a random walk (:func:`engine.navigate.random_walk`) around its origin, one step
+  per event, reflected at ``limit``;
+* ``offset`` adds a value (every dimension) or a vector; ``interpolate``/``extrapolate`` mix two
+  sources event by event;
+* a voice name reads that voice's targets at these times (held before its first and after its
+  last event, linear between its events).
+
+Follow sources also report where in which take they are (``TakePosition``), so that ``match``
+can prefer the very grain the trajectory passes through (exact reconstruction).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from corpus.errors import GdanceError
+from engine import navigate
+from engine.score import program as P
+
+__all__ = ["VoiceTrajectory", "LatentContext", "evaluate_source", "take_time", "signal_values"]
+
+
+def signal_values(sig, times: np.ndarray, rng, controllers) -> np.ndarray:
+    """``sig`` evaluated at ``times`` as float64, with a recorded controller timeline (an object
+    with ``value_at(channel, cc, times)``) bound to those times; plain mappings pass through."""
+    t = np.asarray(times, dtype=np.float64)
+    if controllers is not None and not isinstance(controllers, dict) and hasattr(controllers, "value_at"):
+        timeline = controllers
+        controllers = lambda ch, cc: timeline.value_at(ch, cc, t)  # noqa: E731
+    return np.asarray(sig.evaluate(t, rng, controllers), dtype=np.float64)
+
+
+@dataclass
+class VoiceTrajectory:
+    """The latent targets of a voice's events: ``times (E,)`` seconds, ``z (E, D)``."""
+
+    times: np.ndarray
+    z: np.ndarray
+
+    def at(self, times: np.ndarray) -> np.ndarray:
+        """Targets read at other ``times`` ``(M,)``: linear between events, held at the ends."""
+        if self.times.size == 0:
+            raise GdanceError("a followed voice has no grain events to follow")
+        t = np.asarray(times, dtype=np.float64)
+        return np.stack([np.interp(t, self.times, self.z[:, d]) for d in range(self.z.shape[1])], axis=1)
+
+
+@dataclass
+class LatentContext:
+    """What source evaluation needs from the corpus and the render.
+
+    take_trajectory(take, scale) -> (grain start times (N,) seconds, latents (N, D)).
+    point(take, time, scale) -> (D,) latent of the grain of ``take`` starting nearest ``time``.
+    voices : targets of the voices computed so far, by qualified name.
+    rng : generator for walks of this voice.
+    controllers : MIDI controller values for signals.
+    fps, num_frames : the timeline.
+    """
+
+    take_trajectory: Callable[[str, str], tuple[np.ndarray, np.ndarray]]
+    point: Callable[[str, float, str], np.ndarray]
+    voices: dict[str, VoiceTrajectory]
+    rng: np.random.Generator
+    controllers: object
+    fps: float
+    num_frames: int
+
+
+def take_time(src: P.FollowSource, times: np.ndarray, ctx: LatentContext) -> np.ndarray:
+    """Take time (seconds) a follow source is at, at each score time in ``times``.
+
+    The rate signal is integrated on the frame grid from ``src.at`` (before it the source waits
+    at ``start``); past ``end`` it holds, or wraps with ``loop``.
+    """
+    grid = np.arange(ctx.num_frames + 1) / ctx.fps
+    rate = signal_values(src.rate, grid, ctx.rng, ctx.controllers)
+    moving = (grid >= src.at).astype(np.float64)
+    travelled = np.concatenate([[0.0], np.cumsum(rate[:-1] * moving[:-1] / ctx.fps)])
+    pos = src.start + np.interp(np.asarray(times, dtype=np.float64), grid, travelled)
+    span = src.end - src.start
+    if src.loop and span > 0:
+        return src.start + np.mod(pos - src.start, span)
+    return np.clip(pos, min(src.start, src.end), max(src.start, src.end))
+
+
+def evaluate_source(src: P.SourceSpec, times: np.ndarray, scale: str, ctx: LatentContext,
+                    dim: int) -> tuple[np.ndarray, tuple[str, np.ndarray] | None]:
+    """Latent targets ``(E, dim)`` of ``src`` at event ``times``; plus ``(take, take times)``
+    when the source is a plain ``follow`` (used by ``match`` to find the grain passed through)."""
+    t = np.asarray(times, dtype=np.float64)
+    e = t.size
+    if isinstance(src, P.FollowSource):
+        starts, lat = ctx.take_trajectory(src.take, scale)
+        tt = take_time(src, t, ctx)
+        idx = np.interp(tt, starts, np.arange(len(starts), dtype=np.float64))
+        return navigate.sample_trajectory(lat, idx).reshape(e, dim), (src.take, tt)
+    if isinstance(src, P.PointSource):
+        return np.broadcast_to(ctx.point(src.take, src.time, scale), (e, dim)).astype(np.float64), None
+    if isinstance(src, P.OriginSource):
+        return np.zeros((e, dim)), None
+    if isinstance(src, P.VoiceSource):
+        traj = ctx.voices.get(src.voice)
+        if traj is None:  # the validator orders voices so this cannot happen for a checked score
+            raise GdanceError(f"voice {src.voice!r} is followed before it is computed")
+        if traj.z.shape[1] != dim:
+            raise GdanceError(f"voice {src.voice!r} has {traj.z.shape[1]}-dimensional latents, "
+                              f"this voice's scale {scale!r} needs {dim}: follow a voice of the same scale")
+        return traj.at(t), None
+    if isinstance(src, P.OffsetSource):
+        base, _ = evaluate_source(src.source, t, scale, ctx, dim)
+        if isinstance(src.amount, tuple):
+            if len(src.amount) != dim:
+                raise GdanceError(f"offset vector has {len(src.amount)} values; scale {scale!r} latents have {dim}")
+            amount = np.stack([signal_values(a, t, ctx.rng, ctx.controllers) for a in src.amount], axis=1)
+        else:
+            amount = signal_values(src.amount, t, ctx.rng, ctx.controllers)[:, None]
+        return navigate.offset_trajectory(base, np.broadcast_to(amount, base.shape)), None
+    if isinstance(src, P.InterpolateSource):
+        a, _ = evaluate_source(src.a, t, scale, ctx, dim)
+        b, _ = evaluate_source(src.b, t, scale, ctx, dim)
+        return navigate.interpolate(a, b, signal_values(src.t, t, ctx.rng, ctx.controllers)).reshape(e, dim), None
+    if isinstance(src, P.WalkSource):
+        origin, _ = evaluate_source(src.origin, t, scale, ctx, dim)
+        if e == 0:
+            return origin, None
+        t0 = t[:1]
+        step = float(signal_values(src.step, t0, ctx.rng, ctx.controllers)[0])
+        limit = None if src.limit is None else float(signal_values(src.limit, t0, ctx.rng, ctx.controllers)[0])
+        walk = navigate.random_walk(np.zeros(dim), e, step, ctx.rng, limit=limit, mode=src.smooth)
+        return origin + walk, None
+    raise TypeError(f"unknown latent source {type(src).__name__}")  # pragma: no cover

@@ -1,0 +1,160 @@
+"""Resolving grain events into frames: best-match lookup in the corpus, or decoding.
+
+``match``: the ``k`` latent nearest neighbours of each event's target are fetched in one
+batched index query, then each event picks the candidate of least cost::
+
+    cost = latent * |z_c - z_target| / sqrt(D)
+         + sum_d weights[d] * |descriptor_d(c) - target_d| (standardized descriptors)
+         + join * join_cost(c, previous grain of the voice)
+
+``join_cost`` compares the candidate's first frames with the frames of the voice's previous
+grain that overlap them in time: the mean distance of heading-free joint positions plus the
+mean distance of their frame-to-frame velocities, in figure heights. Taboo removes the grains
+the voice used in its last ``taboo`` seconds; ``radius`` refuses candidates farther than that
+from the target (the event is dropped). Events without join cost or taboo are chosen all at
+once (vectorized); otherwise choices are made in time order, because each depends on the last.
+
+When a voice plainly follows a take, the grain the trajectory passes through is itself the
+candidate at distance 0, so reconstruction plays the take's own frames.
+
+``decode``: every decode event of a scale in the whole render goes through the model's decoder
+in batches (:meth:`corpus.model.GrainModel.decode`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from corpus import fk
+from corpus.store import Corpus
+
+__all__ = ["MatchRequest", "match_events", "pose_positions"]
+
+
+@dataclass
+class MatchRequest:
+    """The match parameters of one voice's events (already evaluated per event).
+
+    z : ``(E, D)`` latent targets; frames : ``(E,)`` onset frames; k, latent, join, taboo
+    (seconds), radius (inf for none) : ``(E,)``; desc_target, desc_weight : ``(E, K)``
+    standardized descriptor targets and weights (weight 0 where unused); takes : take indices
+    allowed (None: all); exact : ``(E,)`` grain id the voice's follow trajectory passes
+    through (-1 when not following).
+    """
+
+    z: np.ndarray
+    frames: np.ndarray
+    k: np.ndarray
+    latent: np.ndarray
+    join: np.ndarray
+    taboo: np.ndarray
+    radius: np.ndarray
+    desc_target: np.ndarray
+    desc_weight: np.ndarray
+    takes: list[int] | None
+    exact: np.ndarray
+
+
+_POSE_CACHE: dict[int, np.ndarray] = {}
+
+
+def pose_positions(corpus: Corpus) -> np.ndarray:
+    """``(F, J, 3)`` float32 heading-free joint positions of every corpus frame, in figure heights.
+
+    The root sits at (0, height, 0) facing +Z, so positions compare poses, not places. Computed
+    once per corpus object (about 10 MB for the default corpus)."""
+    key = id(corpus)
+    if key not in _POSE_CACHE:
+        sk = corpus.skeleton
+        root = np.zeros((corpus.num_frames, 3), np.float32)
+        root[:, 1] = corpus.root_height
+        pos, _ = fk.forward_kinematics(sk.parents, corpus.full_rotations(), sk.offsets, root)
+        _POSE_CACHE.clear()
+        _POSE_CACHE[key] = (pos / fk.figure_height(sk)).astype(np.float32)
+    return _POSE_CACHE[key]
+
+
+def match_events(corpus: Corpus, scale: str, req: MatchRequest) -> np.ndarray:
+    """Chosen grain id per event ``(E,)`` int64, ``-1`` where no candidate is acceptable."""
+    e = req.z.shape[0]
+    if e == 0:
+        return np.zeros(0, np.int64)
+    s = corpus.scale(scale)
+    index = corpus.index(scale)
+    kmax = int(np.max(req.k))
+    taboo_on = np.any(req.taboo > 0)
+    extra = 0
+    if taboo_on:
+        # Fetch enough candidates to survive removing the voice's recent grains: at most as
+        # many as the voice has events inside one taboo span.
+        horizon = np.searchsorted(req.frames, req.frames - req.taboo * corpus.fps, side="left")
+        extra = int(min(max(len(s) - kmax, 0), np.max(np.arange(e) - horizon)))
+    res = index.search(req.z.astype(np.float32), k=min(kmax + max(extra, 0), len(s)),
+                       takes=req.takes)
+    ids = np.asarray(res.ids, dtype=np.int64).reshape(e, -1)
+    dist = np.asarray(res.distances, dtype=np.float64).reshape(e, -1)
+    # Each event considers its own first k (+ the taboo margin) neighbours.
+    valid = (ids >= 0) & (np.arange(ids.shape[1])[None, :] < req.k[:, None] + extra)
+    # The grain a follow trajectory passes through joins the candidates at its true distance.
+    has_exact = req.exact >= 0
+    if np.any(has_exact):
+        ex = np.where(has_exact & ~(ids == req.exact[:, None]).any(axis=1), req.exact, -1)
+        ex_dist = np.linalg.norm(s.latents[np.maximum(ex, 0)] - req.z, axis=1)
+        ids = np.concatenate([ids, ex[:, None]], axis=1)
+        dist = np.concatenate([dist, np.where(ex >= 0, ex_dist, np.inf)[:, None]], axis=1)
+        valid = np.concatenate([valid, (ex >= 0)[:, None]], axis=1)
+    valid &= dist <= req.radius[:, None]
+    d = req.z.shape[1]
+    cost = req.latent[:, None] * dist / np.sqrt(d)
+    if np.any(req.desc_weight > 0):
+        sd = corpus.standardized_descriptors(scale)[np.maximum(ids, 0)]  # (E, C, K)
+        cost = cost + np.sum(req.desc_weight[:, None, :] * np.abs(sd - req.desc_target[:, None, :]), axis=2)
+    cost = np.where(valid, cost, np.inf)
+    if not taboo_on and not np.any(req.join > 0):
+        # Only the first k candidates (by latent distance) count, plus the followed grain.
+        best = np.argmin(cost, axis=1)
+        chosen = ids[np.arange(e), best]
+        return np.where(np.isfinite(cost[np.arange(e), best]), chosen, -1)
+    return _sequential_choice(corpus, s, ids, cost, req)
+
+
+#: Overlap frames compared by the join cost (the first ones; enough to judge a seam).
+JOIN_FRAMES = 8
+
+
+def _sequential_choice(corpus: Corpus, s, ids: np.ndarray, cost: np.ndarray, req: MatchRequest) -> np.ndarray:
+    """Choices in time order: taboo and join cost depend on the previous choices."""
+    e = ids.shape[0]
+    pose = None
+    if np.any(req.join > 0):
+        pose = pose_positions(corpus)[:, corpus.animated_joints]
+    offsets = np.array([t.frame_offset for t in corpus.takes], dtype=np.int64)
+    first_frame = offsets[s.take] + s.start  # corpus frame of each grain's frame 0
+    horizon = np.searchsorted(req.frames, req.frames - req.taboo * corpus.fps, side="left")
+    chosen = np.full(e, -1, np.int64)
+    prev = -1
+    prev_frame = 0
+    for i in range(e):
+        c = cost[i].copy()
+        if req.taboo[i] > 0 and horizon[i] < i:
+            recent = chosen[horizon[i]:i]
+            c[np.isin(ids[i], recent[recent >= 0])] = np.inf
+        if pose is not None and req.join[i] > 0 and prev >= 0:
+            lag = int(req.frames[i] - prev_frame)
+            n = min(s.length - lag, JOIN_FRAMES)
+            ok = np.isfinite(c)
+            if n >= 2 and np.any(ok):
+                span = np.arange(n)
+                a = pose[first_frame[ids[i][ok]][:, None] + span]   # (C, n, A, 3) candidates' first frames
+                b = pose[first_frame[prev] + lag + span]              # (n, A, 3) previous grain over the overlap
+                dp = np.sqrt(((a - b) ** 2).sum(-1)).mean(axis=(1, 2))
+                dv = np.sqrt(((np.diff(a, axis=1) - np.diff(b, axis=0)) ** 2).sum(-1)).mean(axis=(1, 2))
+                # velocity difference per frame, scaled to heights per 0.1 s like the positions
+                c[ok] += req.join[i] * (dp + dv * corpus.fps / 10.0)
+        best = int(np.argmin(c))
+        if np.isfinite(c[best]):
+            chosen[i] = ids[i, best]
+            prev, prev_frame = int(chosen[i]), int(req.frames[i])
+    return chosen

@@ -1,0 +1,328 @@
+"""The canonical text of a score: what ``gdance fmt`` prints.
+
+One statement per line (a voice of one statement stays on one line), two-space indentation, one space around ``->``, ``@`` and binary
+operators, none inside brackets, units written against their number (``10s``, ``8/s``) except
+the word units (``4 beats``, ``6 frames``), numbers in their shortest exact form, blank lines
+between groups. Statements keep their order, and comments stay with the line they were
+written on (a comment on its own line goes before the statement that followed it).
+
+``parse(format_score(tree)) == tree`` for every tree the parser can produce.
+"""
+
+from __future__ import annotations
+
+import re
+
+from . import ast
+
+__all__ = ["format_score", "format_value", "format_source"]
+
+INDENT = "  "
+_WORD_UNITS = {"beat", "beats", "frame", "frames"}
+_NUMBER = re.compile(r"(\d+(\.\d+)?|\.\d+)([eE][+-]?\d+)?")
+_PREC = {"+": 1, "-": 1, "*": 2, "/": 2}
+
+
+def _num(v: float) -> str:
+    if v == int(v) and abs(v) < 1e16:
+        return str(int(v))
+    return repr(float(v))
+
+
+def _quote(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+# ---- values --------------------------------------------------------------------------------------
+
+def format_value(node, prec: int = 0) -> str:
+    """A value as text; ``prec`` is the binding strength of the context (parenthesize if weaker)."""
+    t = type(node)
+    if t is ast.Number:
+        text = _num(node.value)
+        if node.unit is None:
+            return text
+        return f"{text} {node.unit}" if node.unit in _WORD_UNITS else text + node.unit
+    if t is ast.Name:
+        return node.name
+    if t is ast.Neg:
+        inner = format_value(node.operand, 3)
+        return "-" + inner
+    if t is ast.BinOp:
+        p = _PREC[node.op]
+        left = format_value(node.left, p)
+        right = format_value(node.right, p + 1)
+        text = f"{left} {node.op} {right}"
+        return f"({text})" if p < prec else text
+    if t is ast.Midi:
+        text = f"midi cc {_num(node.cc.value)}"
+        if node.channel is not None:
+            text += f" ch {_num(node.channel.value)}"
+        text += f" -> {_range(node.range)}"
+        if node.curve is not None:
+            text += f" curve {_curve(node.curve)}"
+        if node.default is not None:
+            text += f" default {format_value(node.default)}"
+        return f"({text})" if prec > 0 else text
+    if t is ast.Ramp:
+        args = [f"{format_value(node.start)} -> {format_value(node.end)}"]
+        if node.span is not None:
+            args.append(_range(node.span))
+        if node.curve is not None:
+            args.append(f"curve={_curve(node.curve)}")
+        return f"ramp({', '.join(args)})"
+    if t is ast.Env:
+        chain = " -> ".join(f"{format_value(p.level)} @ {format_value(p.time)}" for p in node.points)
+        args = [chain] + ([f"curve={_curve(node.curve)}"] if node.curve is not None else [])
+        return f"env({', '.join(args)})"
+    if t is ast.Seq:
+        args = [format_value(i) for i in node.items]
+        if node.order is not None:
+            args.append(f"order={node.order}")
+        if node.every is not None:
+            args.append(_every(node.every))
+        return f"seq({', '.join(args)})"
+    if t is ast.Uniform:
+        args = [_range(node.range)] + ([_every(node.every)] if node.every is not None else [])
+        return f"uniform({', '.join(args)})"
+    if t is ast.Gauss:
+        args = [format_value(node.mean), format_value(node.deviation)]
+        args += [_every(node.every)] if node.every is not None else []
+        return f"gauss({', '.join(args)})"
+    if t is ast.Brown:
+        args = [_range(node.range)]
+        if node.step is not None:
+            args.append(f"step={format_value(node.step)}")
+        if node.start is not None:
+            args.append(f"start={format_value(node.start)}")
+        if node.every is not None:
+            args.append(_every(node.every))
+        return f"brown({', '.join(args)})"
+    if t is ast.Lfo:
+        args = [node.shape, format_value(node.rate), _range(node.range)]
+        if node.phase is not None:
+            args.append(f"phase={format_value(node.phase)}")
+        return f"lfo({', '.join(args)})"
+    raise TypeError(f"not a value node: {node!r}")
+
+
+def _range(r: ast.Range) -> str:
+    return f"{format_value(r.lo, 3)}..{format_value(r.hi, 3)}"
+
+
+def _curve(c: ast.Curve) -> str:
+    return c.kind if c.param is None else f"{c.kind}({format_value(c.param)})"
+
+
+def _every(e: ast.Every) -> str:
+    return "every=event" if e.time is None else f"every={format_value(e.time)}"
+
+
+# ---- sources -------------------------------------------------------------------------------------
+
+def format_source(node) -> str:
+    t = type(node)
+    if t is ast.Ref:
+        return node.name if node.dancer is None else f"{node.dancer}.{node.name}"
+    if t is ast.Follow:
+        text = f"follow take {_quote(node.take)}"
+        if node.span is not None:
+            text += " " + _range(node.span)
+        if node.rate is not None:
+            text += f" rate {format_value(node.rate)}"
+        if node.at is not None:
+            text += f" at {format_value(node.at)}"
+        if node.loop:
+            text += " loop"
+        return text
+    if t is ast.Point:
+        return f"take {_quote(node.take)} @ {format_value(node.time)}"
+    if t is ast.Origin:
+        return "origin"
+    if t is ast.Walk:
+        o = node.origin
+        origin = format_source(o) if isinstance(o, (ast.Ref, ast.Point, ast.Origin)) else f"({format_source(o)})"
+        text = f"walk from {origin}"
+        if node.step is not None:
+            text += f" step {format_value(node.step)}"
+        if node.limit is not None:
+            text += f" limit {format_value(node.limit)}"
+        if node.smooth is not None:
+            text += f" smooth {node.smooth}"
+        return text
+    if t is ast.Interpolate:
+        name = "extrapolate" if node.extrapolate else "interpolate"
+        return f"{name}({format_source(node.a)}, {format_source(node.b)}, {format_value(node.t)})"
+    if t is ast.Offset:
+        return f"offset({format_source(node.source)}, {_amount(node.amount)})"
+    raise TypeError(f"not a source node: {node!r}")
+
+
+def _amount(a) -> str:
+    if isinstance(a, ast.Vector):
+        return "[" + ", ".join(format_value(x) for x in a.items) + "]"
+    return format_value(a)
+
+
+# ---- statements ----------------------------------------------------------------------------------
+
+def _setting(s: ast.Setting) -> str:
+    if s.key == "scale":
+        name = s.value
+        return f"scale {name}" if _NUMBER.fullmatch(name) else f"scale {_quote(name)}"
+    if s.key == "window":
+        w: ast.Window = s.value
+        opts = ", ".join(f"{k}={format_value(v)}" for k, v in w.options)
+        return f"window {w.family}" + (f"({opts})" if opts else "")
+    if s.key == "resolve":
+        r = s.value
+        if isinstance(r, ast.Decode):
+            return "resolve decode"
+        parts = ["resolve match"]
+        parts += [f"{k}={format_value(v)}" for k, v in r.options]
+        if r.targets is not None:
+            parts.append("target(" + ", ".join(f"{k}={format_value(v)}" for k, v in r.targets) + ")")
+        if r.weights is not None:
+            parts.append("weights(" + ", ".join(f"{k}={format_value(v)}" for k, v in r.weights) + ")")
+        if r.takes is not None:
+            parts.append("takes(" + ", ".join(_quote(t) for t in r.takes) + ")")
+        return " ".join(parts)
+    return f"{s.key} {format_value(s.value)}"
+
+
+def _statement(s) -> str:
+    t = type(s)
+    if t is ast.Setting:
+        return _setting(s)
+    if t is ast.SourceStmt:
+        src = s.source
+        return format_source(src) if isinstance(src, (ast.Follow, ast.Walk)) else f"source {format_source(src)}"
+    if t is ast.OffsetStmt:
+        return f"offset {_amount(s.amount)}"
+    if t is ast.Mix:
+        return "mix " + ", ".join(e.name if e.weight is None else f"{e.name}={format_value(e.weight)}"
+                                  for e in s.entries)
+    if t is ast.Header:
+        if s.key == "corpus":
+            return "corpus default" if s.value is None else f"corpus {_quote(s.value)}"
+        return f"{s.key} {format_value(s.value)}"
+    if t is ast.Include:
+        return f"include {_quote(s.path)}"
+    if t is ast.Let:
+        v = s.value
+        text = format_source(v) if isinstance(v, (ast.Follow, ast.Walk, ast.Point, ast.Origin, ast.Interpolate,
+                                                   ast.Offset)) else format_value(v)
+        return f"let {s.name} = {text}"
+    raise TypeError(f"not a statement: {s!r}")
+
+
+class _Out:
+    """Printed lines, each tagged with the source lines it came from (for placing comments)."""
+
+    def __init__(self):
+        self.lines: list[tuple[int, str, int, int]] = []  # (depth, text, first line, last line)
+
+    def add(self, depth: int, text: str, first: int, last: int) -> None:
+        self.lines.append((depth, text, first, last))
+
+    def blank(self) -> None:
+        if self.lines and self.lines[-1][1] != "":
+            self.lines.append((0, "", -1, -1))
+
+
+def _block(out: _Out, depth: int, opener: str, node, body: tuple) -> None:
+    if not body:
+        out.add(depth, opener + " {}", node.pos.line, node.pos.end_line)
+        return
+    out.add(depth, opener + " {", node.pos.line, node.pos.line)
+    _body(out, depth + 1, body)
+    out.add(depth, "}", node.pos.end_line, node.pos.end_line)
+
+
+def _is_block(item) -> bool:
+    """Printed on several lines: a dancer with a body, a voice with more than one statement."""
+    return (isinstance(item, ast.Dancer) and bool(item.body)) or (isinstance(item, ast.Voice) and len(item.body) > 1)
+
+
+def _body(out: _Out, depth: int, items) -> None:
+    prev = None
+    for item in items:
+        if prev is not None and (_is_block(item) or _is_block(prev) or
+                                 (isinstance(prev, (ast.Voice, ast.Mix)) or isinstance(item, (ast.Voice, ast.Mix)))
+                                 and type(prev) is not type(item)):
+            out.blank()
+        _item(out, depth, item)
+        prev = item
+
+
+def _item(out: _Out, depth: int, item) -> None:
+    if isinstance(item, ast.Dancer):
+        opener = f"dancer {item.name}"
+        pl = item.placement
+        if pl is not None:
+            opener += f" at ({format_value(pl.x)}, {format_value(pl.y)}, {format_value(pl.z)})"
+            if pl.facing is not None:
+                opener += f" facing {format_value(pl.facing)}"
+        _block(out, depth, opener, item, item.body)
+    elif isinstance(item, ast.Voice):
+        opener = f"voice {item.name}" + ("" if item.source is None else f" = {format_source(item.source)}")
+        if item.source is not None and not item.body:
+            out.add(depth, opener, item.pos.line, item.pos.end_line)
+        elif len(item.body) == 1:  # a one-statement voice stays on one line
+            out.add(depth, f"{opener} {{ {_statement(item.body[0])} }}", item.pos.line, item.pos.end_line)
+        else:
+            _block(out, depth, opener, item, item.body)
+    else:
+        out.add(depth, _statement(item), item.pos.line, item.pos.end_line)
+
+
+def _group(item) -> str:
+    return {ast.Header: "header", ast.Include: "include", ast.Let: "let", ast.Setting: "setting",
+            ast.Dancer: "dancer"}.get(type(item), "other")
+
+
+def format_score(score: ast.Score) -> str:
+    """The canonical text of a parsed score, comments included, ending in one newline."""
+    out = _Out()
+    prev = None
+    for item in score.items:
+        if prev is not None and (_group(item) != _group(prev) or _group(item) == "dancer"):
+            out.blank()
+        _item(out, 0, item)
+        prev = item
+    lines = _place_comments(out.lines, score.comments)
+    text = "\n".join((INDENT * d + t).rstrip() for d, t in lines).strip("\n")
+    return text + "\n" if text else ""
+
+
+def _place_comments(lines: list, comments) -> list[tuple[int, str]]:
+    """Merge comments into the printed lines by their source line numbers."""
+    result = [[d, t, first] for d, t, first, _ in lines]
+    inserts: dict[int, list[str]] = {}  # index in `lines` -> standalone comments before it
+    tail: list[str] = []
+    for c in comments:
+        if c.standalone:
+            idx = next((i for i, (_, t, first, _) in enumerate(lines) if t and first > c.line), None)
+            if idx is None:
+                tail.append(c.text)
+            else:
+                inserts.setdefault(idx, []).append(c.text)
+        else:
+            idx = None
+            for i, (_, t, first, _) in enumerate(lines):
+                if t and first <= c.line:
+                    idx = i
+                elif t and first > c.line:
+                    break
+            if idx is None:
+                inserts.setdefault(0, []).append(c.text)
+            else:
+                result[idx][1] += "  " + c.text
+    merged: list[tuple[int, str]] = []
+    for i, (d, t, _) in enumerate(result):
+        if i in inserts:
+            depth = d + 1 if t == "}" else d
+            merged.extend((depth, text) for text in inserts[i])
+        merged.append((d, t))
+    merged.extend((0, text) for text in tail)
+    return merged
