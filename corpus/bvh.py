@@ -40,7 +40,8 @@ _MOTION_LINE = re.compile(r"^[ \t]*MOTION[ \t]*\r?$", flags=re.MULTILINE | re.IG
 _FRAMES = re.compile(r"Frames\s*:\s*(.*)", flags=re.IGNORECASE)
 _FRAME_TIME = re.compile(r"Frame\s+Time\s*:\s*(.*)", flags=re.IGNORECASE)
 #: what a motion value may look like (stricter than Python's float(), which takes "1_0")
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf|infinity)", flags=re.IGNORECASE)
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?|[+-]?(?:nan|inf|infinity)",
+                     flags=re.IGNORECASE | re.ASCII)
 
 
 def read_bvh(path: str | os.PathLike, fps: float | None = None, name: str | None = None) -> Motion:
@@ -70,6 +71,8 @@ def read_bvh(path: str | os.PathLike, fps: float | None = None, name: str | None
 
 
 def _decode(data: bytes, source: str) -> str:
+    if data[:2] in (b"\xff\xfe", b"\xfe\xff"):
+        raise BVHError("UTF-16 text is not supported: save the file as UTF-8 or ASCII", source, 1)
     nul = data.find(b"\x00")
     if nul >= 0:
         raise BVHError("not a text file (contains NUL bytes)", source, data[:nul].count(b"\n") + 1)

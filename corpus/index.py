@@ -370,6 +370,7 @@ def _build_faiss(x: np.ndarray, kind: str, nlist: int | None, seed: int):
     quantizer = faiss.IndexFlatL2(d)
     index = faiss.IndexIVFFlat(quantizer, d, nlist, faiss.METRIC_L2)
     index.cp.seed = seed
+    index.cp.min_points_per_centroid = 1  # small corpora forced to IVF: no FAISS warning
     # k-means on a seeded sample of 64 points per list (FAISS would subsample at 256).
     rng = np.random.default_rng(seed)
     m = min(n, 64 * nlist)

@@ -358,12 +358,16 @@ def make_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
     return np.moveaxis(out, 0, axis)
 
 
+#: quaternion pairs per block in :func:`slerp`: its temporaries then stay in the L2 cache
+_SLERP_BLOCK = 16384
+
+
 def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     """Spherical linear interpolation from ``q0`` (t=0) to ``q1`` (t=1) along the shortest arc.
 
     ``q0``, ``q1``: unit quaternions ``(..., 4)``; ``t``: amount, broadcast against the
     leading axes (a scalar, or shape ``(...)``). Returns ``(..., 4)`` in the common float
-    dtype of ``q0`` and ``q1`` (float32 stays float32 and takes the fast path).
+    dtype of ``q0`` and ``q1`` (float32 stays float32, and is about twice as fast).
 
     ``q1`` is taken on ``q0``'s hemisphere, so an antipodal pair (``q1 == -q0``, the same
     rotation) gives that rotation rather than a spin through 360 degrees. Values of ``t``
@@ -374,36 +378,52 @@ def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     product clamped just below 1, so for pairs closer than that (about 3e-4 rad in float32)
     the weights are ``sin((1 - t) h) / sin h`` and ``sin(t h) / sin h`` for a tiny ``h``, which
     equal the linear weights ``1 - t`` and ``t`` to within ``h**2``: exact to float precision
-    and free of 0/0, with no ``np.where``. Everything runs in place on a few
-    ``(...)``-shaped temporaries, which is what makes it fast (see benchmarks/bench_motion.py).
+    and free of 0/0, with no ``np.where``. The work runs in place, block by block along the
+    first axis, on a few small buffers (see benchmarks/bench_motion.py for its speed).
     """
     q0 = _float(q0)
     q1 = _float(q1)
     dt = np.result_type(q0, q1)
-    q0 = q0.astype(dt, copy=False)
-    q1 = q1.astype(dt, copy=False)
     t = np.asarray(t, dtype=dt)
-    d = np.einsum("...i,...i->...", q0, q1)
-    lead = np.broadcast_shapes(d.shape, t.shape)
-    if lead == ():  # ufunc out= needs arrays, not numpy scalars
+    lead = np.broadcast_shapes(q0.shape[:-1], q1.shape[:-1], t.shape)
+    if lead == ():  # blocks need a first axis
         return slerp(q0[None], q1[None], t[None])[0]
-    if d.shape != lead:
-        d = np.broadcast_to(d, lead).copy()
-    h = np.abs(d)
-    np.minimum(h, 1 - np.finfo(dt).epsneg, out=h)
-    np.arccos(h, out=h)  # half the rotation angle between q0 and q1, in (0, pi/2]
-    w1 = np.multiply(t, h)
-    w0 = np.subtract(h, w1)
-    inv = np.sin(h, out=h)
-    np.reciprocal(inv, out=inv)
-    np.sin(w1, out=w1)
-    w1 *= inv
-    np.sin(w0, out=w0)
-    w0 *= inv
-    w1 *= np.copysign(np.ones((), dt), d)  # q1 -> -q1 when the pair lies in opposite hemispheres
-    out = np.multiply(q0, w0[..., None])
-    out += q1 * w1[..., None]
+    q0 = np.broadcast_to(q0.astype(dt, copy=False), lead + (4,))
+    q1 = np.broadcast_to(q1.astype(dt, copy=False), lead + (4,))
+    t = np.broadcast_to(t, lead)
+    out = np.empty(lead + (4,), dtype=dt)
+    inner = int(np.prod(lead[1:], dtype=np.int64))
+    rows = max(1, _SLERP_BLOCK // max(inner, 1))
+    shape = (min(rows, lead[0]),) + lead[1:]
+    bufs = [np.empty(shape, dt) for _ in range(4)] + [np.empty(shape + (4,), dt)]
+    for a in range(0, lead[0], rows):
+        b = min(a + rows, lead[0])
+        _slerp_block(q0[a:b], q1[a:b], t[a:b], out[a:b], *(x[: b - a] for x in bufs))
     return out
+
+
+def _slerp_block(q0, q1, t, out, d, h, w0, w1, tmp) -> None:
+    """One block of :func:`slerp`, written into ``out``; ``d h w0 w1 tmp`` are scratch."""
+    np.multiply(q0, q1, out=tmp)
+    np.add(tmp[..., 0], tmp[..., 1], out=d)
+    d += tmp[..., 2]
+    d += tmp[..., 3]  # d = q0 . q1
+    np.abs(d, out=h)
+    np.minimum(h, 1 - np.finfo(out.dtype).epsneg, out=h)
+    np.arccos(h, out=h)  # half the rotation angle between q0 and q1, in (0, pi/2]
+    np.multiply(t, h, out=w1)
+    np.subtract(h, w1, out=w0)
+    np.sin(h, out=h)
+    np.reciprocal(h, out=h)
+    np.sin(w1, out=w1)
+    w1 *= h
+    np.sin(w0, out=w0)
+    w0 *= h
+    np.copysign(1, d, out=d)
+    w1 *= d  # q1 -> -q1 when the pair lies in opposite hemispheres
+    np.multiply(q0, w0[..., None], out=out)
+    np.multiply(q1, w1[..., None], out=tmp)
+    out += tmp
 
 
 def from_yaw(yaw_angle: np.ndarray, up_axis: int = 1) -> np.ndarray:

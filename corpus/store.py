@@ -72,6 +72,9 @@ __all__ = [
     "Corpus",
     "build_corpus",
     "add_takes",
+    "load_corpus_models",
+    "load_scale_sources",
+    "expand_inputs",
     "write_corpus",
 ]
 
@@ -1177,6 +1180,12 @@ def add_takes(
     corpus.scales = {n: None for n in sources}  # type: ignore[misc]
     target = path if output is None else Path(output)
     return write_corpus(corpus, target, _scale_generator(corpus, old, sources, feats, len(old.takes), progress))
+
+
+def load_corpus_models(path_or_default: str | os.PathLike) -> dict[str, "GrainModel"]:
+    """Every model embedded in a corpus file, by scale name (imports torch)."""
+    c = Corpus.open(path_or_default)
+    return {name: c.model(name) for name in c.scales}
 
 
 def load_scale_sources(specs: Sequence[str], hops: dict[str, int] | None = None) -> list[ScaleSource]:

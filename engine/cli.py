@@ -25,6 +25,7 @@ COMMAND_MODULES = [
     "engine.cli_score",
     "engine.cli_corpus",
     "engine.cli_render",
+    "engine.cli_live",
 ]
 
 

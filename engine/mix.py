@@ -24,14 +24,16 @@ the base pose:
   wherever the amounts add up to 1 or more (a grain at full amount, or Hann windows at hop
   L/2, which sum to ``1 + floor``) the base is hidden completely. ``base_rule="product"``
   uses ``prod_i (1 - a_i)``, the base's share in the paper's sequential SLERP; it also equals
-  SLERP for one grain but leaks the base into covered regions (25 % of the weight mid-way
-  between two Hann grains at hop L/2, so dancers pulse towards the base pose twice per grain).
+  SLERP for one grain but leaks the base into covered regions (about a fifth of the weight
+  mid-way between two Hann grains at hop L/2: 17 % measured, 22 degrees of error when
+  re-mixing a real take), so dancers pulse towards the base pose twice per grain.
 
 Both rules are symmetric functions of the set of contributions, so the result does not depend
 on the order of the events. To make it *byte*-identical too, every floating-point sum runs
 in one canonical order: events are grouped by grain length (ascending), sorted by start frame,
-and events with the same start are ordered by a digest of their bytes (so only truly identical
-events, which are interchangeable, stay unordered).
+and events with the same start are ordered by their bytes (gain, window, first frame, then a
+digest of everything), so only truly identical events, which are interchangeable, stay
+unordered.
 
 The root is blended with the same normalized weights: heights (the base contributes its
 height), heading-frame velocities and yaw rates (the base stands still: 0). The blended
@@ -403,9 +405,11 @@ def mix(num_frames: int, base: BasePose, batches: Sequence[GrainBatch], fps: flo
     timeline form a sparse ``T x (E L)`` matrix of amounts whose rows are in canonical order;
     one sparse-dense product per batch sums ``a * q`` over all contributions at once. The
     frame's reference contribution (largest amount) is found with ``np.maximum.at``; a pass over
-    the contributions in cache-sized blocks finds those in the opposite hemisphere of their
-    frame's reference (usually very few) and their doubled amount is subtracted with
+    the grain rows in cache-sized blocks -- only over joints that bend more than about 80
+    degrees somewhere, the others cannot flip -- finds contributions in the opposite hemisphere
+    of their frame's reference (usually none) and their doubled amount is subtracted with
     ``np.bincount``. Root fields are summed with ``np.bincount`` in the same canonical order.
+    Input quaternions must be unit length (norms within 6 % of 1 are handled exactly).
     """
     if base_rule not in BASE_RULES:
         raise ValueError(f"base_rule must be one of {', '.join(BASE_RULES)}, got {base_rule!r}")
@@ -542,7 +546,10 @@ def mix(num_frames: int, base: BasePose, batches: Sequence[GrainBatch], fps: flo
         acc[degenerate] = ref3[degenerate]  # keep the reference there
     if not np.all(np.isfinite(norm)):
         raise ValueError(_non_finite_rotations(batches))
-    rotations = quat.make_continuous(acc, axis=0)
+    # Hemisphere continuity along time (usually already true: skip the copy when it is).
+    if t_len > 1 and np.any(np.einsum("tjc,tjc->tj", acc[1:], acc[:-1]) < 0):
+        acc = quat.make_continuous(acc, axis=0)
+    rotations = acc
 
     # Root: the same normalized weights; the base stands still at its height.
     if k_total:

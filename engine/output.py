@@ -3,16 +3,16 @@
 One BVH holds every dancer (:func:`write_dancers_bvh`), laid out so that Blender's importer
 (and any BVH reader) shows all of them at once as one armature::
 
-    ROOT stage                      3 rotation channels, always 0: a static shared root
+    ROOT stage                      CHANNELS 0: a static shared root at the origin
         JOINT lead:hip              6 channels: the dancer's world position + rotation
             JOINT lead:abdomen ...  the dancer's own joints, names prefixed "<dancer>:"
         JOINT follow:hip            6 channels
             ...
 
-* The shared root has rotation channels held at 0 rather than no channels: Blender 3.4's
-  importer reads the line after ``OFFSET`` as the channel line, so a joint without a
-  ``CHANNELS`` line breaks it (``CHANNELS 0`` does import, but many readers expect channels on
-  a root); 3 channels of zeros cost nothing and every reader accepts them.
+* The shared root has no channels. It must still have a ``CHANNELS 0`` line (which
+  :func:`corpus.bvh.format_bvh` writes): Blender 3.4's importer reads the line after
+  ``OFFSET`` as the channel line, so without it the first dancer's top joint disappears.
+  Blender and bvhio 1.5 both read ``CHANNELS 0`` (checked).
 * A dancer's top joint is the dancer's own root (its ``OFFSET`` kept) with position channels:
   in BVH, position channels on a joint replace its offset, so its channel values are the
   dancer's world root position (the stage sits at the origin, unrotated).
@@ -43,7 +43,7 @@ import os
 import re
 import zipfile
 from pathlib import Path
-from typing import Iterable, Mapping
+from typing import Iterable, Mapping, Union
 
 import numpy as np
 
@@ -54,6 +54,7 @@ from corpus.errors import GdanceError
 from corpus.motion import EndSite, Motion, Skeleton
 
 __all__ = [
+    "Dancers",
     "STAGE_JOINT",
     "SEPARATOR",
     "combine_dancers",
@@ -73,13 +74,16 @@ __all__ = [
 STAGE_JOINT = "stage"
 #: Between a dancer's name and a joint's name in a multi-dancer BVH.
 SEPARATOR = ":"
-_STAGE_CHANNELS = ("Zrotation", "Xrotation", "Yrotation")
+_STAGE_CHANNELS: tuple[str, ...] = ()  # see the module docstring
 _POSITION = ("Xposition", "Yposition", "Zposition")
 _NAME = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_\-]*$")
 _BLENDER_MAX_NAME = 63  # bytes; Blender truncates longer bone names
 
+#: Dancers to write: name -> Motion, or (name, Motion) pairs, in file order.
+Dancers = Union[Mapping[str, Motion], Iterable[tuple[str, Motion]]]
 
-def _dancer_items(dancers: Mapping[str, Motion] | Iterable[tuple[str, Motion]]) -> list[tuple[str, Motion]]:
+
+def _dancer_items(dancers: Dancers) -> list[tuple[str, Motion]]:
     items = list(dancers.items()) if isinstance(dancers, Mapping) else [tuple(x) for x in dancers]
     if not items:
         raise ValueError("no dancers to write")
@@ -95,7 +99,7 @@ def _dancer_items(dancers: Mapping[str, Motion] | Iterable[tuple[str, Motion]]) 
     return items
 
 
-def combine_dancers(dancers: Mapping[str, Motion] | Iterable[tuple[str, Motion]]) -> Motion:
+def combine_dancers(dancers: Dancers) -> Motion:
     """One :class:`Motion` holding every dancer under a static root (module docstring layout).
 
     ``dancers``: name -> Motion (or ``(name, Motion)`` pairs), in the order they appear in the
@@ -202,17 +206,17 @@ def split_dancers(motion: Motion, default_name: str = "") -> dict[str, Motion]:
     return out
 
 
-def format_dancers_bvh(dancers: Mapping[str, Motion] | Iterable[tuple[str, Motion]]) -> str:
+def format_dancers_bvh(dancers: Dancers) -> str:
     """BVH text of all dancers in one file (:func:`combine_dancers`, then :func:`corpus.bvh.format_bvh`)."""
     return format_bvh(combine_dancers(dancers))
 
 
-def write_dancers_bvh(path: str | os.PathLike, dancers: Mapping[str, Motion] | Iterable[tuple[str, Motion]]) -> Path:
+def write_dancers_bvh(path: str | os.PathLike, dancers: Dancers) -> Path:
     """Write every dancer into one BVH file at ``path``, atomically. Returns the path."""
     text = format_dancers_bvh(dancers)
     path = Path(path)
     with _atomic_files([path]) as (tmp,):
-        tmp.write_bytes(text.encode("ascii"))
+        tmp.write_bytes(text.encode("utf-8"))
     return path
 
 
@@ -222,7 +226,7 @@ def split_paths(path: str | os.PathLike, names: Iterable[str]) -> list[Path]:
     return [p.with_name(f"{p.stem}_{n}{p.suffix}") for n in names]
 
 
-def write_split_bvh(path: str | os.PathLike, dancers: Mapping[str, Motion] | Iterable[tuple[str, Motion]]) -> list[Path]:
+def write_split_bvh(path: str | os.PathLike, dancers: Dancers) -> list[Path]:
     """One BVH per dancer (:func:`split_paths`), each with the dancer's own skeleton.
 
     All files are formatted first and moved into place together at the end. Returns the paths.
@@ -232,11 +236,11 @@ def write_split_bvh(path: str | os.PathLike, dancers: Mapping[str, Motion] | Ite
     texts = [format_bvh(m) for _, m in items]
     with _atomic_files(paths) as tmps:
         for tmp, text in zip(tmps, texts):
-            tmp.write_bytes(text.encode("ascii"))
+            tmp.write_bytes(text.encode("utf-8"))
     return paths
 
 
-def dancers_npz_bytes(dancers: Mapping[str, Motion] | Iterable[tuple[str, Motion]]) -> bytes:
+def dancers_npz_bytes(dancers: Dancers) -> bytes:
     """The ``.npz`` file (module docstring) as bytes: an uncompressed zip with fixed timestamps,
     so the same motions always give the same bytes."""
     items = _dancer_items(dancers)
@@ -265,7 +269,7 @@ def dancers_npz_bytes(dancers: Mapping[str, Motion] | Iterable[tuple[str, Motion
     return buf.getvalue()
 
 
-def write_dancers_npz(path: str | os.PathLike, dancers: Mapping[str, Motion] | Iterable[tuple[str, Motion]]) -> Path:
+def write_dancers_npz(path: str | os.PathLike, dancers: Dancers) -> Path:
     """Write the dancers as ``.npz`` (module docstring) at ``path``, atomically. Returns the path."""
     data = dancers_npz_bytes(dancers)
     path = Path(path)
@@ -310,7 +314,7 @@ def read_dancers_bvh(path: str | os.PathLike, fps: float | None = None) -> dict[
     return split_dancers(m)
 
 
-def write_output(path: str | os.PathLike, dancers: Mapping[str, Motion] | Iterable[tuple[str, Motion]],
+def write_output(path: str | os.PathLike, dancers: Dancers,
                  split: bool = False) -> list[Path]:
     """Write a render's dancers by the file extension of ``path``.
 

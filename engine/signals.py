@@ -450,7 +450,8 @@ def _fold(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
     if w <= 0:
         return np.full(x.shape, lo)
     y = np.mod(x - lo, 2.0 * w)
-    return lo + w - np.abs(y - w)
+    inside = (x >= lo) & (x <= hi)
+    return np.where(inside, x, lo + w - np.abs(y - w))  # values already inside stay exact
 
 
 @dataclass(frozen=True, eq=False)
@@ -458,8 +459,9 @@ class Brown(Signal):
     """A drunk walk inside constant bounds ``lo..hi``: each step adds a uniform random amount in
     ``-step..step``, reflecting off the bounds. Starts at ``start`` (default: the middle).
 
-    Evaluated as a cumulative sum of the steps folded into the bounds, which is exactly the
-    path of a walk that reflects each time it crosses a bound.
+    Vectorized: the cumulative sum of the steps, folded into the bounds. That is a walk which,
+    each time it bounces off a bound, also mirrors the direction of the moves after it; since
+    the moves are symmetric this is the reflecting random walk, in distribution.
     """
 
     lo: float
@@ -479,7 +481,9 @@ class Brown(Signal):
             x0 = st.get("x")
             if x0 is None and t.shape[0]:
                 moves[0] = 0.0
-            path = (start if x0 is None else x0) + np.cumsum(moves)
+            # accumulate from the previous position, adding one move at a time, so that a walk
+            # evaluated in chunks (with `state`) gives exactly the numbers of one call
+            path = np.cumsum(np.concatenate([[start if x0 is None else x0], moves]))[1:]
             if t.shape[0]:
                 st["x"] = float(path[-1])
             return _fold(path, self.lo, self.hi)
@@ -495,7 +499,7 @@ class Brown(Signal):
                 x0 = start
             else:
                 x0 = float(have[-1])
-            have = np.concatenate([have, x0 + np.cumsum(moves)])
+            have = np.concatenate([have, np.cumsum(np.concatenate([[x0], moves]))[1:]])
             st["path"] = have
         return _fold(have[steps], self.lo, self.hi)
 

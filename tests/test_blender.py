@@ -1,14 +1,17 @@
 """Blender's own BVH importer as the judge of our files and our forward kinematics.
 
 For every CMU salsa take, ``gdance convert`` (the real command line) writes a 60 fps copy
-and a 50 fps resampling; Blender imports the original and both copies headless
-(tests/blender_scripts/dump_bvh_positions.py) and dumps the world position of every bone
-head and tail at every frame. The tests then check, within 1e-4 of the figure height:
+(and for a few takes a 50 fps resampling); Blender imports the original and the copies
+headless (tests/blender_scripts/dump_bvh_positions.py) and dumps the world position of every
+bone head and tail at every frame. The tests then check, within 1e-4 of the figure height:
 
 * the converted file is the original, as Blender sees it (heads and tails, all frames);
 * our FK of the original is Blender's (after its Y-up to Z-up conversion);
 * the 50 fps file plays at 50 fps in Blender, has the expected frame count, coincides with
   the original every 0.1 s and is exactly our resampled motion.
+
+Blender's importer (pure Python, about 0.5 s per 2000-frame file on an idle core) is most
+of the time; the 50 fps check runs on four takes, which is why not on all twelve.
 
 One Blender run per take serves all its tests; the runs are cached across pytest-xdist
 workers (a file lock per take), so each take is imported once per session.
@@ -36,6 +39,8 @@ pytestmark = pytest.mark.blender
 
 SCRIPT = Path(__file__).resolve().parent / "blender_scripts" / "dump_bvh_positions.py"
 TAKES = sorted(p.name for p in (Path(__file__).resolve().parent / "data" / "cmu_salsa").glob("*.bvh"))
+#: takes that also get the 50 fps check: the shortest, the longest, and two more
+FPS50_TAKES = ["61_01_scaled.bvh", "61_05_scaled.bvh", "61_09_scaled.bvh", "61_10_scaled.bvh"]
 TOL = 1e-4  # of figure height
 
 
@@ -87,12 +92,12 @@ def gdance(gdance_cmd: list[str], *args) -> None:
 
 @pytest.fixture(scope="session")
 def blender_cache(tmp_path_factory, blender_exe, gdance_cmd):
-    """``get(name) -> (source path, {"orig", "conv60", "conv50": BlenderView})``, one Blender
-    run per file per session, shared by all xdist workers."""
+    """``get(name, source) -> {"orig", "conv60"[, "conv50"]: BlenderView}``: one Blender run
+    per source file per session, shared by all xdist workers ("conv50" for FPS50_TAKES)."""
     base = tmp_path_factory.getbasetemp()
     shared = (base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base) / "blender_cache"
     shared.mkdir(exist_ok=True)
-    memo: dict[str, tuple[Path, dict[str, BlenderView]]] = {}
+    memo: dict[str, dict[str, BlenderView]] = {}
 
     def get(name: str, source: Path) -> dict[str, BlenderView]:
         if name in memo:
@@ -104,10 +109,12 @@ def blender_cache(tmp_path_factory, blender_exe, gdance_cmd):
                 work = shared / f"{name}.partial"
                 shutil.rmtree(work, ignore_errors=True)
                 work.mkdir()
-                conv60, conv50 = work / "conv60.bvh", work / "conv50.bvh"
-                gdance(gdance_cmd, "convert", source, conv60, "--source-fps", "60")
-                gdance(gdance_cmd, "convert", source, conv50, "--source-fps", "60", "--fps", "50")
-                run_blender(blender_exe, [source, conv60, conv50], work)
+                files = [source, work / "conv60.bvh"]
+                gdance(gdance_cmd, "convert", source, files[1], "--source-fps", "60")
+                if name in FPS50_TAKES:
+                    files.append(work / "conv50.bvh")
+                    gdance(gdance_cmd, "convert", source, files[2], "--source-fps", "60", "--fps", "50")
+                run_blender(blender_exe, files, work)
                 work.rename(done)
         views = dict(zip(("orig", "conv60", "conv50"), load_views(done)))
         memo[name] = views
@@ -190,7 +197,7 @@ def test_our_fk_matches_blender(salsa_in_blender, salsa_dir, name, record_proper
     assert view.meta["matrix_world_is_identity"]
 
 
-@pytest.mark.parametrize("name", TAKES)
+@pytest.mark.parametrize("name", FPS50_TAKES)
 def test_50_fps_conversion_plays_at_50_fps_in_blender(salsa_in_blender, salsa_dir, name, record_property):
     views = salsa_in_blender(name)
     orig, v50 = views["orig"], views["conv50"]

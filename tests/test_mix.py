@@ -116,7 +116,8 @@ def test_single_grain_is_slerp_within_nlerp_error(feats, amount, base_rule):
     assert half.max() > np.radians(10)  # the two poses differ: the comparison means something
     # Outside the grain the base is untouched; the root follows the same weights.
     assert _deg(res.rotations[:10], q0[:10]).max() < 1e-4
-    np.testing.assert_allclose(res.root_height[10:26], (1 - amount) * base.height + amount * g.root_height[0], atol=1e-6)
+    expected_height = (1 - amount) * base.height + amount * g.root_height[0]
+    np.testing.assert_allclose(res.root_height[10:26], expected_height, atol=1e-6)
     np.testing.assert_allclose(res.root_velocity[10:26], amount * g.root_velocity[0], atol=1e-6)
     np.testing.assert_allclose(res.yaw_rate[10:26], amount * g.yaw_rate[0], atol=1e-6)
     assert np.all(res.root_velocity[:10] == 0) and np.all(res.root_height[:10] == np.float32(base.height))
@@ -176,6 +177,13 @@ def test_sign_of_input_quaternions_does_not_matter(feats):
         flipped.append(GrainEvent(ev.start, ev.rotations * sign, ev.root_height, ev.root_velocity, ev.yaw_rate,
                                   ev.window, ev.gain))
     res = mix(180, base, batches_from_events(flipped), FPS)
+    assert _deg(res.rotations, ref.rotations).max() < 1e-3
+    # The chest never bends far (w > 0.97 on these takes), so it is on the fast path that skips
+    # the dot products; flipping it in half the events must move it off that path.
+    flip_chest = np.where(np.arange(43) == 2, -1, 1).astype(np.float32)[:, None]
+    chest = [GrainEvent(ev.start, ev.rotations * flip_chest, ev.root_height, ev.root_velocity, ev.yaw_rate,
+                        ev.window, ev.gain) for ev in events[::2]]
+    res = mix(180, base, batches_from_events(chest + events[1::2]), FPS)
     assert _deg(res.rotations, ref.rotations).max() < 1e-3
     # The output is continuous along time: consecutive frames share a hemisphere.
     assert np.all(np.sum(res.rotations[1:] * res.rotations[:-1], axis=-1) >= 0)

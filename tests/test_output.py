@@ -35,7 +35,7 @@ def duet():
 def test_layout_one_static_root_and_a_prefixed_subtree_per_dancer(duet):
     c = combine_dancers(duet)
     sk = c.skeleton
-    assert sk.names[0] == "stage" and sk.channels[0] == ("Zrotation", "Xrotation", "Yrotation")
+    assert sk.names[0] == "stage" and sk.channels[0] == ()
     assert sk.num_joints == 1 + 2 * 43
     lead_root, follow_root = sk.index("lead:hip"), sk.index("follow:hip")
     assert sk.parents[lead_root] == 0 and sk.parents[follow_root] == 0
@@ -43,10 +43,11 @@ def test_layout_one_static_root_and_a_prefixed_subtree_per_dancer(duet):
     assert all(n.startswith(("lead:", "follow:")) for n in sk.names[1:])
     assert len(sk.end_sites) == 28
     text = format_dancers_bvh(duet)
-    assert text.startswith("HIERARCHY\nROOT stage\n{\n\tOFFSET 0.000000 0.000000 0.000000\n\tCHANNELS 3 ")
+    # "CHANNELS 0" must be written: Blender's importer takes the line after OFFSET as channels.
+    assert text.startswith("HIERARCHY\nROOT stage\n{\n\tOFFSET 0.000000 0.000000 0.000000\n\tCHANNELS 0\n")
     assert "\tJOINT follow:hip\n" in text
     frames = text.split("Frame Time: ")[1].split("\n", 1)[1].strip().split("\n")
-    assert len(frames) == 60 and frames[0].split()[:3] == ["0.000000"] * 3  # the stage never moves
+    assert len(frames) == 60 and len(frames[0].split()) == 2 * (6 + 42 * 3)  # nothing for the stage
 
 
 def test_bvh_round_trip_per_dancer(duet):

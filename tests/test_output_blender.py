@@ -1,13 +1,12 @@
 """Blender's own BVH importer opens a two-dancer file with both dancers, every frame, our poses.
 
-Runs headless Blender on tests/blender_scripts/dump_bvh_positions.py (the motion-core QA
-script: it imports each file with Blender's importer as a user would and dumps every bone's
-world head and tail position per frame). tests/conftest.py skips it when ``blender`` is not
-on PATH, unless ``GDANCE_REQUIRE_BLENDER=1`` (CI), where a missing Blender is a failure.
+Runs headless Blender on tests/blender_scripts/dump_bvh_positions.py through
+``test_blender.run_blender`` (the motion-core QA tests: Blender's importer used as a user
+would, every bone's world head and tail position dumped per frame). tests/conftest.py skips
+it when ``blender`` is not on PATH, unless ``GDANCE_REQUIRE_BLENDER=1`` (CI), where a missing
+Blender is a failure. About 3 s.
 """
 
-import json
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -16,12 +15,12 @@ import pytest
 from corpus import quat, read_bvh
 from corpus.fk import figure_height, fk_motion
 from engine.output import combine_dancers, write_dancers_bvh, write_split_bvh
+from test_blender import SCRIPT, run_blender  # the motion-core QA runner of the dump script
 
 pytestmark = pytest.mark.blender
 
 HERE = Path(__file__).parent
 DATA = HERE / "data" / "cmu_salsa"
-SCRIPT = HERE / "blender_scripts" / "dump_bvh_positions.py"
 FRAMES = 120
 
 
@@ -33,24 +32,6 @@ def _place(m, x, z, yaw):
     return m.copy(root_positions=pos, rotations=rot)
 
 
-def _run_dump(blender_exe, tmp_path, files):
-    job = tmp_path / "job.json"
-    out = tmp_path / "dump"
-    out.mkdir()
-    job.write_text(json.dumps({"files": [str(f) for f in files], "out": str(out)}))
-    proc = subprocess.run([blender_exe, "-b", "--factory-startup", "--python", str(SCRIPT), "--", str(job)],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    result = json.loads((out / "result.json").read_text())
-    conv = np.array(result["axis_conversion"], dtype=np.float64)[:3, :3]
-    dumps = []
-    for info in result["files"]:
-        n = info["frame_end"] - info["frame_start"] + 1
-        heads = np.fromfile(out / info["data"], dtype="<f8").reshape(n, len(info["bones"]), 2, 3)[:, :, 0]
-        dumps.append((info, heads))
-    return dumps, conv
-
-
 def test_blender_imports_both_dancers_with_our_poses(blender_exe, tmp_path):
     assert SCRIPT.exists(), f"{SCRIPT} (the motion-core Blender dump script) is missing"
     lead = read_bvh(DATA / "61_01_scaled.bvh", fps=60).slice(300, 300 + FRAMES)
@@ -59,10 +40,11 @@ def test_blender_imports_both_dancers_with_our_poses(blender_exe, tmp_path):
     combined = tmp_path / "duet.bvh"
     write_dancers_bvh(combined, dancers)
     split = write_split_bvh(combined, dancers)
-    dumps, conv = _run_dump(blender_exe, tmp_path, [combined, *split])
+    views = run_blender(blender_exe, [combined, *split], tmp_path / "blender")
+    conv = views[0].axis_conversion[:3, :3]
 
     # One armature with every joint of both dancers, names (and their ':') as written.
-    info, heads = dumps[0]
+    info, heads = views[0].meta, views[0].heads
     ours = combine_dancers(dancers)
     names = ours.skeleton.names
     assert sorted(info["bones"]) == sorted(names)
@@ -81,7 +63,8 @@ def test_blender_imports_both_dancers_with_our_poses(blender_exe, tmp_path):
     assert np.linalg.norm(heads[:, info["bones"].index("follow:hip")] - raw, axis=1).min() > 1.0
 
     # The split files: one dancer each, its own unprefixed skeleton, same world poses.
-    for (sinfo, sheads), m in zip(dumps[1:], dancers.values()):
+    for view, m in zip(views[1:], dancers.values()):
+        sinfo, sheads = view.meta, view.heads
         assert sorted(sinfo["bones"]) == sorted(m.skeleton.names)
         assert sinfo["keyframe_counts"] == [FRAMES]
         expected = fk_motion(m).astype(np.float64) @ conv.T

@@ -59,12 +59,12 @@ def _complete(kind: str, body: str) -> str:
     else:
         raise AssertionError(f"unknown example kind {kind!r}")
     text = _WRAP.format(**parts)
-    if kind == "voice":
-        tree = parse(text)
-        d = next(i for i in tree.items if isinstance(i, ast.Dancer) and i.name == "d")
-        v = next(i for i in d.body if isinstance(i, ast.Voice) and i.name == "v")
-        if not any(isinstance(s, ast.SourceStmt) for s in v.body):
-            text = _WRAP.format(**{**parts, "source": _DEFAULT_SOURCE})
+    # voice v gets the default source unless the fragment gave it one
+    tree = parse(text)
+    d = next(i for i in tree.items if isinstance(i, ast.Dancer) and i.name == "d")
+    v = next(i for i in d.body if isinstance(i, ast.Voice) and i.name == "v")
+    if not any(isinstance(s, ast.SourceStmt) for s in v.body):
+        text = _WRAP.format(**{**parts, "source": _DEFAULT_SOURCE})
     return text
 
 

@@ -10,12 +10,14 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import threading
 from copy import copy
 from pathlib import Path
 
 from lark import Lark, Token, Transformer
 from lark.exceptions import UnexpectedCharacters, UnexpectedInput, UnexpectedToken
+from lark.lexer import Lexer
 
 from . import ast
 from .diagnostics import SYNTAX, Diagnostic, ScoreError, words
@@ -51,6 +53,25 @@ def _tok_pos(t: Token) -> tuple[int, int, int, int]:
 
 
 def _span(children: list) -> ast.Pos:
+    """From the start of the first child to the end of the last."""
+    if children:
+        a, b = children[0], children[-1]
+        if type(a) is Token:
+            line, col = a.line, a.column
+        else:
+            pa = getattr(a, "pos", None)
+            line, col = (pa.line, pa.column) if pa is not None else (0, 0)
+        if type(b) is Token:
+            end_line, end_col = b.end_line, b.end_column
+        else:
+            pb = getattr(b, "pos", None)
+            end_line, end_col = (pb.end_line, pb.end_column) if pb is not None else (0, 0)
+        if line and end_line:
+            return ast.Pos(_state.path, line, col, end_line, end_col)
+    return _span_slow(children)
+
+
+def _span_slow(children: list) -> ast.Pos:
     first = last = None
     for c in children:
         p = _child_pos(c)
@@ -135,8 +156,14 @@ class _Builder(Transformer):
     # -- helpers
     def _node(self, cls, children, *args, **kw):
         node = cls(*args, pos=_span(children), **kw)
-        depth = 1 + max((_state.depth.get(id(c.value if isinstance(c, _Opt) else c), 0)
-                         for c in children if not isinstance(c, Token)), default=0)
+        depths = _state.depth
+        depth = 0
+        for c in children:
+            if type(c) is not Token:
+                d = depths.get(id(c.value if type(c) is _Opt else c), 0)
+                if d > depth:
+                    depth = d
+        depth += 1
         if depth > MAX_DEPTH:
             raise _syntax_error(f"this is nested more than {MAX_DEPTH} levels deep", node.pos,
                                 "a flatter expression (use `let` names for parts)")
@@ -435,6 +462,96 @@ class _Builder(Transformer):
         return self._node(ast.Midi, c, cc, rng, channel, curve, default)
 
 
+# ---- the lexer -----------------------------------------------------------------------------------
+
+_WORD = r"[A-Za-z_][A-Za-z0-9_]*"
+_MASTER = re.compile(rf"""
+  (?P<ws>[ \t\f\r\n]+)
+| (?P<comment>\#[^\n]*)
+| (?P<string>"(?:[^"\\\r\n]|\\.)*")
+| (?P<number>(?:\d+(?:\.\d+)?|\.\d+)(?:[eE][+-]?\d+)?)
+| (?P<dotted>{_WORD}\.{_WORD})
+| (?P<word>{_WORD})
+| (?P<rate>/(?:s|min|beats?)\b)
+| (?P<punct>->|\.\.|[-+*/(){{}}\[\],=@])
+""", re.X)
+_UNIT_WORDS = frozenset({"ms", "s", "min", "h", "beat", "beats", "frame", "frames", "deg", "rad"})
+
+
+class _Lexer(Lexer):
+    """The grammar's terminals, matched by one regular expression, typed by the parser's state.
+
+    Equivalent to Lark's contextual lexer for this grammar (a word is a keyword only where the
+    parser could take that keyword, else a name or a unit), about twice as fast: a word is
+    matched once and its type looked up, instead of trying each state's terminals in turn.
+    """
+
+    __future_interface__ = 2
+
+    def __init__(self, lexer_conf):
+        self.strings = {t.pattern.value: t.name for t in lexer_conf.terminals if t.pattern.type == "str"}
+
+    def lex(self, lexer_state, parser_state):
+        text = lexer_state.text.text
+        states = parser_state.parse_conf.states
+        strings = self.strings
+        match = _MASTER.match
+        pos, n = lexer_state.text.start, lexer_state.text.end
+        line, line_start = 1, 0
+        while pos < n:
+            m = match(text, pos)
+            if m is None:
+                acc = states[parser_state.position]
+                raise UnexpectedCharacters(text, pos, line, pos - line_start + 1, allowed=set(acc), state=parser_state)
+            kind = m.lastgroup
+            value = m.group()
+            col = pos - line_start + 1
+            end = m.end()
+            if kind == "ws":
+                nl = value.count("\n")
+                if nl:
+                    line += nl
+                    line_start = pos + value.rfind("\n") + 1
+                pos = end
+                continue
+            if kind == "comment":
+                _on_comment(Token("COMMENT", value, pos, line, col, line, col + len(value), end))
+                pos = end
+                continue
+            acc = states[parser_state.position]
+            if kind == "word":
+                kw = strings.get(value)
+                if kw is not None and kw in acc:
+                    ttype = kw
+                elif value in _UNIT_WORDS and "UNIT" in acc:
+                    ttype = "UNIT"
+                elif "NAME" in acc or kw is None:
+                    ttype = "NAME"
+                else:
+                    ttype = kw
+            elif kind == "number":
+                ttype = "NUMBER"
+            elif kind == "punct":
+                ttype = strings[value]
+            elif kind == "string":
+                ttype = "STRING"
+            elif kind == "dotted":
+                if "DOTTED_NAME" in acc:
+                    ttype = "DOTTED_NAME"
+                else:  # only the first word; the dot is then an unexpected character
+                    value = value[:value.index(".")]
+                    end = pos + len(value)
+                    kw = strings.get(value)
+                    ttype = kw if kw is not None and kw in acc else "NAME"
+            else:  # rate unit, or a division followed by a name
+                if "UNIT" in acc:
+                    ttype = "UNIT"
+                else:
+                    value, end, ttype = "/", pos + 1, strings["/"]
+            yield Token(ttype, value, pos, line, col, line, col + (end - pos), end)
+            pos = end
+
+
 # ---- the parser object ---------------------------------------------------------------------------
 
 _lark: Lark | None = None
@@ -452,8 +569,8 @@ def _on_comment(tok: Token) -> Token:
 def _get_lark() -> Lark:
     global _lark
     if _lark is None:
-        kw = dict(parser="lalr", lexer="contextual", keep_all_tokens=True, maybe_placeholders=False,
-                  transformer=_Builder(), lexer_callbacks={"COMMENT": _on_comment})
+        kw = dict(parser="lalr", lexer=_Lexer, keep_all_tokens=True, maybe_placeholders=False,
+                  transformer=_Builder())
         grammar = GRAMMAR_PATH.read_text(encoding="utf-8")
         try:
             # The grammar analysis takes ~0.3 s; Lark caches it in the temp folder keyed by its hash.
@@ -596,8 +713,6 @@ def _lark_error(e: UnexpectedInput, text: str, path: str | None) -> ScoreError:
         if tok.type == "$END":
             lines = text.split("\n")
             line, column = len(lines), len(lines[-1]) + 1
-        elif "NAME" in accepts and tok.value in KEYWORDS:
-            message += f" ('{tok.value}' is a keyword here, so it cannot be a name)"
     elif isinstance(e, UnexpectedCharacters):
         message = f"unexpected {_char_words(e.char)}"
         accepts = _state_accepts(e.state) if e.state is not None else set(e.allowed or ())

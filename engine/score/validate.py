@@ -326,7 +326,10 @@ class _Checker:
                 self.error(let, f"let {name} has the same name as voice {clash[0]}", "a let name that no voice uses")
         for name, let in self.lets.items():  # check every let, used or not
             if not _is_source(let.value):
-                self.let_value(name, let)
+                try:
+                    self.let_value(name, let)
+                except _Fail:
+                    pass
             else:
                 self.source_safe(let.value, _VoiceCtx(None, None, None, None), unused_let=True)
         if not dancers:
@@ -384,6 +387,8 @@ class _Checker:
     # -- lets
     def let_value(self, name: str, let: ast.Let) -> tuple:
         if name in self.let_values:
+            if self.let_values[name] is None:
+                raise _Fail  # its problem is already reported
             return self.let_values[name]
         if name in self.let_stack:
             cycle = self.let_stack[self.let_stack.index(name):] + [name]
@@ -1063,7 +1068,8 @@ class _Checker:
 
         for q in self.voices:
             visit(q, [(q, None)])
-        return [q for q in order if q in {v.qualname for d in progs for v in d.voices}]
+        built = {v.qualname for d in progs for v in d.voices}
+        return [q for q in order if q in built]
 
 
 def _is_source(node) -> bool:

@@ -1,0 +1,427 @@
+"""The live loop: frames in real time, MIDI controllers in, OSC out, the take recorded.
+
+:func:`run_live` drives any :class:`LiveSource` -- the score renderer (``engine.render``'s
+``make_live_source``) or the :class:`ReplaySource` the tests use -- at its frame rate::
+
+    for frame k = 0, 1, ...:                      (until --duration, the source's end, or Ctrl-C)
+        wait until start + k / fps                 engine.clock.FrameClock (absolute deadlines)
+        t = k / fps                                the frame's score time
+        for each MIDI message queued since frame k-1:
+            bound control change -> source.set_controller(ch, cc, value, t); record (t, ch, cc, value)
+            anything else        -> ignored and counted (unbound / other / malformed)
+        poses = source.next_frame()                one (root_position, rotations) per dancer
+        send poses over OSC                        engine.osc (one bundle per frame)
+    write the take (-o, atomically) and the recorded controllers (--record, a .mid)
+
+A message therefore takes effect at the score time of the first frame computed after it
+arrived (latency at most one frame plus that frame's compute time), and it is recorded with
+exactly that time. Offline, a :class:`~engine.midi.ControllerTimeline` read from the ``.mid``
+gives the same values at the same score times, so the take replays to the same frames: a
+source only has to evaluate its controllers *as of score time* ``t`` -- from the values set by
+:meth:`LiveSource.set_controller`, or by appending them to its own ``ControllerTimeline`` and
+evaluating that, as the offline renderer does.
+
+Frames are never skipped: when a frame runs late the loop catches up on the next deadlines and
+counts a missed deadline (engine.clock), so the take always holds every frame.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+import signal
+import sys
+import threading
+import time
+from collections.abc import Collection
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any, Protocol, runtime_checkable
+
+import numpy as np
+
+from corpus import quat
+from corpus.errors import GdanceError
+from corpus.motion import Motion, Skeleton
+from engine.clock import ClockStats, FrameClock
+from engine.midi import ControllerTimeline, MessageCounts, classify_message, write_midi_file
+
+__all__ = ["LiveSource", "ReplaySource", "TimelinePlayer", "LiveResult", "StatusLine", "run_live",
+           "check_take_path", "check_record_path"]
+
+Pose = tuple[np.ndarray, np.ndarray]  # (root_position (3,), local rotations (J, 4))
+
+
+@runtime_checkable
+class LiveSource(Protocol):
+    """What :func:`run_live` plays. The renderer's live source implements this.
+
+    Attributes
+    ----------
+    fps : float
+        Frame rate of the frames :meth:`next_frame` produces.
+    duration : float or None
+        Seconds after which the source is done (the score's length); ``None``: never.
+    """
+
+    fps: float
+    duration: float | None
+
+    def dancers(self) -> list[tuple[str, Skeleton]]:
+        """``(name, skeleton)`` of every dancer, in order (OSC dancer index = position here)."""
+        ...
+
+    def bindings(self) -> Collection[tuple[int, int]]:
+        """``(channel 1..16, cc 0..127)`` pairs the source listens to; other controllers are ignored."""
+        ...
+
+    def set_controller(self, channel: int, cc: int, value: int, time: float) -> None:
+        """Controller ``(channel, cc)`` is ``value`` (0..127) from score time ``time`` on.
+
+        Called before :meth:`next_frame` computes the frame at score time ``time``; the change
+        must affect that frame and later ones exactly as an offline render with the same
+        :class:`~engine.midi.ControllerTimeline` would.
+        """
+        ...
+
+    def next_frame(self) -> list[Pose]:
+        """The next frame: per dancer ``(root_position (3,) float32, rotations (J, 4) float32)``."""
+        ...
+
+    def motions(self) -> list[Motion]:
+        """Every frame produced so far, one :class:`Motion` per dancer (the take)."""
+        ...
+
+    def bound_parameters(self) -> dict[str, float]:
+        """Current value of every controller-bound parameter, by a name for the status line."""
+        ...
+
+
+# ---- a simple source: replay a recorded take -----------------------------------------------------
+
+class ReplaySource:
+    """Plays a recorded take in a loop, with two parameters bound to MIDI controllers.
+
+    * ``speed``: channel 1 cc 1 -> playback rate 0..2 (linear; default 1 = as recorded);
+    * ``turn``: channel 1 cc 2 -> turns the dancer about the vertical axis through the stage
+      origin, -180..180 degrees (default 0).
+
+    The bindings are :class:`engine.signals.Midi` signals, mapped as a score's
+    ``midi cc 1 ch 1 -> 0..2 default 1`` would be. Frames between recorded frames are
+    interpolated (slerp, lerp); when playback passes the end it wraps to ``start``.
+    Deterministic: the same controller changes at the same score times give the same frames.
+
+    ``motion``: the take; ``fps``: output frame rate (default the take's); ``start``: first
+    source frame (e.g. 8 to skip the CMU takes' T-pose blend-in); ``name``: the dancer's name.
+    """
+
+    SPEED = (1, 1)
+    TURN = (1, 2)
+
+    def __init__(self, motion: Motion, fps: float | None = None, start: int = 0, name: str = "dancer",
+                 duration: float | None = None):
+        from engine.signals import Midi
+
+        if motion.num_frames < 2 + start:
+            raise GdanceError(f"a replayed take needs at least {start + 2} frames, {motion.name or 'it'} has "
+                              f"{motion.num_frames}")
+        self.motion = motion
+        self.fps = float(motion.fps if fps is None else fps)
+        self.duration = duration
+        self.name = name
+        self.start = int(start)
+        self._speed = Midi(*self.SPEED, 0.0, 2.0, default=1.0)
+        self._turn = Midi(*self.TURN, -180.0, 180.0, default=0.0)
+        self._values: dict[tuple[int, int], int] = {}
+        self._pos = float(self.start)
+        self._frame = 0
+        self._roots: list[np.ndarray] = []
+        self._rots: list[np.ndarray] = []
+        self._rot64 = motion.rotations.astype(np.float64)
+        self._root64 = motion.root_positions.astype(np.float64)
+
+    def dancers(self) -> list[tuple[str, Skeleton]]:
+        return [(self.name, self.motion.skeleton)]
+
+    def bindings(self) -> set[tuple[int, int]]:
+        return {self.SPEED, self.TURN}
+
+    def set_controller(self, channel: int, cc: int, value: int, time: float) -> None:
+        self._values[(int(channel), int(cc))] = int(value)
+
+    def _param(self, sig) -> float:
+        return float(sig.evaluate(self._frame / self.fps, None, self._values)[0])
+
+    def bound_parameters(self) -> dict[str, float]:
+        return {"speed": self._param(self._speed), "turn": self._param(self._turn)}
+
+    def next_frame(self) -> list[Pose]:
+        speed, turn = self._param(self._speed), self._param(self._turn)
+        last = self.motion.num_frames - 1
+        i = min(int(math.floor(self._pos)), last - 1)
+        f = self._pos - i
+        rot = quat.slerp(self._rot64[i], self._rot64[i + 1], f)
+        root = self._root64[i] + (self._root64[i + 1] - self._root64[i]) * f
+        if turn != 0.0:
+            q = quat.from_yaw(np.radians(turn))
+            rot[0] = quat.multiply(q, rot[0])
+            root = quat.rotate(q, root)
+        pose = (root.astype(np.float32), rot.astype(np.float32))
+        self._roots.append(pose[0])
+        self._rots.append(pose[1])
+        self._frame += 1
+        self._pos += speed * self.motion.fps / self.fps
+        if self._pos >= last:
+            span = last - self.start
+            self._pos = self.start + (self._pos - self.start) % span
+        return [pose]
+
+    def motions(self) -> list[Motion]:
+        j = self.motion.skeleton.num_joints
+        roots = np.array(self._roots, np.float32).reshape(-1, 3)
+        rots = np.array(self._rots, np.float32).reshape(-1, j, 4)
+        return [Motion(self.motion.skeleton, self.fps, roots, rots, name=self.name)]
+
+
+# ---- a controller input that plays a recorded timeline ---------------------------------------------
+
+class TimelinePlayer:
+    """Feeds a :class:`~engine.midi.ControllerTimeline` into the live loop: each frame, the events
+    whose time has come (``time <= t``) as raw control-change bytes -- a recorded take played
+    back in place of a MIDI port."""
+
+    def __init__(self, timeline: ControllerTimeline):
+        self.timeline = timeline
+        self.name = "recorded controllers"
+        self._next = 0
+
+    def drain(self, time: float) -> list[tuple[int, int, int]]:
+        end = int(np.searchsorted(self.timeline.times, time, side="right"))
+        sl = slice(self._next, end)
+        self._next = max(self._next, end)
+        return [(0xB0 | (c - 1), n, v) for c, n, v in zip(self.timeline.channels[sl].tolist(),
+                                                            self.timeline.ccs[sl].tolist(),
+                                                            self.timeline.values[sl].tolist())]
+
+    def close(self) -> None:
+        pass
+
+
+# ---- status line -----------------------------------------------------------------------------------
+
+class StatusLine:
+    """A one-line status (``\\r``-rewritten) on a terminal: score time, bound parameters,
+    MIDI events per second over the last second, missed deadlines. At most 4 updates a second.
+
+    ``stream``: where to write (default stderr); ``enabled``: default only if it is a terminal.
+    """
+
+    def __init__(self, stream: IO[str] | None = None, enabled: bool | None = None, interval: float = 0.25):
+        self.stream = sys.stderr if stream is None else stream
+        self.enabled = (getattr(self.stream, "isatty", lambda: False)() if enabled is None else enabled)
+        self.interval = interval
+        self._last = -math.inf
+        self._width = 0
+        self._arrivals: collections.deque[tuple[float, int]] = collections.deque()
+
+    def count(self, now: float, n: int) -> None:
+        if n:
+            self._arrivals.append((now, n))
+
+    def rate(self, now: float) -> float:
+        while self._arrivals and self._arrivals[0][0] < now - 1.0:
+            self._arrivals.popleft()
+        return float(sum(n for _, n in self._arrivals))
+
+    def update(self, now: float, score_time: float, params: dict[str, float] | None, missed: int) -> None:
+        if not self.enabled or now - self._last < self.interval:
+            return
+        self._last = now
+        ps = "  ".join(f"{k} {v:.3g}" for k, v in (params or {}).items())
+        line = f"t {score_time:8.2f} s | {ps or 'no bound parameters'} | {self.rate(now):5.1f} ev/s | missed {missed}"
+        pad = max(0, self._width - len(line))
+        self._width = len(line)
+        self.stream.write("\r" + line + " " * pad)
+        self.stream.flush()
+
+    def finish(self) -> None:
+        if self.enabled and self._width:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+# ---- the loop ----------------------------------------------------------------------------------------
+
+@dataclass
+class LiveResult:
+    """What a live run did."""
+
+    frames: int
+    fps: float
+    stopped_by: str  # "duration", "end of source", "interrupt"
+    timeline: ControllerTimeline
+    counts: MessageCounts
+    clock: ClockStats
+    osc_sent: int = 0
+    osc_errors: int = 0
+    written: list[Path] = field(default_factory=list)
+
+    @property
+    def seconds(self) -> float:
+        return self.frames / self.fps
+
+    def summary(self) -> str:
+        osc = f", {self.osc_sent} OSC bundles ({self.osc_errors} failed)" if self.osc_sent or self.osc_errors else ""
+        wrote = f"; wrote {', '.join(str(p) for p in self.written)}" if self.written else ""
+        return (f"{self.frames} frames ({self.seconds:.2f} s, stopped by {self.stopped_by}); MIDI: "
+                f"{self.counts.summary()}; {self.clock.summary()}{osc}{wrote}")
+
+
+class _StopFlag:
+    """SIGINT/SIGTERM set a flag the loop checks each frame (a frame is never cut in half);
+    a second Ctrl-C interrupts at once."""
+
+    def __init__(self):
+        self.stopped = False
+        self._old: dict[int, Any] = {}
+
+    def __enter__(self) -> "_StopFlag":
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.stopped and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.stopped = True
+
+    def __exit__(self, *exc) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+def check_take_path(path: str | Path) -> Path:
+    """Fail before a run when the take cannot be written: wrong extension or missing folder."""
+    p = Path(path)
+    if p.suffix.lower() not in (".bvh", ".npz"):
+        raise GdanceError(f"the take must end in .bvh or .npz (found '{p.suffix or 'no extension'}')", str(p))
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise GdanceError("output folder does not exist", str(parent))
+    return p
+
+
+def check_record_path(path: str | Path) -> Path:
+    """Fail before a run when the recording cannot be written."""
+    p = Path(path)
+    if p.suffix.lower() not in (".mid", ".midi"):
+        raise GdanceError(f"the recording must end in .mid (found '{p.suffix or 'no extension'}')", str(p))
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise GdanceError("output folder does not exist", str(parent))
+    return p
+
+
+def run_live(source: LiveSource, fps: float | None = None, duration: float | None = None, midi_in: Any = None,
+             osc_out: Any = None, record_path: str | Path | None = None, take_path: str | Path | None = None,
+             status: StatusLine | bool | None = None, realtime: bool = True,
+             clock: FrameClock | None = None) -> LiveResult:
+    """Play ``source`` in real time (module docstring) and return what happened.
+
+    Parameters
+    ----------
+    source : LiveSource
+    fps : frames per second (default ``source.fps``; must equal it -- a source renders at its rate).
+    duration : seconds to run (default ``source.duration``; ``None`` for both: until Ctrl-C).
+    midi_in : anything with ``drain(score_time) -> list of messages`` -- a
+        :class:`~engine.midi.MidiInput` (a port), a :class:`TimelinePlayer`, or ``None``.
+    osc_out : an :class:`~engine.osc.OscFrameSender`, ``(host, port)``, or ``None``.
+    record_path : ``.mid`` to write the applied controller changes to (:func:`~engine.midi.write_midi_file`).
+    take_path : ``.bvh`` or ``.npz`` to write the take to (:func:`engine.output.write_output`).
+    status : a :class:`StatusLine`, True/False, or None (a status line when stderr is a terminal).
+    realtime : False runs as fast as it can (same frames; used to re-render a recording).
+    clock : a prepared :class:`~engine.clock.FrameClock` (default: a new one at ``fps``).
+
+    SIGINT / SIGTERM stop the run after the current frame; the take and the recording are
+    written either way (also when the source raises, before the error propagates).
+    """
+    from engine.osc import OscFrameSender
+
+    fps = float(source.fps if fps is None else fps)
+    if not math.isclose(fps, float(source.fps)):
+        raise GdanceError(f"the source renders at {source.fps:g} fps; cannot run it at {fps:g}")
+    explicit_duration = duration is not None
+    duration = source.duration if duration is None else duration
+    if duration is not None and not (duration > 0 and math.isfinite(duration)):
+        raise GdanceError(f"--duration must be a positive number of seconds, got {duration:g}")
+    n_frames = None if duration is None else max(1, int(round(duration * fps)))
+    take_path = None if take_path is None else check_take_path(take_path)
+    record_path = None if record_path is None else check_record_path(record_path)
+    dancers = source.dancers()
+    own_sender = False
+    if osc_out is not None and not isinstance(osc_out, OscFrameSender):
+        host, port = osc_out
+        osc_out = OscFrameSender(host, port, [sk for _, sk in dancers])
+        own_sender = True
+    if not isinstance(status, StatusLine):
+        status = StatusLine(enabled=status)
+    bound = set(source.bindings())
+    clock = clock or FrameClock(fps, realtime=realtime)
+    timeline = ControllerTimeline()
+    counts = MessageCounts()
+    k = 0
+    stopped_by = "interrupt"
+    error: BaseException | None = None
+    try:
+        with _StopFlag() as stop:
+            clock.start()
+            while not stop.stopped:
+                if n_frames is not None and k >= n_frames:
+                    stopped_by = "duration" if explicit_duration else "end of source"
+                    break
+                clock.wait(k)
+                clock.frame_started()
+                t = k / fps
+                items = midi_in.drain(t) if midi_in is not None else ()
+                for item in items:
+                    kind, ev = classify_message(item, bound)
+                    counts.add(kind)
+                    if kind == "applied":
+                        ch, cc, value = ev
+                        source.set_controller(ch, cc, value, t)
+                        timeline.append(t, ch, cc, value)
+                poses = source.next_frame()
+                if osc_out is not None:
+                    osc_out.send_frame(k, t, poses)
+                clock.frame_done()
+                k += 1
+                if status.enabled:
+                    now = time.monotonic()
+                    status.count(now, len(items))
+                    status.update(now, t, source.bound_parameters() if bound else None, clock.missed)
+    except BaseException as e:  # still save the take, then re-raise
+        error = e
+    finally:
+        status.finish()
+        if own_sender:
+            osc_out.close()
+    timeline.duration = k / fps
+    written: list[Path] = []
+    if k and (take_path is not None or record_path is not None):
+        try:
+            if take_path is not None:
+                from engine.output import write_output
+
+                names = [n for n, _ in dancers]
+                written += write_output(take_path, dict(zip(names, source.motions())))
+            if record_path is not None:
+                written.append(write_midi_file(record_path, timeline, fps, duration=k / fps))
+        except BaseException:
+            if error is None:
+                raise
+    if error is not None:
+        raise error
+    return LiveResult(frames=k, fps=fps, stopped_by=stopped_by, timeline=timeline, counts=counts,
+                      clock=clock.stats(), osc_sent=getattr(osc_out, "sent", 0),
+                      osc_errors=getattr(osc_out, "send_errors", 0), written=written)
