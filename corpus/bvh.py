@@ -273,10 +273,9 @@ def _parse_motion(text: str, pos: int, motion_line: int, skel: Skeleton, source:
     m = _FRAMES.fullmatch(frames_s)
     if m is None:
         raise BVHError(f"expected 'Frames:' after MOTION, found '{frames_s[:40]}'", source, frames_line)
-    try:
-        nframes = int(m.group(1))
-    except ValueError:
-        raise BVHError(f"'Frames:' must be a whole number, found '{m.group(1)[:40]}'", source, frames_line) from None
+    if not re.fullmatch(r"[+-]?[0-9]+", m.group(1)):
+        raise BVHError(f"'Frames:' must be a whole number, found '{m.group(1)[:40]}'", source, frames_line)
+    nframes = int(m.group(1))
     if nframes < 0:
         raise BVHError(f"'Frames:' must not be negative, found {nframes}", source, frames_line)
     ft_s, ft_line, pos = _next_line(text, pos, frames_line + 1)

@@ -10,9 +10,12 @@ How it searches (measured in ``benchmarks/bench_index.py``; see ``docs/corpus.md
   grains of 16 dimensions): numpy brute force with precomputed squared norms and
   ``argpartition``. For one query at these sizes it is as fast as FAISS ``IndexFlatL2``
   with one OpenMP thread, and it keeps taboo masks and tie-breaking under our control.
-* **ivf** above that: FAISS ``IndexIVFFlat`` with ``nlist = round(sqrt(N))`` lists and
-  ``nprobe = 32``, its k-means seeded; recall@8 against exact search is reported by the
-  benchmark (about 0.98 on clip-structured latents).
+* **ivf** above that: FAISS ``IndexIVFScalarQuantizer`` (8-bit codes, ``nlist =
+  round(2.5 sqrt(N))`` lists, ``nprobe = 64``, seeded k-means), whose candidates are re-ranked
+  with the exact float vectors. At 3M grains on 2 cores this answers a k=8 query in about
+  0.3-0.4 ms with recall@8 about 0.96 on clip-structured latents, where ``IVFFlat`` with
+  ``nlist = sqrt(N)``, ``nprobe = 32`` needs 0.5-0.9 ms for 0.95-0.98 (measured in the
+  benchmark; ``codes="flat"`` and ``nlist``/``nprobe`` select it).
 * **hnsw** on request: FAISS ``IndexHNSWFlat`` (M 32, efConstruction 200, efSearch 64).
   Fast to query, slow to build (minutes at 300k grains on 2 cores).
 
@@ -34,7 +37,9 @@ __all__ = ["GrainIndex", "SearchResult", "recall_at_k", "EXACT_LIMIT", "DEFAULT_
 
 #: Largest N x D searched exactly by default (about 0.4 ms per single query on 2 cores).
 EXACT_LIMIT = 2_000_000
-DEFAULT_NPROBE = 32
+DEFAULT_NPROBE = 64
+#: IVF lists per sqrt(N).
+NLIST_FACTOR = 2.5
 HNSW_M = 32
 HNSW_EF_CONSTRUCTION = 200
 HNSW_EF_SEARCH = 64
@@ -88,7 +93,8 @@ class GrainIndex:
     kind : ``"auto"`` (exact up to ``exact_limit``, else ``"ivf"``), ``"exact"``, ``"ivf"``
         or ``"hnsw"``.
     exact_limit : N x D up to which ``"auto"`` searches exactly.
-    nlist, nprobe : IVF lists (default ``round(sqrt(N))``) and lists probed per query.
+    nlist, nprobe : IVF lists (default ``round(2.5 sqrt(N))``) and lists probed per query.
+    codes : how IVF stores vectors: ``"sq8"`` (8-bit scalar quantizer, the default) or ``"flat"``.
     seed : seed of the IVF k-means (same vectors + seed give the same index).
     """
 
@@ -101,6 +107,7 @@ class GrainIndex:
         exact_limit: int = EXACT_LIMIT,
         nlist: int | None = None,
         nprobe: int = DEFAULT_NPROBE,
+        codes: str = "sq8",
         seed: int = 0,
     ):
         x = np.ascontiguousarray(vectors, dtype=np.float32)
@@ -123,8 +130,10 @@ class GrainIndex:
         self.nprobe = nprobe
         self._faiss = None
         self._subsets: dict[tuple[int, ...], np.ndarray] = {}
+        if codes not in ("sq8", "flat"):
+            raise ValueError(f"unknown IVF codes {codes!r}; choose sq8 or flat")
         if kind != "exact":
-            self._faiss = _build_faiss(x, kind, nlist, seed)
+            self._faiss = _build_faiss(x, kind, nlist, seed, codes)
 
     def __len__(self) -> int:
         return self.vectors.shape[0]
@@ -354,7 +363,7 @@ def _local_rows(rows: np.ndarray, ids: np.ndarray) -> np.ndarray:
     return pos[rows[pos] == ids]
 
 
-def _build_faiss(x: np.ndarray, kind: str, nlist: int | None, seed: int):
+def _build_faiss(x: np.ndarray, kind: str, nlist: int | None, seed: int, codes: str = "sq8"):
     import faiss
 
     n, d = x.shape
@@ -365,10 +374,13 @@ def _build_faiss(x: np.ndarray, kind: str, nlist: int | None, seed: int):
         index.hnsw.efSearch = HNSW_EF_SEARCH
         index.add(x)
         return index
-    nlist = int(round(np.sqrt(n))) if nlist is None else int(nlist)
+    nlist = int(round(NLIST_FACTOR * np.sqrt(n))) if nlist is None else int(nlist)
     nlist = max(1, min(nlist, n))
     quantizer = faiss.IndexFlatL2(d)
-    index = faiss.IndexIVFFlat(quantizer, d, nlist, faiss.METRIC_L2)
+    if codes == "sq8":
+        index = faiss.IndexIVFScalarQuantizer(quantizer, d, nlist, faiss.ScalarQuantizer.QT_8bit, faiss.METRIC_L2)
+    else:
+        index = faiss.IndexIVFFlat(quantizer, d, nlist, faiss.METRIC_L2)
     index.cp.seed = seed
     index.cp.min_points_per_centroid = 1  # small corpora forced to IVF: no FAISS warning
     # k-means on a seeded sample of 64 points per list (FAISS would subsample at 256).

@@ -7,7 +7,7 @@ gives one latent vector per event, ``(E, D)``:
   grains -- at take time ``a + integral of rate`` (linear between neighbouring grains);
 * ``take T @ t`` is one grain's code; ``origin`` the zero vector;
 * ``walk`` is a random walk (:func:`engine.navigate.random_walk`) around its origin, one step
-  per event, reflected at ``limit``;
+  per event, step and limit evaluated per event, reflected at ``limit``;
 * ``offset`` adds a value (every dimension) or a vector; ``interpolate``/``extrapolate`` mix two
   sources event by event;
 * a voice name reads that voice's targets at these times (held before its first and after its
@@ -134,9 +134,9 @@ def evaluate_source(src: P.SourceSpec, times: np.ndarray, scale: str, ctx: Laten
         origin, _ = evaluate_source(src.origin, t, scale, ctx, dim)
         if e == 0:
             return origin, None
-        t0 = t[:1]
-        step = float(signal_values(src.step, t0, ctx.rng, ctx.controllers)[0])
-        limit = None if src.limit is None else float(signal_values(src.limit, t0, ctx.rng, ctx.controllers)[0])
+        step = signal_values(src.step, t, ctx.rng, ctx.controllers)
+        limit = None if src.limit is None else signal_values(src.limit, t, ctx.rng, ctx.controllers)
+        # The walk is an offset around the origin, which may itself move (a followed voice).
         walk = navigate.random_walk(np.zeros(dim), e, step, ctx.rng, limit=limit, mode=src.smooth)
         return origin + walk, None
     raise TypeError(f"unknown latent source {type(src).__name__}")  # pragma: no cover

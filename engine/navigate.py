@@ -59,9 +59,9 @@ def _noise_gain(mode: str, smoothing: float) -> float:
 def random_walk(
     start: np.ndarray,
     steps: int,
-    step: float,
+    step: float | np.ndarray,
     rng: np.random.Generator,
-    limit: float | None = None,
+    limit: float | np.ndarray | None = None,
     mode: str = "position",
     smoothing: float = 0.9,
 ) -> np.ndarray:
@@ -75,10 +75,13 @@ def random_walk(
         step moves exactly this far in a uniformly random direction; in the smoother modes the
         moves are a filtered sequence of such directions scaled so that, once the walk is up to
         speed, their RMS length is ``step`` (it starts from rest).
+        A ``(steps,)`` array gives each event its own step (a score's step that changes over
+        time): entry ``t`` is the move that arrives at row ``t`` (entry 0 is unused).
     rng : the generator all randomness comes from (same seed, same path).
     limit : distance from ``start`` the walk may not exceed (``None``: unlimited). A step that
         would leave it has its outward radial component (relative to ``start``) mirrored
-        inward, as do the walk's velocity and acceleration; a mirrored step still outside
+        inward, as do the walk's velocity and acceleration; a ``(steps,)`` array gives the limit
+        in force at each row. A mirrored step still outside
         (a nearly tangential step at the boundary) is pulled back onto the limit sphere. So
         ``|path - start| <= limit`` for every row, and no move is longer than the move drawn.
     mode : ``"position"``, ``"velocity"`` or ``"acceleration"`` (module docstring).
@@ -96,10 +99,14 @@ def random_walk(
     if isinstance(steps, bool) or int(steps) != steps or steps < 1:
         raise ValueError(f"steps must be a whole number >= 1, got {steps!r}")
     steps = int(steps)
-    if not (math.isfinite(step) and step >= 0):
+    step_arr = np.broadcast_to(np.asarray(step, dtype=np.float64), (steps,))
+    if not np.all(np.isfinite(step_arr) & (step_arr >= 0)):
         raise ValueError(f"step must be a finite number >= 0, got {step}")
-    if limit is not None and not (limit > 0 and not math.isnan(limit)):
-        raise ValueError(f"limit must be > 0 (or None for no limit), got {limit}")
+    lim_arr = None
+    if limit is not None:
+        lim_arr = np.broadcast_to(np.asarray(limit, dtype=np.float64), (steps,))
+        if not np.all(lim_arr > 0):
+            raise ValueError(f"limit must be > 0 (or None for no limit), got {limit}")
     if mode not in WALK_MODES:
         raise ValueError(f"mode must be one of {', '.join(WALK_MODES)}, got {mode!r}")
     if not (0.0 <= smoothing < 1.0):
@@ -108,10 +115,10 @@ def random_walk(
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
 
     d = s.size
-    noise = _unit_directions(rng, steps - 1, d) * (step * _noise_gain(mode, smoothing))
-    if limit is None or math.isinf(limit):
+    noise = _unit_directions(rng, steps - 1, d) * (step_arr[1:, None] * _noise_gain(mode, smoothing))
+    if lim_arr is None or np.all(np.isinf(lim_arr)):
         return _free_walk(s, noise, mode, smoothing)
-    return _limited_walk(s, noise, mode, smoothing, float(limit))
+    return _limited_walk(s, noise, mode, smoothing, lim_arr[1:])
 
 
 def _leaky(x: np.ndarray, s: float) -> np.ndarray:
@@ -134,16 +141,19 @@ def _free_walk(s: np.ndarray, noise: np.ndarray, mode: str, smoothing: float) ->
     return out
 
 
-def _limited_walk(s: np.ndarray, noise: np.ndarray, mode: str, smoothing: float, limit: float) -> np.ndarray:
+def _limited_walk(s: np.ndarray, noise: np.ndarray, mode: str, smoothing: float, limits: np.ndarray) -> np.ndarray:
+    """The reflected walk; ``limits[t]`` (or one number) is the limit for the move into row ``t + 1``."""
     n = noise.shape[0]
+    limits = np.broadcast_to(np.asarray(limits, dtype=np.float64), (n,))
     out = np.empty((n + 1, s.size))
     out[0] = s
-    lim2 = limit * limit
     x = s.copy()
     v = np.zeros_like(s)
     a = np.zeros_like(s)
     sm = smoothing
     for t in range(n):
+        limit = float(limits[t])
+        lim2 = limit * limit
         if mode == "position":
             move = noise[t]
         elif mode == "velocity":

@@ -135,3 +135,13 @@ def test_sample_trajectory():
     np.testing.assert_allclose(sample_trajectory(tr, 1.25), 0.75 * tr[1] + 0.25 * tr[2])
     np.testing.assert_array_equal(sample_trajectory(tr, [-3.0, 9.0]), tr[[0, 4]])
     assert sample_trajectory(tr, 2.0).shape == (4,)
+
+
+def test_walk_step_and_limit_may_change_per_event():
+    rng = np.random.default_rng(4)
+    steps = np.concatenate([np.full(200, 0.05), np.full(200, 0.5)])
+    limits = np.concatenate([np.full(200, 3.0), np.full(200, 1.0)])
+    path = random_walk(np.zeros(8), 400, steps, rng, limit=limits)
+    moves = np.linalg.norm(np.diff(path, axis=0), axis=1)
+    assert moves[:199].max() <= 0.05 + 1e-9 and moves[250:].mean() > 0.3
+    assert np.linalg.norm(path[200:], axis=1).max() <= 1.0 + 1e-9

@@ -198,7 +198,8 @@ def _files(files: dict):
 
 def test_includes_are_relative_to_the_including_file_and_read_once():
     files = {
-        "/s/main.gds": HEAD + 'include "lib/a.gds"\ninclude "lib/b.gds"\ndancer d { voice v { scale 8 source origin gain x * y } }',
+        "/s/main.gds": HEAD + 'include "lib/a.gds"\ninclude "lib/b.gds"\n'
+                              'dancer d { voice v { scale 8 source origin gain x * y } }',
         "/s/lib/a.gds": 'let x = 0.5\ninclude "common.gds"',
         "/s/lib/b.gds": 'let y = 0.5\ninclude "common.gds"',
         "/s/lib/common.gds": "let z = 1",
@@ -359,5 +360,6 @@ def test_signals_from_the_same_score_and_seed_give_the_same_values():
     a, b = program(text).voices()[0], program(text).voices()[0]
     t = np.linspace(0, 10, 50)
     for sa, sb in [(a.gain, b.gain), (a.density, b.density)]:
-        np.testing.assert_array_equal(sa.evaluate(t, np.random.default_rng(7)), sb.evaluate(t, np.random.default_rng(7)))
+        np.testing.assert_array_equal(sa.evaluate(t, np.random.default_rng(7)),
+                                      sb.evaluate(t, np.random.default_rng(7)))
     assert isinstance(a.gain, S.Uniform)

@@ -40,3 +40,47 @@ def salsa_catalog() -> Catalog:
 
 def shipped_scores() -> list[Path]:
     return sorted(SCORES.glob("*.gds"))
+
+
+# `gdance` in a subprocess, with corpus.store replaced by one that returns salsa_catalog():
+# the commands run exactly as installed, against the catalog the default corpus will have.
+_RUNNER = r'''
+import os, sys, types
+sys.path.insert(0, {tests!r})
+from test_score_support import salsa_catalog
+import corpus
+store = types.ModuleType("corpus.store")
+store.DEFAULT_CORPUS = {default!r}
+store.read_catalog = lambda path: salsa_catalog()
+sys.modules["corpus.store"] = store
+corpus.store = store
+from engine.cli import main
+try:
+    rc = main(sys.argv[1:])
+finally:
+    heavy = sorted(m for m in ("torch", "faiss") if m in sys.modules)
+    with open(os.environ["GDANCE_TEST_MODULES"], "w") as f:
+        f.write(",".join(heavy))
+sys.exit(rc)
+'''
+
+
+def run_gdance(args: list[str], tmp_path: Path, cwd: Path | None = None):
+    """Run ``gdance ARGS`` in a subprocess against the hand-built catalog.
+
+    Returns (completed process, list of heavy modules (torch, faiss) the command imported).
+    """
+    import os
+    import subprocess
+    import sys
+
+    default = tmp_path / "default.h5"
+    default.write_bytes(b"")  # exists, so `corpus default` is found; its catalog comes from the stub
+    runner = tmp_path / "run_gdance.py"
+    runner.write_text(_RUNNER.format(tests=str(ROOT / "tests"), default=str(default)))
+    modules = tmp_path / "modules.txt"
+    env = dict(os.environ, GDANCE_TEST_MODULES=str(modules))
+    r = subprocess.run([sys.executable, str(runner)] + args, capture_output=True, text=True, timeout=120,
+                       cwd=str(cwd or ROOT), env=env)
+    heavy = [m for m in modules.read_text().split(",") if m] if modules.exists() else None
+    return r, heavy

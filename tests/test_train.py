@@ -82,15 +82,16 @@ def _weights(tr: Trainer) -> dict:
     return {k: v.clone() for k, v in tr.weights().items()}
 
 
-def test_resume_is_bit_identical(takes, tmp_path):
-    straight = build_trainer(takes, TINY, seed=2)
+@pytest.mark.parametrize("cfg", [TINY, TINY.replace(ema=0.9, speeds=[1.2])], ids=["plain", "ema+speed"])
+def test_resume_is_bit_identical(takes, tmp_path, cfg):
+    straight = build_trainer(takes, cfg, seed=2)
     straight.run(epochs=2, progress=False)
     spe = straight.steps_per_epoch
     ck = tmp_path / "c.ckpt"
-    first = build_trainer(takes, TINY, seed=2)
+    first = build_trainer(takes, cfg, seed=2)
     first.run(epochs=2, checkpoint=ck, progress=False, max_steps=spe + 3)  # stops mid-epoch 2
     assert first.epoch == 1 and first.step == 3
-    resumed = build_trainer(takes, TINY, seed=2)
+    resumed = build_trainer(takes, cfg, seed=2)
     resumed.load_state_dict(load_checkpoint(ck))
     resumed.run(epochs=2, progress=False)
     a, b = _weights(straight), _weights(resumed)

@@ -39,6 +39,12 @@ class Diagnostic:
     expected: str | None = None     # what would have been right, in words
     kind: str = MEANING
 
+    def __post_init__(self):
+        # messages quote what the user wrote (take names, paths): keep them on one printable line
+        object.__setattr__(self, "message", _one_line(self.message))
+        if self.expected is not None:
+            object.__setattr__(self, "expected", _one_line(self.expected))
+
     def location(self) -> str:
         parts = [str(p) for p in (self.path or "<score>", self.line, self.column) if p is not None]
         return ":".join(parts)
@@ -56,6 +62,13 @@ class Diagnostic:
         if self.expected:
             out.append(f"  expected {self.expected}")
         return out
+
+
+def _one_line(text: str) -> str:
+    """``text`` with characters that are not printable (line breaks too) written as escapes."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
 
 
 def _printable(ch: str) -> str:

@@ -1,10 +1,11 @@
 """The canonical text of a score: what ``gdance fmt`` prints.
 
-One statement per line (a voice of one statement stays on one line), two-space indentation, one space around ``->``, ``@`` and binary
-operators, none inside brackets, units written against their number (``10s``, ``8/s``) except
-the word units (``4 beats``, ``6 frames``), numbers in their shortest exact form, blank lines
-between groups. Statements keep their order, and comments stay with the line they were
-written on (a comment on its own line goes before the statement that followed it).
+One statement per line (a voice of one statement stays on one line), two-space indentation,
+one space around ``->``, ``@`` and binary operators, none inside brackets, units written
+against their number (``10s``, ``8/s``) except the word units (``4 beats``, ``6 frames``),
+numbers in their shortest exact form, options in a fixed order, blank lines between groups.
+Statements keep their order, and comments stay with the line they were written on (a comment
+on its own line goes before the statement that followed it).
 
 ``parse(format_score(tree)) == tree`` for every tree the parser can produce.
 """

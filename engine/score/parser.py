@@ -600,22 +600,8 @@ def _describe_terminals(lark: Lark) -> None:
     _descriptions["$END"] = _REGEX_WORDS["$END"]
 
 
-#: Keywords of the language (every word the grammar spells out).
-def _keywords() -> frozenset[str]:
-    lark = _get_lark()
-    return frozenset(t.pattern.value for t in lark.terminals
-                     if t.pattern.type == "str" and t.pattern.value.isidentifier())
-
-
-class _Keywords:
-    def __contains__(self, word: str) -> bool:
-        return word in _keywords()
-
-    def __iter__(self):
-        return iter(sorted(_keywords()))
-
-
-KEYWORDS = _Keywords()
+#: Keywords of the language: every word the grammar spells out in quotes.
+KEYWORDS = frozenset(re.findall(r'"([a-z]+)"', GRAMMAR_PATH.read_text(encoding="utf-8")))
 
 # Groups of tokens that begin one kind of thing: named as that thing in "expected ...".
 _GROUPS = [

@@ -154,8 +154,8 @@ def load(path: str | os.PathLike, read: Callable[[str], bytes] | None = None) ->
     path = str(path)
     try:
         data = read(path)
-    except OSError as e:
-        raise GdanceError(f"cannot read score: {e.strerror or e}", path=path) from None
+    except (OSError, ValueError) as e:
+        raise GdanceError(f"cannot read score: {getattr(e, 'strerror', None) or e}", path=path) from None
     return _load(parse(data, path), data, read)
 
 
@@ -196,9 +196,10 @@ def _expand(score: ast.Score, loaded: Loaded, read, active: list) -> list:
             continue  # already included elsewhere: each file's definitions are made once
         try:
             data = read(target)
-        except OSError as e:
-            loaded.diagnostics.append(_diag(loaded.texts, item.pos, f"cannot include \"{item.path}\": "
-                                            f"{e.strerror or e}", f"a score file relative to {base or '.'}"))
+        except (OSError, ValueError) as e:  # ValueError: a path the system cannot name (NUL)
+            reason = getattr(e, "strerror", None) or str(e)
+            loaded.diagnostics.append(_diag(loaded.texts, item.pos, f"cannot include \"{item.path}\": {reason}",
+                                            f"a score file relative to {base or '.'}"))
             continue
         sub = parse(data, target)
         from .parser import decode_source
@@ -297,7 +298,8 @@ class _Checker:
         for it in items:
             if isinstance(it, ast.Header):
                 if it.key in headers:
-                    self.error(it, f"{it.key} is set twice", f"one {it.key} line (first at {_where(headers[it.key].pos)})")
+                    self.error(it, f"{it.key} is set twice",
+                               f"one {it.key} line (first at {_where(headers[it.key].pos)})")
                 else:
                     headers[it.key] = it
             elif isinstance(it, ast.Let):
@@ -421,7 +423,8 @@ class _Checker:
         if sig is None:
             return None
         if not isinstance(sig, S.Const):
-            self.error(node, f"{param.what} must be a constant", f"{_dim_words(param.dim)} that does not change over time")
+            self.error(node, f"{param.what} must be a constant",
+                       f"{_dim_words(param.dim)} that does not change over time")
             return None
         return sig.value
 
@@ -569,7 +572,8 @@ class _Checker:
                 self.fail(c.param, f"the {c.kind} curve's parameter must be a constant number", "a number")
             param = sig.value
             if c.kind == "exp" and not -50 <= param <= 50:
-                self.fail(c.param, f"exp curvature must be between -50 and 50, got {_fmt(param)}", "a curvature -50..50")
+                self.fail(c.param, f"exp curvature must be between -50 and 50, got {_fmt(param)}",
+                          "a curvature -50..50")
             if c.kind == "step" and (not param.is_integer() or not 1 <= param <= 1000):
                 self.fail(c.param, f"step count must be a whole number 1..1000, got {_fmt(param)}", "a count of stairs")
         return S.Curve(c.kind, param)
@@ -986,7 +990,8 @@ class _Checker:
     def take(self, node, name: str):
         take = self.catalog.takes.get(name)
         if take is None:
-            self.fail(node, f"unknown take \"{name}\"", "a take of the corpus: " + self.suggest(name, self.catalog.takes))
+            self.fail(node, f"unknown take \"{name}\"",
+                      "a take of the corpus: " + self.suggest(name, self.catalog.takes))
         return take
 
     def take_time(self, node, take, what: str) -> float:
@@ -1015,7 +1020,8 @@ class _Checker:
         let = self.lets.get(node.name)
         if let is not None:
             if not _is_source(let.value):
-                self.fail(node, f"'{node.name}' is a value, not a latent source", "a voice or a let that holds a source")
+                self.fail(node, f"'{node.name}' is a value, not a latent source",
+                          "a voice or a let that holds a source")
             if node.name in self.let_stack:
                 cycle = self.let_stack[self.let_stack.index(node.name):] + [node.name]
                 self.fail(node, f"let {node.name} refers to itself: {' -> '.join(cycle)}", "lets without cycles")
