@@ -37,7 +37,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+# One thread everywhere (numpy's BLAS too), as FAISS runs for single queries: a fair comparison,
+# and multi-threaded BLAS spins badly on a shared 2-core machine.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))

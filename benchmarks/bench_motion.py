@@ -41,18 +41,35 @@ TAKE = ROOT / "tests" / "data" / "cmu_salsa" / "61_01_scaled.bvh"
 SLERP_FRAMES, SLERP_JOINTS = 30_000, 29
 
 
+#: CPU seconds of this process per run, by benchmark row (filled by median_time)
+_CPU: list[float] = []
+
+
 def median_time(fn, repeat: int) -> float:
+    """Median wall-clock seconds of ``fn()``; its median CPU seconds go to ``_CPU``.
+
+    On a shared machine the two differ by the time other processes held the cores: CPU time
+    is then closer to what an idle machine would show (all of this is single-threaded).
+    """
     fn()  # warm-up (imports, caches, page faults)
-    times = []
+    wall, cpu = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    _CPU.append(float(np.median(cpu)))
+    return float(np.median(wall))
+
+
+def _with_cpu(rows: list[dict], first: int) -> None:
+    for r, c in zip(rows, _CPU[first:]):
+        r["cpu_seconds"] = c
 
 
 def bench_parse(repeat: int) -> list[dict]:
     frames = read_bvh(TAKE).num_frames
+    first = len(_CPU)
     rows = [{"what": "parse BVH", "impl": "gdance read_bvh", "seconds": median_time(lambda: read_bvh(TAKE, fps=60), repeat)}]
     try:
         import bvhio
@@ -63,8 +80,10 @@ def bench_parse(repeat: int) -> list[dict]:
                      "seconds": median_time(lambda: bvhio.readAsBvh(str(TAKE)), repeat)})
         rows.append({"what": "parse BVH", "impl": f"bvhio {_version('bvhio')} readAsHierarchy",
                      "seconds": median_time(lambda: bvhio.readAsHierarchy(str(TAKE)), max(1, repeat // 3))})
+    _with_cpu(rows, first)
     for r in rows:
         r["rate"] = frames / r["seconds"]
+        r["cpu_rate"] = frames / r["cpu_seconds"]
         r["unit"] = "frames/s"
     return rows
 
@@ -87,6 +106,7 @@ def bench_slerp(repeat: int) -> list[dict]:
 
     q0, q1, shuffled, t = slerp_inputs()
     n = q0.shape[0] * q0.shape[1]
+    first = len(_CPU)
     rows = [
         {"impl": "gdance quat.slerp float32, consecutive frames",
          "seconds": median_time(lambda: quat.slerp(q0, q1, t), repeat)},
@@ -114,24 +134,28 @@ def bench_slerp(repeat: int) -> list[dict]:
                  "seconds": median_time(scipy_rotation_path, max(1, repeat // 2))})
     rows.append({"impl": f"scipy {_version('scipy')} Slerp (per joint)",
                  "seconds": median_time(scipy_slerp_class, max(1, repeat // 2))})
+    _with_cpu(rows, first)
     # agreement with scipy, so the speed is of the same computation
     ours = quat.slerp(q0, q1, t).reshape(-1, 4)[:, [1, 2, 3, 0]].astype(np.float64)
     ref = scipy_rotation_path()
     err = float(np.max((ref.inv() * Rotation.from_quat(ours)).magnitude()))
     for r in rows:
-        r.update(what="SLERP 30000x29", rate=n / r["seconds"], unit="slerps/s")
+        r.update(what="SLERP 30000x29", rate=n / r["seconds"], cpu_rate=n / r["cpu_seconds"], unit="slerps/s")
     rows[0]["max_angle_diff_vs_scipy_rad"] = err
     return rows
 
 
 def bench_write_fk(repeat: int) -> list[dict]:
     m = read_bvh(TAKE, fps=60)
+    first = len(_CPU)
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out.bvh"
         rows = [{"what": "write BVH", "impl": "gdance write_bvh", "seconds": median_time(lambda: write_bvh(m, out), repeat)}]
     rows.append({"what": "forward kinematics", "impl": "gdance fk_motion", "seconds": median_time(lambda: fk_motion(m), repeat)})
+    _with_cpu(rows, first)
     for r in rows:
         r["rate"] = m.num_frames / r["seconds"]
+        r["cpu_rate"] = m.num_frames / r["cpu_seconds"]
         r["unit"] = "frames/s"
     return rows
 
@@ -152,9 +176,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     rows = bench_parse(args.repeat) + bench_slerp(args.repeat) + bench_write_fk(args.repeat)
-    print(f"{'what':<20} {'implementation':<48} {'time':>10} {'rate':>16}")
+    print(f"{'what':<19} {'implementation':<47} {'wall':>9} {'rate (wall)':>20} {'rate (CPU time)':>20}")
     for r in rows:
-        print(f"{r['what']:<20} {r['impl']:<48} {r['seconds'] * 1e3:>8.1f}ms {r['rate']:>12.3g} {r['unit']}")
+        print(f"{r['what']:<19} {r['impl']:<47} {r['seconds'] * 1e3:>7.1f}ms {r['rate']:>10.3g} {r['unit']:<9} "
+              f"{r['cpu_rate']:>10.3g} {r['unit']}")
     parse = {r["impl"]: r for r in rows if r["what"] == "parse BVH"}
     ours_parse = parse["gdance read_bvh"]["rate"]
     summary = {}
@@ -163,6 +188,7 @@ def main(argv: list[str] | None = None) -> int:
         summary["parse_speedup_vs_bvhio_readAsBvh"] = ours_parse / bvhio_rows[0]["rate"]
     slerp = next(r for r in rows if r["impl"].startswith("gdance quat.slerp float32, consecutive"))
     summary["slerp_float32_M_per_s"] = slerp["rate"] / 1e6
+    summary["slerp_float32_M_per_cpu_s"] = slerp["cpu_rate"] / 1e6
     summary["slerp_speedup_vs_scipy_rotation_path"] = slerp["rate"] / next(
         r["rate"] for r in rows if r["impl"].endswith("Rotation path"))
     summary["slerp_max_angle_diff_vs_scipy_rad"] = slerp["max_angle_diff_vs_scipy_rad"]
@@ -171,7 +197,8 @@ def main(argv: list[str] | None = None) -> int:
         s = summary["parse_speedup_vs_bvhio_readAsBvh"]
         print(f"parse: {s:.1f}x bvhio readAsBvh (target >= 10x): {'ok' if s >= 10 else 'BELOW TARGET'}")
     s = summary["slerp_float32_M_per_s"]
-    print(f"slerp: {s:.1f} M slerps/s (target >= 20): {'ok' if s >= 20 else 'BELOW TARGET'}; "
+    print(f"slerp: {s:.1f} M slerps/s wall, {summary['slerp_float32_M_per_cpu_s']:.1f} M per CPU second "
+          f"(target >= 20): {'ok' if s >= 20 else 'BELOW TARGET'}; "
           f"{summary['slerp_speedup_vs_scipy_rotation_path']:.0f}x scipy Rotation path; "
           f"max difference from scipy {summary['slerp_max_angle_diff_vs_scipy_rad']:.1e} rad")
     if args.json:

@@ -49,6 +49,10 @@ _RERANK_MARGIN = 8
 #: Upper bound on queries x rows held in memory at once by a batch brute-force search.
 _BATCH_ELEMENTS = 4_000_000
 _ID_MAX = np.iinfo(np.int64).max
+#: Batches at least this large use FAISS IndexFlatL2 for the exact candidates (its per-query
+#: heap beats numpy's argpartition over a Q x N matrix: 0.08 vs 0.18 s for 1,000 queries on
+#: 10k x 16 grains).
+_FLAT_BATCH_MIN = 16
 
 
 @dataclass
@@ -129,6 +133,7 @@ class GrainIndex:
         self.exact_limit = exact_limit
         self.nprobe = nprobe
         self._faiss = None
+        self._flat = None
         self._subsets: dict[tuple[int, ...], np.ndarray] = {}
         if codes not in ("sq8", "flat"):
             raise ValueError(f"unknown IVF codes {codes!r}; choose sq8 or flat")
@@ -184,7 +189,9 @@ class GrainIndex:
         if brute and len(q) == 1:
             ids, dist = self._search_one(q[0], k, fetch, rows, None if excl is None else excl[0], radius)
             return SearchResult(ids, dist) if single else SearchResult(ids[None], dist[None])
-        if brute:
+        if brute and rows is None and len(q) >= _FLAT_BATCH_MIN:
+            cand = self._flat_candidates(q, fetch, excl)
+        elif brute:
             cand = self._brute_candidates(q, fetch, rows, excl)  # excluded rows are masked
         else:
             # Approximate search cannot mask: fetch enough to survive removing the taboo.
@@ -278,6 +285,32 @@ class GrainIndex:
                 block.append(c if rows is None else rows[c])
             blocks.append(block)
         return _pad([c for block in blocks for c in block])
+
+    def _flat_candidates(self, q: np.ndarray, fetch: int, excl: list[np.ndarray] | None) -> np.ndarray:
+        """Exact candidates of a batch from FAISS ``IndexFlatL2`` (excluded ids filtered later).
+
+        One extra neighbour is fetched to see ties at the cut; those queries (rare) are
+        answered again by the numpy path, which takes every tied row.
+        """
+        import faiss
+
+        faiss.omp_set_num_threads(1)
+        if self._flat is None:
+            self._flat = faiss.IndexFlatL2(self.dim)
+            self._flat.add(self.vectors)
+        extra = max(len(e) for e in excl) if excl else 0
+        m = min(fetch + extra, len(self))
+        if m >= len(self):
+            return self._brute_candidates(q, fetch, None, excl)
+        dist, ids = self._flat.search(q, m + 1)
+        cand = ids[:, :m].astype(np.int64)
+        tied = np.nonzero(dist[:, m - 1] == dist[:, m])[0]
+        if tied.size:
+            sub = self._brute_candidates(q[tied], fetch, None, None if excl is None else [excl[i] for i in tied])
+            width = max(cand.shape[1], sub.shape[1])
+            cand = np.pad(cand, ((0, 0), (0, width - cand.shape[1])), constant_values=-1)
+            cand[tied] = np.pad(sub, ((0, 0), (0, width - sub.shape[1])), constant_values=-1)
+        return cand
 
     def _faiss_candidates(self, q: np.ndarray, fetch: int, rows: np.ndarray | None) -> np.ndarray:
         import faiss

@@ -84,7 +84,7 @@ class ModelConfig:
     geodesic difference), ``w_pos`` (FK joint-position difference, in figure heights),
     ``w_root`` (root channels, normalized units), ``w_prior`` (adversarial).
     Regularization: ``dropout``, ``input_noise`` (std of Gaussian noise added to the
-    normalized input), ``weight_decay`` (AdamW, not on the PCA skip paths), ``mirror``
+    normalized input), ``latent_noise`` (std of noise added to ``z`` before decoding), ``weight_decay`` (AdamW, not on the PCA skip paths), ``mirror``
     (also train on left/right mirrored takes), ``speeds`` (also train on every take played
     at these speed factors, e.g. ``[0.9, 1.1]``), ``ema`` (validate and keep an exponential
     moving average of the autoencoder weights with this decay per step; 0 = off).
@@ -103,6 +103,7 @@ class ModelConfig:
     pca_skip: bool = True
     dropout: float = 0.1
     input_noise: float = 0.05
+    latent_noise: float = 0.0
     w_norm: float = 0.1
     w_quat: float = 1.0
     w_pos: float = 0.1
@@ -326,9 +327,11 @@ class Autoencoder(nn.Module):
         self.encoder = Encoder(cfg)
         self.decoder = Decoder(cfg)
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor, latent_noise: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+        """Encodings and reconstructions; ``latent_noise`` > 0 decodes ``z`` plus Gaussian noise."""
         z = self.encoder(x)
-        return z, self.decoder(z)
+        zd = z + latent_noise * torch.randn_like(z) if latent_noise > 0 else z
+        return z, self.decoder(zd)
 
 
 class Discriminator(nn.Module):

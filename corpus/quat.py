@@ -16,6 +16,8 @@ Every function is vectorized over the leading axes and keeps the input float dty
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -378,21 +380,22 @@ def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     product clamped just below 1, so for pairs closer than that (about 3e-4 rad in float32)
     the weights are ``sin((1 - t) h) / sin h`` and ``sin(t h) / sin h`` for a tiny ``h``, which
     equal the linear weights ``1 - t`` and ``t`` to within ``h**2``: exact to float precision
-    and free of 0/0, with no ``np.where``. The work runs in place, block by block along the
-    first axis, on a few small buffers (see benchmarks/bench_motion.py for its speed).
+    and free of 0/0, with no ``np.where``. Large inputs run in place, block by block along
+    the first axis, on a few buffers that stay in cache; small ones (a frame of joints) take
+    the same formula with the fewest numpy calls. See benchmarks/bench_motion.py for speed.
     """
     q0 = _float(q0)
     q1 = _float(q1)
     dt = np.result_type(q0, q1)
     t = np.asarray(t, dtype=dt)
     lead = np.broadcast_shapes(q0.shape[:-1], q1.shape[:-1], t.shape)
-    if lead == ():  # blocks need a first axis
-        return slerp(q0[None], q1[None], t[None])[0]
+    if math.prod(lead) <= _SLERP_BLOCK:  # one frame, or a few: the fewest numpy calls
+        return _slerp_small(q0.astype(dt, copy=False), q1.astype(dt, copy=False), t)
     q0 = np.broadcast_to(q0.astype(dt, copy=False), lead + (4,))
     q1 = np.broadcast_to(q1.astype(dt, copy=False), lead + (4,))
     t = np.broadcast_to(t, lead)
     out = np.empty(lead + (4,), dtype=dt)
-    inner = int(np.prod(lead[1:], dtype=np.int64))
+    inner = math.prod(lead[1:])
     rows = max(1, _SLERP_BLOCK // max(inner, 1))
     shape = (min(rows, lead[0]),) + lead[1:]
     bufs = [np.empty(shape, dt) for _ in range(4)] + [np.empty(shape + (4,), dt)]
@@ -400,6 +403,17 @@ def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndarray:
         b = min(a + rows, lead[0])
         _slerp_block(q0[a:b], q1[a:b], t[a:b], out[a:b], *(x[: b - a] for x in bufs))
     return out
+
+
+def _slerp_small(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """:func:`slerp` for small inputs (per-frame work): the same formula, plain broadcasting."""
+    d = np.einsum("...i,...i->...", q0, q1)
+    h = np.arccos(np.minimum(np.abs(d), 1 - np.finfo(q0.dtype).epsneg))
+    th = t * h
+    inv = 1 / np.sin(h)
+    w0 = np.sin(h - th) * inv
+    w1 = np.sin(th) * inv * np.copysign(1, d)
+    return q0 * w0[..., None] + q1 * w1[..., None]
 
 
 def _slerp_block(q0, q1, t, out, d, h, w0, w1, tmp) -> None:

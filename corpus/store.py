@@ -42,14 +42,14 @@ import struct
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Iterable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
 from . import quat
 from .atomic import atomic_path
 from .catalog import DESCRIPTOR_NAMES, Catalog, ScaleInfo, TakeInfo
-from .errors import CorpusError, GdanceError
+from .errors import CorpusError
 from .grains import DEFAULT_TRIM_START, Features, Grains, canonical_hemisphere, grain_starts
 from .motion import EndSite, Motion, Skeleton
 

@@ -263,7 +263,7 @@ class Trainer:
             loss_d.backward()
             self.opt_disc.step()
         # Autoencoder.
-        z, y = self.ae(x_in)
+        z, y = self.ae(x_in, cfg.latent_noise)
         terms = model.loss_terms(y, x)
         total = cfg.w_norm * terms["norm"] + cfg.w_quat * terms["quat"] + cfg.w_pos * terms["pos"] \
             + cfg.w_root * terms["root"]

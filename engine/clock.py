@@ -26,8 +26,9 @@ import numpy as np
 
 __all__ = ["FrameClock", "ClockStats"]
 
-#: Below this many seconds before a deadline the clock yields instead of sleeping: time.sleep
-#: overshoots by ~0.05-0.1 ms on Linux, so the last stretch is covered by short sleeps.
+#: A long wait first sleeps until this many seconds before the deadline, then sleeps the rest:
+#: the second, short sleep starts from a fresh reading of the clock, so the wake-up error is
+#: that of one short sleep (~0.05-0.1 ms on Linux), not of a long one.
 _SPIN = 0.0005
 
 
@@ -125,7 +126,7 @@ class FrameClock:
                 left = due - t
                 if left <= 0:
                     break
-                self._sleep(left - _SPIN if left > 2 * _SPIN else left / 2)
+                self._sleep(left - _SPIN if left > 2 * _SPIN else left)
                 t = self.now()
         late = max(0.0, t - due)
         self._last_lateness = late

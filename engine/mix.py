@@ -14,9 +14,10 @@ the base pose:
 
     q(t) = normalize( b(t) * s_0 * base + sum_i a_i(t) * s_i * q_i(t) )
 
-* ``s_i = +-1`` puts every contribution on the hemisphere of the frame's *reference*: the
-  contribution with the largest amount at that frame (ties: the canonical order below), so
-  ``q`` and ``-q`` (the same rotation) never cancel.
+* ``s_i = +-1`` is chosen once per grain and joint (:func:`_align_events`): each grain goes on
+  the hemisphere of the grain that started before it, so ``q`` and ``-q`` (the same rotation)
+  do not cancel and, because the sign never changes within a grain, the mean stays continuous
+  even where two grains are nearly opposite (a per-frame choice jumps there).
 * The base weight ``b(t)`` is, by default (``base_rule="remainder"``),
   ``max(0, 1 - sum_i a_i(t))``: the base fills whatever the grains leave. A single grain at
   amount ``a`` gives ``normalize((1 - a) base + a grain)``, the normalized-lerp twin of the
@@ -378,7 +379,62 @@ def _prepare(batches: Sequence[GrainBatch], num_joints: int) -> list[_Batch]:
         order = _canonical_order(starts, rot, fields, win, gains)
         out.append(_Batch(length, starts, rows, fields["root_height"], fields["root_velocity"],
                           fields["yaw_rate"], amount, order))
+    _align_events(out, num_joints)
     return out
+
+
+def _align_events(batches: list[_Batch], num_joints: int) -> None:
+    """Put every grain, as a whole, on the hemisphere of the grain that started before it.
+
+    ``q`` and ``-q`` are the same rotation, but a weighted mean needs all contributions on one
+    side. Choosing the side frame by frame (against each frame's strongest contribution) makes
+    the mean jump wherever two grains are about 180 degrees apart and their dot product
+    crosses 0 -- measured on the duet: single-frame hand jumps of 115 and 177 degrees. Here
+    the side is chosen once per (event, joint): events in canonical order (start frame, then
+    length, then rank) form a chain, each event's first frame compared with the previous
+    event's frame at that time (or its last frame), and the signs are the running product
+    along the chain (one vectorized cumprod). Every grain is first made continuous in time
+    (as :func:`corpus.grains.canonical_hemisphere` leaves corpus grains), so each contribution -- and so the mean --
+    is continuous; the worst case, two grains far apart, blends the long way but never jumps.
+    Rows are replaced by signed copies (the caller's arrays are not modified).
+    """
+    if not batches:
+        return
+    j = num_joints
+    for b in batches:  # each grain continuous along its own frames (inputs may mix signs)
+        if b.length > 1:
+            r = b.rot.reshape(-1, b.length, j, 4)
+            if np.any(np.einsum("elsc,elsc->els", r[:, 1:], r[:, :-1]) < 0):
+                b.rot = quat.make_continuous(r, axis=1).reshape(b.rot.shape)
+    starts = np.concatenate([b.starts[b.order] for b in batches])
+    length = np.concatenate([np.full(b.order.size, b.length) for b in batches])
+    which = np.concatenate([np.full(b.order.size, bi) for bi, b in enumerate(batches)])
+    event = np.concatenate([b.order for b in batches])
+    chain = np.lexsort((np.arange(starts.size), starts))  # stable by start: batch, then rank, break ties
+    starts, length, which, event = starts[chain], length[chain], which[chain], event[chain]
+
+    def frame(k: np.ndarray, lag: np.ndarray) -> np.ndarray:
+        out = np.empty((k.size, j, 4), np.float32)
+        for bi, b in enumerate(batches):
+            sel = np.flatnonzero(which[k] == bi)
+            out[sel] = b.rot[event[k[sel]] * b.length + lag[sel]].reshape(-1, j, 4)
+        return out
+
+    n = starts.size
+    sign = np.ones((n, j), np.float32)
+    if n > 1:
+        cur = np.arange(1, n)
+        prev = cur - 1
+        lag = np.minimum(starts[cur] - starts[prev], length[prev] - 1)
+        dot = np.einsum("kjc,kjc->kj", frame(cur, np.zeros(n - 1, np.int64)), frame(prev, lag))
+        sign[1:] = np.cumprod(np.where(dot < 0, -1, 1), axis=0, dtype=np.int8)
+    for bi, b in enumerate(batches):
+        sel = np.flatnonzero(which == bi)
+        if np.all(sign[sel] > 0):
+            continue
+        per_event = np.ones((b.order.size, j), np.float32)
+        per_event[event[sel]] = sign[sel]
+        b.rot = (b.rot.reshape(-1, b.length, j, 4) * per_event[:, None, :, None]).reshape(b.rot.shape)
 
 
 # --- the mixer ----------------------------------------------------------------------------
@@ -403,12 +459,10 @@ def mix(num_frames: int, base: BasePose, batches: Sequence[GrainBatch], fps: flo
 
     Algorithm (no loop over frames): for every batch, the (event, lag) pairs that land on the
     timeline form a sparse ``T x (E L)`` matrix of amounts whose rows are in canonical order;
-    one sparse-dense product per batch sums ``a * q`` over all contributions at once. The
-    frame's reference contribution (largest amount) is found with ``np.maximum.at``; a pass over
-    the grain rows in cache-sized blocks -- only over joints that bend more than about 80
-    degrees somewhere, the others cannot flip -- finds contributions in the opposite hemisphere
-    of their frame's reference (usually none) and their doubled amount is subtracted with
-    ``np.bincount``. Root fields are summed with ``np.bincount`` in the same canonical order.
+    one sparse-dense product per batch sums ``a * q`` over all contributions at once, after
+    :func:`_align_events` has signed each grain once (a cumulative product along the events).
+    The frame's strongest contribution (``np.maximum.at``) is the fallback where contributions
+    cancel. Root fields are summed with ``np.bincount`` in the same canonical order.
     Input quaternions must be unit length (norms within 6 % of 1 are handled exactly).
     """
     if base_rule not in BASE_RULES:
@@ -486,58 +540,14 @@ def mix(num_frames: int, base: BasePose, batches: Sequence[GrainBatch], fps: flo
         w = sp.csr_matrix((am[srt].astype(np.float32), cl[srt], indptr), shape=(t_len, b.rot.shape[0]))
         acc += w @ b.rot
 
-    # Hemisphere: a contribution whose dot with its frame's reference is negative counts as -q.
-    # acc holds +a q for it, so subtract 2 a q below. Joints whose every contribution and
-    # reference has w > cos 45 deg (all within 45 degrees of identity on the 3-sphere, so no
-    # pair is more than 90 degrees apart) cannot have a negative dot and are skipped: on the
-    # CMU takes that is 33 of 43 joints (fingers, eyes, spine), a 3x smaller pass.
-    neg_k, neg_j = [], []
-    ref3 = ref.reshape(t_len, j, 4)
-    w_min = np.full(j, np.inf, dtype=np.float32)
-    for b in prepared:
-        if b.rot.shape[0]:
-            w_min = np.minimum(w_min, b.rot[:, 0::4].min(axis=0))
-    if t_len:
-        w_min = np.minimum(w_min, ref3[..., 0].min(axis=0))
-    risky = np.flatnonzero(w_min <= _CAP)
-    ref_risky = np.ascontiguousarray(ref3[:, risky])
-    start = 0
-    for bi, b in enumerate(prepared):
-        n = len(frames_l[bi])
-        if n == 0 or risky.size == 0:
-            start += n
-            continue
-        # Walk the batch's rows in memory order (no gather of the grain data); k_of_row maps a
-        # row to its flat contribution index, -1 for rows off the timeline or at amount 0.
-        k_of_row = np.full(b.rot.shape[0], -1, dtype=np.int64)
-        k_of_row[cols[start:start + n]] = np.arange(start, start + n)
-        start += n
-        frame_of_row = np.where(k_of_row >= 0, frames[np.maximum(k_of_row, 0)], 0)
-        rot3 = b.rot.reshape(-1, j, 4)
-        for r0 in range(0, rot3.shape[0], _CHUNK):
-            r1 = min(r0 + _CHUNK, rot3.shape[0])
-            q = rot3[r0:r1, risky] if risky.size < j else rot3[r0:r1]
-            dot = np.einsum("kjc,kjc->kj", q, ref_risky[frame_of_row[r0:r1]])
-            kk, jj = np.nonzero(dot < 0)
-            if kk.size:
-                kk_flat = k_of_row[r0 + kk]
-                on = kk_flat >= 0
-                neg_k.append(kk_flat[on])
-                neg_j.append(risky[jj[on]])
     acc = acc.reshape(t_len, j, 4)
-    if neg_k:
-        nk = np.concatenate(neg_k)
-        nj = np.concatenate(neg_j)
-        row = frames[nk] * j + nj
-        srt = np.lexsort((nk, row))  # canonical: by output cell, then contribution order
-        nk, nj, row = nk[srt], nj[srt], row[srt]
-        vals = _gather_rows(prepared, bidx[nk], cols[nk], nj, j)
-        wq = (-2.0 * amount[nk])[:, None] * vals
-        corr = np.stack([np.bincount(row, weights=wq[:, c], minlength=t_len * j) for c in range(4)], axis=-1)
-        acc += corr.reshape(t_len, j, 4).astype(np.float32)
+    ref3 = ref.reshape(t_len, j, 4)
 
-    # Base pose on the reference's hemisphere, then normalize (in place: these are T x J x 4).
-    coef = np.where(np.einsum("tjc,jc->tj", ref3, base.rotations) < 0, -base_w[:, None], base_w[:, None])
+    # Base pose on the grains' hemisphere (on the reference's where they sum to nothing), then
+    # normalize (in place: these are T x J x 4).
+    side = np.einsum("tjc,jc->tj", acc, base.rotations)
+    side = np.where(side == 0, np.einsum("tjc,jc->tj", ref3, base.rotations), side)
+    coef = np.where(side < 0, -base_w[:, None], base_w[:, None])
     acc.reshape(t_len, j * 4)[:] += np.repeat(coef.astype(np.float32), 4, axis=1) * base.rotations.reshape(-1)
     norm = np.sqrt(np.einsum("tjc,tjc->tj", acc, acc))
     degenerate = norm < 1e-6 * total.astype(np.float32)[:, None]  # contributions cancelled out

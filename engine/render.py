@@ -268,7 +268,7 @@ class _Render:
         return RenderResult(dancers, stats, list(events.values()))
 
     def mix_dancer(self, dancer: P.DancerProgram, voices: list[VoiceEvents]) -> Motion:
-        batches = []
+        sources = []
         first: tuple[int, object] | None = None
         for ev in voices:
             if ev.frames.size == 0:
@@ -279,22 +279,29 @@ class _Render:
                 grains = ev.decoded
             else:
                 continue
-            batches.append(GrainBatch.from_grains(grains, ev.frames, ev.windows, ev.gains))
+            sources.append((ev, grains))
             if first is None or ev.frames[0] < first[0]:
                 first = (int(ev.frames[0]), grains)
-        sk = self.corpus.skeleton
         if first is None:
             base = BasePose(self.corpus.full_rotations()[0], float(self.corpus.root_height[0]))
         else:
             g = first[1]
             base = BasePose(g.rotations[0, 0], float(g.root_height[0, 0]))
+        # Joints no take animates (fingers, eyes) hold a per-take constant; grains from different
+        # takes would make them jump. A dancer keeps the base pose's values throughout.
+        still = np.setdiff1d(np.arange(self.corpus.skeleton.num_joints), self.corpus.animated_joints)
+        batches = []
+        for ev, grains in sources:
+            if still.size:
+                grains.rotations[:, :, still] = base.rotations[still]
+            batches.append(GrainBatch.from_grains(grains, ev.frames, ev.windows, ev.gains))
         mixed = mix(self.num_frames, base, batches, self.fps)
         t0 = np.zeros(1)
         x, y, z = (float(_ev(s, t0, None, self.controllers)[0]) for s in dancer.position)
         facing = np.radians(float(_ev(dancer.facing, t0, None, self.controllers)[0]))
         if y:
             mixed.root_height = mixed.root_height + np.float32(y)
-        return mixed.to_motion(sk, x, z, facing, name=dancer.name)
+        return mixed.to_motion(self.corpus.skeleton, x, z, facing, name=dancer.name)
 
 
 def _keep(ev: VoiceEvents, mask: np.ndarray) -> None:

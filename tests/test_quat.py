@@ -220,6 +220,24 @@ def test_slerp_broadcasts_t_over_leading_axes(salsa_take):
     np.testing.assert_allclose(one, np.stack([r[0, 0], r[1, 0]]), atol=1e-6)
 
 
+def test_slerp_large_inputs_take_the_blocked_path_with_the_same_result(salsa_take):
+    r = salsa_take.rotations[:801]  # 800 x 43 pairs: above the block size of the fast path
+    t = np.random.default_rng(5).random((800, 1)).astype(np.float32) * 1.4 - 0.2  # some extrapolation
+    out = quat.slerp(r[:-1], r[1:], t)
+    assert out.shape == (800, 43, 4) and out.dtype == np.float32
+    small = np.stack([quat.slerp(r[f], r[f + 1], t[f]) for f in range(0, 800, 37)])
+    np.testing.assert_allclose(out[::37], small, atol=1e-6)
+    ref = quat.slerp(r[:-1].astype(np.float64), r[1:].astype(np.float64), t.astype(np.float64))
+    np.testing.assert_allclose(out, ref, atol=2e-6)
+    # broadcasting in the blocked path: one target pose for every frame, one amount per joint
+    target = r[400]
+    amount = np.linspace(0, 1, 43, dtype=np.float32)
+    out = quat.slerp(r[:-1], target, amount)
+    np.testing.assert_allclose(out[7], quat.slerp(r[7], target, amount), atol=1e-6)
+    np.testing.assert_allclose(out[:, -1], np.where(np.sum(r[:-1, -1] * target[-1], -1, keepdims=True) < 0,
+                                                    -target[-1], target[-1]), atol=1e-6)
+
+
 # --- sign continuity ----------------------------------------------------------------------
 @FAST
 @given(qs=st.lists(quat_tuples, min_size=1, max_size=30), flips=st.lists(st.booleans(), min_size=30, max_size=30))

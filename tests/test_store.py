@@ -365,3 +365,30 @@ def test_model_at_another_frame_rate_is_refused(tmp_path, models):
     with pytest.raises(CorpusError, match="works at 50 fps but the corpus is 60 fps"):
         build_corpus(TAKES[:1], tmp_path / "x.h5", models, fps=60, source_fps=60)
     assert not (tmp_path / "x.h5").exists()
+
+
+# --- the embedded default corpus -------------------------------------------------------------
+
+REBUILD = ("gdance corpus build tests/data/cmu_salsa --source-fps 60 --fps 50 --model default "
+           "-o corpus/data/default.h5")
+
+
+@pytest.mark.skipif(not DEFAULT_CORPUS.exists(), reason="the embedded default corpus is not built yet")
+def test_embedded_default_corpus_is_built_from_the_shipped_takes_and_models():
+    """The shipped default.h5 is what its one documented command makes of the current files."""
+    from corpus.model import DEFAULT_MODELS
+    from corpus.store import read_info
+
+    info = read_info("default")
+    assert info["size_bytes"] <= 30_000_000
+    assert info["fps"] == 50 and info["trim_start"] == 8
+    shas = {t["source_file"]: t["source_sha256"] for t in info["take_list"]}
+    files = sorted(DATA.glob("*.bvh"))
+    assert sorted(shas) == [p.name for p in files]
+    for p in files:
+        assert shas[p.name] == hashlib.sha256(p.read_bytes()).hexdigest(), f"{p.name} changed; rebuild: {REBUILD}"
+    models = {n: p for n, p in DEFAULT_MODELS.items() if p.exists()}
+    assert sorted(info["scales"]) == sorted(models), f"default models changed; rebuild: {REBUILD}"
+    for name, p in models.items():
+        assert info["scales"][name]["model_sha256"] == hashlib.sha256(p.read_bytes()).hexdigest(), \
+            f"default model {name} changed; rebuild: {REBUILD}"
