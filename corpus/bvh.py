@@ -88,7 +88,14 @@ def parse_bvh(data: bytes | str, source: str = "<string>", fps: float | None = N
 
     ``source`` names the text in error messages.
     """
-    text = _decode(bytes(data), source) if isinstance(data, (bytes, bytearray, memoryview)) else data
+    raw = None
+    if isinstance(data, (bytes, bytearray, memoryview)):
+        raw = bytes(data)
+        text = _decode(raw, source)
+        if not raw.isascii():  # then character and byte offsets differ
+            raw = None
+    else:
+        text = data
     if "\x00" in text:
         raise BVHError("not a text file (contains NUL bytes)", source, text[: text.index("\x00")].count("\n") + 1)
     if fps is not None and not (np.isfinite(fps) and fps > 0):
@@ -96,6 +103,7 @@ def parse_bvh(data: bytes | str, source: str = "<string>", fps: float | None = N
     text = text.removeprefix("\ufeff")
     if "\r" in text and "\n" not in text:  # classic Mac line ends
         text = text.replace("\r", "\n")
+        raw = None
     first = re.match(r"\s*(\S+)", text)
     if first is None:
         raise BVHError("empty file", source, 1)
@@ -109,7 +117,7 @@ def parse_bvh(data: bytes | str, source: str = "<string>", fps: float | None = N
     head = text[: m.start()]
     skel = _parse_hierarchy(head, source)
     motion_line = head.count("\n") + 1
-    return _parse_motion(text, m.end(), motion_line, skel, source, fps, name)
+    return _parse_motion(text, raw, m.end(), motion_line, skel, source, fps, name)
 
 
 # --- hierarchy ----------------------------------------------------------------------------
@@ -262,9 +270,10 @@ def _next_line(text: str, pos: int, lineno: int) -> tuple[str | None, int, int]:
     return None, lineno, n
 
 
-def _parse_motion(text: str, pos: int, motion_line: int, skel: Skeleton, source: str,
+def _parse_motion(text: str, raw: bytes | None, pos: int, motion_line: int, skel: Skeleton, source: str,
                   fps: float | None, name: str) -> Motion:
-    # pos is just after "MOTION" on motion_line; the header lines follow.
+    # pos is just after "MOTION" on motion_line; the header lines follow. raw, if given, is
+    # text as ASCII bytes (same offsets), which numpy reads faster than str.
     nl = text.find("\n", pos)
     pos = len(text) if nl < 0 else nl + 1
     frames_s, frames_line, pos = _next_line(text, pos, motion_line + 1)
@@ -290,18 +299,19 @@ def _parse_motion(text: str, pos: int, motion_line: int, skel: Skeleton, source:
     if not (np.isfinite(frame_time) and frame_time > 0):
         raise BVHError(f"'Frame Time:' must be a positive number of seconds, found '{m.group(1)}'", source, ft_line)
     nchan = sum(len(c) for c in skel.channels)
-    values = _parse_block(text[pos:], nframes, nchan, ft_line + 1, source, skel)
+    values = _parse_block(text[pos:], nframes, nchan, ft_line + 1, source, skel,
+                          None if raw is None else memoryview(raw)[pos:])
     true_fps = float(fps) if fps is not None else 1.0 / frame_time
     return _channels_to_motion(values, skel, true_fps, name, frame_time)
 
 
 def _parse_block(block: str, nframes: int, nchan: int, first_line: int, source: str,
-                 skel: Skeleton) -> np.ndarray:
+                 skel: Skeleton, raw_block: memoryview | None = None) -> np.ndarray:
     """``(nframes, nchan)`` float64 values of the frame lines in ``block``.
 
-    ``block`` starts at line ``first_line`` of the file. Fast path: one ``numpy.loadtxt``
-    call. If its result is not exactly right, :func:`_diagnose_block` finds and reports the
-    first defect line by line.
+    ``block`` starts at line ``first_line`` of the file; ``raw_block`` is the same as ASCII
+    bytes, if available. Fast path: one ``numpy.loadtxt`` call. If its result is not exactly
+    right, :func:`_diagnose_block` finds and reports the first defect line by line.
     """
     values = None
     if nchan == 0 and not block.strip():
@@ -310,7 +320,8 @@ def _parse_block(block: str, nframes: int, nchan: int, first_line: int, source: 
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # "input contained no data" is handled below
-                values = np.loadtxt(io.StringIO(block), dtype=np.float64, comments=None, ndmin=2)
+                src = io.StringIO(block) if raw_block is None else io.BytesIO(raw_block)
+                values = np.loadtxt(src, dtype=np.float64, comments=None, ndmin=2)
         except ValueError:
             values = None
         if values is not None and values.shape != (nframes, nchan):

@@ -226,6 +226,7 @@ class Corpus:
     _full_rotations: np.ndarray | None = field(default=None, repr=False)
     _models: dict = field(default_factory=dict, repr=False)
     _indexes: dict = field(default_factory=dict, repr=False)
+    _standardized: dict = field(default_factory=dict, repr=False)
 
     # --- opening ------------------------------------------------------------------------
     @classmethod
@@ -314,7 +315,11 @@ class Corpus:
                                  values: np.ndarray | None = None) -> np.ndarray:
         """Descriptors standardized with the scale's stored mean and std (``values``: other rows)."""
         s = self.scale(scale)
-        v = s.descriptors if values is None else np.asarray(values, dtype=np.float64)
+        if values is None:
+            if s.name not in self._standardized:
+                self._standardized[s.name] = ((s.descriptors - s.descriptor_mean) / s.descriptor_std).astype(np.float32)
+            return self._standardized[s.name]
+        v = np.asarray(values, dtype=np.float64)
         return ((v - s.descriptor_mean) / s.descriptor_std).astype(np.float32)
 
     def grain_takes(self, scale: str | int | None, ids: np.ndarray) -> np.ndarray:

@@ -82,8 +82,8 @@ def _score_source(score: str, corpus: str | None, seed: int | None):
     render = importlib.import_module("engine.render")
     make = getattr(render, "make_live_source", None)
     if make is None:
-        raise GdanceError("playing a score live needs engine.render.make_live_source, which this build does "
-                          "not have yet")
+        raise GdanceError("playing a score live needs the renderer's live source "
+                          "(engine.render.make_live_source), which this build does not have yet")
     return make(score, corpus, seed)
 
 

@@ -9,8 +9,10 @@ The clock counts **missed deadlines**: frames whose deadline had already passed 
 came to wait for them (the previous frame's work ran over). A late frame is still produced --
 a take never skips frames, so its recording replays exactly -- the loop just catches up.
 
-It also records each frame's **compute time** (what the loop measured between
-:meth:`FrameClock.frame_started` and :meth:`FrameClock.frame_done`), reported as p50 / p99 / max.
+It also records each frame's **compute time** (wall time between :meth:`FrameClock.frame_started`
+and :meth:`FrameClock.frame_done`), reported as p50 / p99 / max, and the thread's CPU time over
+the same span: on a busy machine the wall time includes time the OS gave to other processes,
+the CPU time is the frame's own work.
 
 ``now`` and ``sleep`` are injectable so the deadline arithmetic is tested without real time.
 """
@@ -38,7 +40,8 @@ class ClockStats:
 
     frames : frames waited for.
     missed : frames whose deadline had passed before the loop waited for them.
-    compute_p50_ms, compute_p99_ms, compute_max_ms : per-frame compute time (milliseconds).
+    compute_p50_ms, compute_p99_ms, compute_max_ms : per-frame compute time, wall (milliseconds).
+    cpu_p50_ms, cpu_p99_ms : per-frame CPU time of the loop's thread over the same spans.
     lateness_max_ms : the latest any frame started after its deadline (milliseconds).
     drift_frames : how late the last frame started, in frames (the clock's drift over the run).
     elapsed_s : wall time from start to the last frame's start (seconds).
@@ -49,13 +52,15 @@ class ClockStats:
     compute_p50_ms: float
     compute_p99_ms: float
     compute_max_ms: float
+    cpu_p50_ms: float
+    cpu_p99_ms: float
     lateness_max_ms: float
     drift_frames: float
     elapsed_s: float
 
     def summary(self) -> str:
         return (f"{self.frames} frames, {self.missed} missed deadlines, compute p50 {self.compute_p50_ms:.2f} ms "
-                f"p99 {self.compute_p99_ms:.2f} ms max {self.compute_max_ms:.2f} ms, "
+                f"p99 {self.compute_p99_ms:.2f} ms max {self.compute_max_ms:.2f} ms (CPU p99 {self.cpu_p99_ms:.2f} ms), "
                 f"drift {self.drift_frames:+.3f} frames")
 
 
@@ -78,22 +83,24 @@ class FrameClock:
     """
 
     def __init__(self, fps: float, realtime: bool = True, now: Callable[[], float] = time.monotonic,
-                 sleep: Callable[[float], None] = time.sleep):
+                 sleep: Callable[[float], None] = time.sleep, cpu: Callable[[], float] = time.thread_time):
         if not (fps > 0 and math.isfinite(fps)):
             raise ValueError(f"fps must be a positive number, got {fps}")
         self.fps = float(fps)
         self.realtime = realtime
         self.now = now
         self._sleep = sleep
+        self._cpu = cpu
         self.t0: float | None = None
         self.missed = 0
         self._frames = 0
         self._last_lateness = 0.0
         self._max_lateness = 0.0
         self._last_start = 0.0
-        self._compute = np.zeros(1024, np.float64)
+        self._compute = np.zeros((1024, 2), np.float64)  # wall, cpu
         self._n_compute = 0
         self._c0: float | None = None
+        self._cpu0 = 0.0
 
     def start(self, at: float | None = None) -> None:
         """Frame 0 is due at ``at`` (default: now)."""
@@ -137,29 +144,38 @@ class FrameClock:
     def frame_started(self) -> None:
         """Mark the start of a frame's work."""
         self._c0 = self.now()
+        self._cpu0 = self._cpu()
 
     def frame_done(self) -> float:
         """Mark the end of a frame's work; returns its compute time in seconds."""
         if self._c0 is None:
             raise RuntimeError("frame_done() without frame_started()")
         dt = self.now() - self._c0
+        dcpu = self._cpu() - self._cpu0
         self._c0 = None
         if self._n_compute == self._compute.shape[0]:
             self._compute = np.concatenate([self._compute, np.zeros_like(self._compute)])
-        self._compute[self._n_compute] = dt
+        self._compute[self._n_compute] = (dt, dcpu)
         self._n_compute += 1
         return dt
 
     @property
     def compute_times(self) -> np.ndarray:
-        """``(frames,)`` compute time of every finished frame, seconds."""
-        return self._compute[: self._n_compute]
+        """``(frames,)`` compute (wall) time of every finished frame, seconds."""
+        return self._compute[: self._n_compute, 0]
+
+    @property
+    def cpu_times(self) -> np.ndarray:
+        """``(frames,)`` CPU time of the loop's thread in every finished frame, seconds."""
+        return self._compute[: self._n_compute, 1]
 
     def stats(self) -> ClockStats:
         c = self.compute_times * 1e3
-        p50, p99, cmax = (float(np.percentile(c, 50)), float(np.percentile(c, 99)), float(c.max())) \
-            if c.size else (0.0, 0.0, 0.0)
+        u = self.cpu_times * 1e3
+        p50, p99, cmax, u50, u99 = (
+            (float(np.percentile(c, 50)), float(np.percentile(c, 99)), float(c.max()), float(np.percentile(u, 50)),
+             float(np.percentile(u, 99))) if c.size else (0.0,) * 5)
         elapsed = 0.0 if self.t0 is None else self._last_start - self.t0
         return ClockStats(frames=self._frames, missed=self.missed, compute_p50_ms=p50, compute_p99_ms=p99,
-                          compute_max_ms=cmax, lateness_max_ms=self._max_lateness * 1e3,
+                          compute_max_ms=cmax, cpu_p50_ms=u50, cpu_p99_ms=u99, lateness_max_ms=self._max_lateness * 1e3,
                           drift_frames=self._last_lateness * self.fps, elapsed_s=elapsed)

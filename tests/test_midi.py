@@ -6,7 +6,9 @@ The JACK end-to-end test is tests/test_live_jack.py; OSC output is tests/test_os
 
 from __future__ import annotations
 
+import importlib.util
 import math
+import re
 from pathlib import Path
 
 import mido
@@ -337,3 +339,57 @@ def test_offline_clock_never_sleeps():
     for k in range(100):
         clock.wait(k)
     assert ft.t == 100.0 and clock.stats().missed == 0
+
+
+# ---- the live command, without a port ----------------------------------------------------------------
+
+def test_live_command_stops_on_ctrl_c_and_still_writes_take_and_recording(tmp_path: Path, gdance_cmd):
+    import signal
+    import subprocess
+    import threading
+    import time
+
+    take = Path(__file__).parent / "data" / "cmu_salsa" / "61_01_scaled.bvh"
+    proc = subprocess.Popen([*gdance_cmd, "live", "--replay-bvh", str(take), "--replay-fps", "60", "--duration", "60",
+                             "-o", "t.bvh", "--record", "t.mid"], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    killer = threading.Timer(60, proc.kill)  # never hang the suite
+    killer.start()
+    try:
+        assert "started" in proc.stdout.readline()
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        killer.cancel()
+    assert proc.returncode == 0, err
+    assert "stopped by interrupt" in out and "Traceback" not in err
+    frames = int(re.search(r"(\d+) frames \(", out).group(1))
+    assert 10 < frames < 3600
+    assert read_bvh(tmp_path / "t.bvh").num_frames == frames
+    tl, _ = read_midi_file(tmp_path / "t.mid", fps=60)
+    assert len(tl) == 0 and tl.duration == frames / 60
+
+
+def test_live_score_without_a_renderer_says_so(tmp_path: Path, capsys):
+    import importlib
+
+    from engine.cli import main
+
+    render = importlib.util.find_spec("engine.render")
+    if render is not None and hasattr(importlib.import_module("engine.render"), "make_live_source"):
+        pytest.skip("the renderer provides make_live_source: covered by tests/test_live_jack.py")
+    assert main(["live", str(tmp_path / "any.gds")]) == 1
+    err = capsys.readouterr().err
+    assert "needs" in err and "renderer" in err and "Traceback" not in err
+
+
+def test_live_command_argument_errors(capsys):
+    from engine.cli import main
+
+    assert main(["live", "x.gds", "--virtual"]) == 1
+    assert "--virtual needs --midi-in" in capsys.readouterr().err
+    assert main(["live", "x.gds", "--osc", "host:abc"]) == 1
+    assert "port must be a number" in capsys.readouterr().err
+    assert main(["live", "x.gds", "-o", "take.txt"]) == 1
+    assert "must end in .bvh" in capsys.readouterr().err

@@ -16,7 +16,7 @@ from corpus.errors import GdanceError
 from corpus.grains import cut_grains
 from corpus.model import ModelConfig, load_model
 from corpus.train import (Trainer, build_trainer, load_checkpoint, load_takes, mirror_features, mirror_map,
-                          split_takes)
+                          speed_variant, split_takes)
 from engine.cli import main
 
 DATA = Path(__file__).parent / "data" / "cmu_salsa"
@@ -65,6 +65,16 @@ def test_mirror_is_an_involution_on_the_real_skeleton(takes):
     np.testing.assert_array_equal(twice.yaw_rate, f.yaw_rate)
     once = mirror_features(f, perm)
     np.testing.assert_array_equal(once.root_velocity[:, 0], -f.root_velocity[:, 0])
+
+
+def test_speed_variant_plays_faster(takes):
+    t = takes[0]
+    fast = speed_variant(t, 1.25)
+    assert fast.motion.fps == t.motion.fps
+    assert abs(fast.motion.num_frames - t.motion.num_frames / 1.25) <= 1
+    speed = np.linalg.norm(t.features.root_velocity, axis=1).mean()
+    fast_speed = np.linalg.norm(fast.features.root_velocity, axis=1).mean()
+    assert fast_speed == pytest.approx(1.25 * speed, rel=0.02)
 
 
 def test_loss_falls_on_a_real_take(takes):

@@ -1,0 +1,162 @@
+"""The live loop's timing: frame-clock drift and per-frame compute time over a real-time run.
+
+Targets (issue 7): over a 60 s run the clock drifts <= 1 frame and the p99 frame compute time is
+<= 5 ms. Compute time is everything the loop does for a frame: drain MIDI, apply controllers,
+compute the poses, forward kinematics and OSC encoding, the UDP send.
+
+What plays: a duet of two real CMU salsa takes replayed by :class:`engine.live.ReplaySource`
+(one per dancer; speed and turn bound to controllers) -- the renderer's live source takes its
+place once it exists (``--score``). MIDI: a thread sends a controller sweep (speed and turn,
+``--rate`` messages per second) into the loop's input queue, or through a real JACK port with
+``--jack`` (needs `source .ci/jack.sh`). OSC: every frame goes to a python-osc server on
+loopback, which counts what it receives.
+
+    python benchmarks/bench_live.py [--seconds 60] [--dancers 2] [--rate 50] [--jack] [--score S.gds]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from corpus import read_bvh
+from engine import live, midi
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / "tests" / "data" / "cmu_salsa"
+TAKES = ["61_01", "61_05", "61_02", "61_07"]
+
+
+class Ensemble:
+    """Several :class:`~engine.live.ReplaySource` dancers played as one source (a duet)."""
+
+    def __init__(self, sources: list[live.ReplaySource]):
+        self.sources = sources
+        self.fps = sources[0].fps
+        self.duration = None
+
+    def dancers(self):
+        return [(f"d{i}", s.motion.skeleton) for i, s in enumerate(self.sources)]
+
+    def bindings(self):
+        return set().union(*(s.bindings() for s in self.sources))
+
+    def set_controller(self, channel, cc, value, time):
+        for s in self.sources:
+            s.set_controller(channel, cc, value, time)
+
+    def next_frame(self):
+        return [s.next_frame()[0] for s in self.sources]
+
+    def motions(self):
+        return [s.motions()[0] for s in self.sources]
+
+    def bound_parameters(self):
+        return self.sources[0].bound_parameters()
+
+
+def sweep_messages(rate: float, seconds: float):
+    """``(delay, (status, cc, value))`` of a triangle sweep of cc 1 and cc 2 on channel 1."""
+    n = int(rate * seconds)
+    k = np.arange(n)
+    values = (127 - np.abs((k * 3) % 254 - 127)).astype(int)
+    return [(1.0 / rate, (0xB0, 1 + (i % 2), int(v))) for i, v in zip(k.tolist(), values.tolist())]
+
+
+def feed_queue(inp: midi.MidiInput, msgs, stop: threading.Event) -> None:
+    t0 = time.monotonic()
+    due = 0.0
+    for delay, m in msgs:
+        due += delay
+        if stop.wait(max(0.0, t0 + due - time.monotonic())):
+            return
+        inp.push(m)
+
+
+def feed_jack(port_part: str, msgs, stop: threading.Event) -> None:
+    import mido
+
+    end = time.monotonic() + 10
+    while not [n for n in mido.get_output_names() if port_part in n] and time.monotonic() < end:
+        time.sleep(0.05)
+    out = mido.open_output([n for n in mido.get_output_names() if port_part in n][0])
+    t0 = time.monotonic()
+    due = 0.0
+    for delay, (status, cc, v) in msgs:
+        due += delay
+        if stop.wait(max(0.0, t0 + due - time.monotonic())):
+            break
+        out.send(mido.Message("control_change", channel=status & 0x0F, control=cc, value=v))
+    out.close()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--dancers", type=int, default=2)
+    ap.add_argument("--rate", type=float, default=50.0, help="MIDI messages per second")
+    ap.add_argument("--jack", action="store_true", help="send the sweep through a JACK port")
+    ap.add_argument("--score", help="play this score (needs engine.render.make_live_source)")
+    args = ap.parse_args()
+
+    from pythonosc.dispatcher import Dispatcher
+    from pythonosc.osc_server import ThreadingOSCUDPServer
+
+    if args.score:
+        from engine.cli_live import _score_source
+
+        source = _score_source(args.score, None, None)
+        what = args.score
+    else:
+        takes = [read_bvh(DATA / f"{TAKES[i % len(TAKES)]}_scaled.bvh", fps=60) for i in range(args.dancers)]
+        source = Ensemble([live.ReplaySource(m, start=8) for m in takes])
+        what = f"{args.dancers} replayed CMU salsa takes"
+
+    received = [0]
+    disp = Dispatcher()
+    disp.map("/gdance/frame", lambda *a: received.__setitem__(0, received[0] + 1))
+    server = ThreadingOSCUDPServer(("127.0.0.1", 0), disp)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+
+    stop = threading.Event()
+    msgs = sweep_messages(args.rate, args.seconds)
+    if args.jack:
+        name = f"gdance-bench-{os.getpid()}"
+        inp = midi.open_input(name, virtual=True)
+        feeder = threading.Thread(target=feed_jack, args=(name, msgs, stop), daemon=True)
+    else:
+        inp = midi.MidiInput("queue")
+        feeder = threading.Thread(target=feed_queue, args=(inp, msgs, stop), daemon=True)
+    feeder.start()
+    try:
+        res = live.run_live(source, duration=args.seconds, midi_in=inp, osc_out=("127.0.0.1", server.server_address[1]),
+                            status=False)
+    finally:
+        stop.set()
+        inp.close()
+        time.sleep(0.2)
+        server.shutdown()
+    c = res.clock
+    print(f"{what}, {res.fps:g} fps, {args.seconds:g} s, MIDI {'through JACK' if args.jack else 'queue'} at "
+          f"{args.rate:g} msg/s, OSC to loopback ({os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f})")
+    print(f"  frames            {c.frames} (expected {int(round(args.seconds * res.fps))})")
+    print(f"  drift             {c.drift_frames:+.3f} frames at the end "
+          f"(elapsed {c.elapsed_s:.4f} s for {(c.frames - 1) / res.fps:.4f} s of deadlines)")
+    print(f"  latest frame      {c.lateness_max_ms:.2f} ms after its deadline ({c.lateness_max_ms * res.fps / 1e3:.2f} frames)")
+    print(f"  missed deadlines  {c.missed}")
+    print(f"  compute per frame p50 {c.compute_p50_ms:.3f} ms  p99 {c.compute_p99_ms:.3f} ms  max {c.compute_max_ms:.3f} ms"
+          " (wall)")
+    print(f"  CPU per frame     p50 {c.cpu_p50_ms:.3f} ms  p99 {c.cpu_p99_ms:.3f} ms (the loop thread's own work)")
+    print(f"  MIDI              {res.counts.summary()}")
+    print(f"  OSC               {res.osc_sent} sent, {res.osc_errors} failed, {received[0]} received")
+    ok = abs(c.drift_frames) <= 1 and c.compute_p99_ms <= 5.0
+    print("  targets           " + ("met" if ok else "NOT met") + " (drift <= 1 frame, p99 <= 5 ms)")
+
+
+if __name__ == "__main__":
+    main()
