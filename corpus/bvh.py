@@ -532,9 +532,57 @@ def format_bvh(motion: Motion, frame_time: float | None = None) -> str:
               + f"MOTION\nFrames: {motion.num_frames}\nFrame Time: {_fmt_frame_time(ft)}\n")
     if values.shape[0] == 0 or values.shape[1] == 0:
         return header + "\n" * values.shape[0]
-    row = " ".join(["%.6f"] * values.shape[1]) + "\n"
-    # One C-level formatting call for the whole block (no Python loop per frame).
-    return header + (row * values.shape[0]) % tuple(values.ravel().tolist())
+    return header + format_fixed(values)
+
+
+def format_fixed(values: np.ndarray, decimals: int = 6) -> str:
+    """Rows of numbers as text, ``decimals`` places, columns right-aligned, one row per line.
+
+    Vectorized: the digits of every value are computed with integer arithmetic on the whole
+    ``(F, C)`` array and laid into one byte buffer, about 10x faster than ``%``-formatting 8 M
+    numbers one by one. Fields are separated by at least one space (BVH readers split on
+    whitespace) and every line ends with a space, as the CMU files do. Values that round to
+    zero are written without a sign.
+    """
+    v = np.asarray(values, dtype=np.float64)
+    f, c = v.shape
+    scale = 10 ** decimals
+    mag = np.rint(np.abs(v) * scale).astype(np.int64)
+    neg = (v < 0) & (mag > 0)
+    ip64, fp64 = np.divmod(mag, scale)
+    if ip64.size and ip64.max() >= 2**31:
+        raise ValueError(f"cannot write {float(np.abs(v).max()):g}: BVH values must be below 2e9")
+    ip, fp = ip64.astype(np.int32), fp64.astype(np.int32)  # int32 arithmetic is twice as fast
+    nint = len(str(int(ip.max()))) if ip.size else 1
+    # Field: separator, sign, nint integer digits, point, decimals. Built column by column
+    # (each a contiguous row of ``cols``), transposed into place once at the end.
+    width = 2 + nint + 1 + decimals
+    n = f * c
+    ip, fp, neg = ip.reshape(n), fp.reshape(n), neg.reshape(n)
+    cols = np.empty((width, n), dtype=np.uint8)
+    cols[:2] = ord(" ")
+    cols[2 + nint] = ord(".")
+    zero = np.uint8(ord("0"))
+    for k in range(decimals):  # last decimal first
+        fp, d = np.divmod(fp, 10)
+        np.add(d, zero, out=cols[2 + nint + decimals - k], casting="unsafe")
+    ndig = np.ones(n, np.int8)
+    rest = ip
+    for k in range(nint):  # integer digits right to left; leading zeros are spaces
+        rest, d = np.divmod(rest, 10)
+        row = cols[1 + nint - k]
+        np.add(d, zero, out=row, casting="unsafe")
+        if k:
+            lead = ip < 10 ** k
+            ndig += ~lead
+            row[lead] = ord(" ")
+    idx = np.flatnonzero(neg)
+    cols[1 + nint - ndig[idx].astype(np.int64), idx] = ord("-")  # just left of the first digit
+    out = np.empty((f, c * width + 1), dtype=np.uint8)
+    out[:, :-2] = cols.T.reshape(f, c * width)[:, 1:]
+    out[:, -2] = ord(" ")
+    out[:, -1] = ord("\n")
+    return out.tobytes().decode("ascii")
 
 
 def write_bvh(motion: Motion, path: str | os.PathLike, frame_time: float | None = None) -> None:

@@ -28,6 +28,7 @@ are slower for single queries on a 2-core machine).
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
@@ -400,7 +401,8 @@ def _build_faiss(x: np.ndarray, kind: str, nlist: int | None, seed: int, codes: 
     import faiss
 
     n, d = x.shape
-    faiss.omp_set_num_threads(1)
+    # Building is offline work: use the cores (queries run on one thread, see search).
+    faiss.omp_set_num_threads(max(1, os.cpu_count() or 1))
     if kind == "hnsw":
         index = faiss.IndexHNSWFlat(d, HNSW_M)
         index.hnsw.efConstruction = HNSW_EF_CONSTRUCTION

@@ -20,9 +20,11 @@ Encoding: the float payload is written with numpy (``astype('>f4').tobytes()``) 
 whose address and type-tag strings are encoded once per skeleton; the bytes are exactly what
 python-osc's ``OscMessageBuilder`` / ``OscBundleBuilder`` produce (tests/test_osc.py checks that),
 but building a 2-dancer frame with those builders costs about 2.6 ms of Python per frame, more
-than half the frame budget, where this costs about 0.05 ms. The datagram goes out through
-python-osc's :class:`~pythonosc.udp_client.UDPClient` (non-blocking UDP); a send that fails
-(no route, full buffer) is counted in :attr:`OscFrameSender.send_errors`, never raised.
+than half the frame budget, where this costs about 0.004 ms (forward kinematics is then the
+cost of a frame: about 1 ms for any number of dancers, see :meth:`FrameEncoder.world`). The
+datagram goes out through python-osc's :class:`~pythonosc.udp_client.UDPClient` (non-blocking
+UDP); a send that fails (no route, full buffer) is counted in :attr:`OscFrameSender.send_errors`,
+never raised.
 """
 
 from __future__ import annotations

@@ -421,3 +421,17 @@ def test_read_bvh_missing_file(tmp_path):
         read_bvh(tmp_path / "nope.bvh")
     with pytest.raises(BVHError, match="is a directory"):
         read_bvh(tmp_path)
+
+
+def test_fixed_point_writer_matches_percent_formatting():
+    from corpus.bvh import format_fixed
+
+    rng = np.random.default_rng(5)
+    v = np.concatenate([rng.normal(0, 400, (50, 9)), np.array([[0.0, -4e-7, 9.9999996, 1000.0, -1467.5, 99.0,
+                                                                 100.0, -0.5, 5e-7]])])
+    text = format_fixed(v)
+    back = np.array(text.split(), dtype=np.float64).reshape(v.shape)
+    assert np.abs(back - v).max() <= 5e-7 + 1e-12
+    ref = np.array(" ".join("%.6f" % x for x in v.ravel()).split(), dtype=np.float64).reshape(v.shape)
+    assert np.abs(back - ref).max() <= 1e-6
+    assert "-0.000000" not in text and all(line.endswith(" ") for line in text.splitlines())
