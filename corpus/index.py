@@ -401,14 +401,17 @@ def _build_faiss(x: np.ndarray, kind: str, nlist: int | None, seed: int, codes: 
     import faiss
 
     n, d = x.shape
-    # Building is offline work: use the cores (queries run on one thread, see search).
-    faiss.omp_set_num_threads(max(1, os.cpu_count() or 1))
     if kind == "hnsw":
+        # One thread: a multi-threaded HNSW build inserts in a racy order, so two builds of
+        # the same vectors would differ.
+        faiss.omp_set_num_threads(1)
         index = faiss.IndexHNSWFlat(d, HNSW_M)
         index.hnsw.efConstruction = HNSW_EF_CONSTRUCTION
         index.hnsw.efSearch = HNSW_EF_SEARCH
         index.add(x)
         return index
+    # k-means and list assignment are deterministic on any number of threads: use the cores.
+    faiss.omp_set_num_threads(max(1, os.cpu_count() or 1))
     nlist = int(round(NLIST_FACTOR * np.sqrt(n))) if nlist is None else int(nlist)
     nlist = max(1, min(nlist, n))
     quantizer = faiss.IndexFlatL2(d)

@@ -125,7 +125,7 @@ def cmd_live(args: argparse.Namespace) -> int:
             raise GdanceError("give the SCORE to play")
         duration = args.duration
         if args.midi_file:
-            timeline, counts = midi.read_midi_file(args.midi_file, fps=source.fps, bound=set(source.bindings()))
+            timeline = midi.read_midi_file(args.midi_file, fps=source.fps, bound=set(source.bindings()))
             midi_in = live.TimelinePlayer(timeline)
             if duration is None and source.duration is None:
                 duration = timeline.duration

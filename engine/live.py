@@ -33,7 +33,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Protocol, runtime_checkable
@@ -44,7 +44,12 @@ from corpus import quat
 from corpus.errors import GdanceError
 from corpus.motion import Motion, Skeleton
 from engine.clock import ClockStats, FrameClock
-from engine.midi import ControllerTimeline, MessageCounts, classify_message, write_midi_file
+from engine.midi import (
+    ControllerTimeline,
+    MessageCounts,
+    classify_message,
+    write_midi_file,
+)
 
 __all__ = ["LiveSource", "ReplaySource", "TimelinePlayer", "LiveResult", "StatusLine", "run_live",
            "check_take_path", "check_record_path"]
@@ -233,11 +238,13 @@ class StatusLine:
             self._arrivals.popleft()
         return float(sum(n for _, n in self._arrivals))
 
-    def update(self, now: float, score_time: float, params: dict[str, float] | None, missed: int) -> None:
+    def update(self, now: float, score_time: float, params: Callable[[], dict[str, float]] | None,
+               missed: int) -> None:
+        """Redraw if due; ``params`` (called only then) gives the bound parameters' values."""
         if not self.enabled or now - self._last < self.interval:
             return
         self._last = now
-        ps = "  ".join(f"{k} {v:.3g}" for k, v in (params or {}).items())
+        ps = "  ".join(f"{k} {v:.3g}" for k, v in (params() if params else {}).items())
         line = f"t {score_time:8.2f} s | {ps or 'no bound parameters'} | {self.rate(now):5.1f} ev/s | missed {missed}"
         pad = max(0, self._width - len(line))
         self._width = len(line)
@@ -399,7 +406,7 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
                 if status.enabled:
                     now = time.monotonic()
                     status.count(now, len(items))
-                    status.update(now, t, source.bound_parameters() if bound else None, clock.missed)
+                    status.update(now, t, source.bound_parameters if bound else None, clock.missed)
     except BaseException as e:  # still save the take, then re-raise
         error = e
     finally:

@@ -83,6 +83,9 @@ class ControllerTimeline:
     duration : float or None
         Length of the take in seconds, when known (a recording's end; ``None`` otherwise).
 
+    ``counts``: for a timeline read from a file, what reading it kept and skipped
+    (:class:`MessageCounts`); ``None`` otherwise.
+
     Live recording appends with :meth:`append` (times must not decrease) in amortized O(1):
     events live in growing arrays, and each controller keeps its own growing series, so
     :meth:`value_at` stays one ``searchsorted`` however long the take.
@@ -95,6 +98,7 @@ class ControllerTimeline:
         rows.sort(key=lambda r: r[0])  # stable
         a = np.array(rows, dtype=np.float64).reshape(len(rows), 4)
         self.duration = None if duration is None else float(duration)
+        self.counts: MessageCounts | None = None
         self._n = len(rows)
         cap = max(16, self._n)
         self._t = np.zeros(cap, np.float64)
@@ -372,15 +376,15 @@ def write_midi_file(path: str | os.PathLike, timeline: ControllerTimeline, fps: 
 
 
 def read_midi_file(path: str | os.PathLike, fps: float | None = None,
-                   bound: Collection[tuple[int, int]] | None = None) -> tuple[ControllerTimeline, MessageCounts]:
+                   bound: Collection[tuple[int, int]] | None = None) -> ControllerTimeline:
     """The control changes of a MIDI file as a timeline, following its tempo map.
 
     ``fps``: if given, every event moves to the first frame time at or after it
     (:func:`snap_to_frames`: time ``frame / fps`` exactly) -- the score's frame resolution.
     ``bound``: ``(channel, cc)`` pairs to keep (channels 1..16); others are counted ``unbound``
-    and dropped. Non-controller messages are counted ``other``. The timeline's ``duration`` is the
-    file's length (its last ``end_of_track``). A file that cannot be read raises
-    :class:`GdanceError` naming it.
+    and dropped. Non-controller messages are counted ``other``; the counts are the timeline's
+    ``counts`` (:class:`MessageCounts`). The timeline's ``duration`` is the file's length (its
+    last ``end_of_track``). A file that cannot be read raises :class:`GdanceError` naming it.
     """
     import mido
 
@@ -432,7 +436,9 @@ def read_midi_file(path: str | os.PathLike, fps: float | None = None,
         times = snap_to_frames(times, fps) / float(fps)
         duration = float(snap_to_frames([duration], fps)[0] / float(fps))
     arr = np.array(events, dtype=np.int64).reshape(-1, 3)
-    return ControllerTimeline.from_arrays(times, arr[:, 0], arr[:, 1], arr[:, 2], duration), counts
+    timeline = ControllerTimeline.from_arrays(times, arr[:, 0], arr[:, 1], arr[:, 2], duration)
+    timeline.counts = counts
+    return timeline
 
 
 def _ticks_to_seconds(ticks: np.ndarray, tempo_ticks: list[int], tempos: list[int], tpb: int) -> np.ndarray:

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import queue
+import re
 import signal
 import subprocess
 import sys
@@ -177,7 +177,8 @@ def test_live_take_with_controller_sweep_records_and_replays_exactly(tmp_path: P
 
     # The .mid holds every message of the sweep, in order, at frame times.
     fps = read_bvh(take).fps
-    recorded, counts = read_midi_file(mid, fps=fps)
+    recorded = read_midi_file(mid, fps=fps)
+    counts = recorded.counts
     assert counts.applied == len(sweep) and recorded.duration == pytest.approx(3.0)
     mine = [(t, v) for t, c, n, v in recorded if (c, n) == (ch, cc)]
     assert [v for _, v in mine] == sweep
@@ -240,6 +241,6 @@ def test_midi_learn_prints_controllers_as_they_move_until_ctrl_c(gdance_cmd, jac
     proc.wait_for(r"ch\s+3\s+cc\s+74\s+value\s+99\s+score: midi cc 74 ch 3", timeout=30)
     proc.wait_for(r"ch\s+1\s+cc\s+1\s+value\s+0\b", timeout=30)
     proc.proc.send_signal(signal.SIGINT)
-    rc, out, err = proc.finish(timeout=60)
+    rc, _, err = proc.finish(timeout=60)
     assert rc == 0, err
     assert "Traceback" not in err and "2 messages: 2 applied" in err

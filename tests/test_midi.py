@@ -6,7 +6,6 @@ The JACK end-to-end test is tests/test_live_jack.py; OSC output is tests/test_os
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import re
 from pathlib import Path
@@ -19,7 +18,13 @@ from corpus import read_bvh
 from corpus.errors import GdanceError
 from engine import live, midi
 from engine.clock import FrameClock
-from engine.midi import ControllerTimeline, MessageCounts, classify_message, read_midi_file, write_midi_file
+from engine.midi import (
+    ControllerTimeline,
+    MessageCounts,
+    classify_message,
+    read_midi_file,
+    write_midi_file,
+)
 from engine.signals import Curve, Midi
 
 FPS_CASES = [60.0, 30.0, 24.0, 25.0, 120.0, 29.97, 59.94, 23.976]
@@ -101,7 +106,8 @@ def test_mid_round_trip_is_exact_at_frame_resolution(tmp_path: Path, fps: float)
                                         rng.integers(0, 128, 400))
     end = (int(frames[-1]) + 37) / fps
     path = write_midi_file(tmp_path / "take.mid", tl, fps, duration=end)
-    back, counts = read_midi_file(path, fps=fps)
+    back = read_midi_file(path, fps=fps)
+    counts = back.counts
     assert back == tl  # same events, same order
     np.testing.assert_array_equal(back.times, frames / fps)  # bit-identical frame times
     assert back.duration == end
@@ -113,7 +119,7 @@ def test_mid_round_trip_is_exact_at_frame_resolution(tmp_path: Path, fps: float)
 def test_reading_without_fps_gives_seconds(tmp_path: Path):
     tl = ControllerTimeline([(0.5, 1, 1, 1), (1.25, 2, 64, 127)])
     path = write_midi_file(tmp_path / "a.mid", tl, 60.0)
-    back, _ = read_midi_file(path)
+    back = read_midi_file(path)
     np.testing.assert_allclose(back.times, [0.5, 1.25], rtol=0, atol=1e-12)
     assert back.channels.tolist() == [1, 2] and back.ccs.tolist() == [1, 64] and back.values.tolist() == [1, 127]
 
@@ -133,7 +139,8 @@ def test_tempo_map_of_a_foreign_file_is_followed(tmp_path: Path):
     mid.tracks += [t0, t1]
     path = tmp_path / "foreign.mid"
     mid.save(str(path))
-    tl, counts = read_midi_file(path)
+    tl = read_midi_file(path)
+    counts = tl.counts
     # beat 1 at 0.5 s; beat 3 = 2 beats * 0.5 + 1 beat * 1.0 = 2.0 s; beat 5 = 2.0 + 2 * 0.25 = 2.5 s
     np.testing.assert_allclose(tl.times, [0.5, 2.0, 2.5], atol=1e-12)
     assert tl.channels.tolist() == [1, 4, 1]  # mido channel 3 is channel 4
@@ -141,9 +148,10 @@ def test_tempo_map_of_a_foreign_file_is_followed(tmp_path: Path):
     cc_times = [t for t, m in zip(playback, mido.MidiFile(str(path))) if m.type == "control_change"]
     np.testing.assert_allclose(tl.times, cc_times, atol=1e-9)
     assert counts.other == 1 and counts.applied == 3
-    snapped, _ = read_midi_file(path, fps=24.0)
+    snapped = read_midi_file(path, fps=24.0)
     assert snapped.times.tolist() == [12 / 24, 48 / 24, 60 / 24]
-    bound, c2 = read_midi_file(path, bound={(1, 7)})
+    bound = read_midi_file(path, bound={(1, 7)})
+    c2 = bound.counts
     assert len(bound) == 1 and c2.unbound == 2 and c2.applied == 1
 
 
@@ -213,7 +221,7 @@ def test_live_loop_ignores_and_counts_bad_messages_and_records_the_rest(tmp_path
     assert res.frames == 60 and res.stopped_by == "duration"
     assert res.counts == MessageCounts(applied=4, unbound=2, other=1, malformed=3)
     assert list(res.timeline) == [(0.0, 1, 2, 127), (20 / 60, 1, 1, 0), (20 / 60, 1, 2, 64), (30 / 60, 1, 1, 127)]
-    back, _ = read_midi_file(tmp_path / "t.mid", fps=60)
+    back = read_midi_file(tmp_path / "t.mid", fps=60)
     assert back == res.timeline and back.duration == 1.0
 
     take = src.motions()[0]
@@ -233,7 +241,7 @@ def test_a_recorded_take_replays_to_the_same_bytes(tmp_path: Path, salsa_short):
     script = {k: [(0xB0, 1 + k % 2, (7 * k) % 128)] for k in range(0, 30, 3)}
     live.run_live(live.ReplaySource(salsa_short, start=8), duration=0.5, midi_in=ScriptedInput(60, script),
                   take_path=tmp_path / "live.bvh", record_path=tmp_path / "live.mid", status=False)
-    timeline, _ = read_midi_file(tmp_path / "live.mid", fps=60)
+    timeline = read_midi_file(tmp_path / "live.mid", fps=60)
     live.run_live(live.ReplaySource(salsa_short, start=8), duration=timeline.duration,
                   midi_in=live.TimelinePlayer(timeline), take_path=tmp_path / "offline.bvh", realtime=False,
                   status=False)
@@ -367,12 +375,13 @@ def test_live_command_stops_on_ctrl_c_and_still_writes_take_and_recording(tmp_pa
     frames = int(re.search(r"(\d+) frames \(", out).group(1))
     assert 10 < frames < 3600
     assert read_bvh(tmp_path / "t.bvh").num_frames == frames
-    tl, _ = read_midi_file(tmp_path / "t.mid", fps=60)
+    tl = read_midi_file(tmp_path / "t.mid", fps=60)
     assert len(tl) == 0 and tl.duration == frames / 60
 
 
 def test_live_score_without_a_renderer_says_so(tmp_path: Path, capsys):
     import importlib
+    import importlib.util
 
     from engine.cli import main
 

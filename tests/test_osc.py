@@ -17,7 +17,14 @@ from pythonosc.osc_server import ThreadingOSCUDPServer
 from corpus import fk, quat, read_bvh
 from corpus.fk import figure_height
 from engine import live
-from engine.osc import FrameEncoder, OscFrameSender, parse_host_port, pos_address, rot_address, world_transforms
+from engine.osc import (
+    FrameEncoder,
+    OscFrameSender,
+    parse_host_port,
+    pos_address,
+    rot_address,
+    world_transforms,
+)
 from engine.output import read_dancers_bvh
 
 DATA = Path(__file__).parent / "data" / "cmu_salsa"
