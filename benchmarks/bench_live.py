@@ -11,7 +11,10 @@ place once it exists (``--score``). MIDI: a thread sends a controller sweep (spe
 ``--jack`` (needs `source .ci/jack.sh`). OSC: every frame goes to a python-osc server on
 loopback, which counts what it receives.
 
-    python benchmarks/bench_live.py [--seconds 60] [--dancers 2] [--rate 50] [--jack] [--score S.gds]
+``--rt`` runs the loop with real-time scheduling (``gdance live --rt``): on a busy machine the
+wall-clock p99 otherwise mostly measures waiting for the CPU (compare the CPU p99 line).
+
+    python benchmarks/bench_live.py [--seconds 60] [--dancers 2] [--rate 50] [--jack] [--rt] [--score S.gds]
 """
 
 from __future__ import annotations
@@ -102,7 +105,14 @@ def main() -> None:
     ap.add_argument("--rate", type=float, default=50.0, help="MIDI messages per second")
     ap.add_argument("--jack", action="store_true", help="send the sweep through a JACK port")
     ap.add_argument("--score", help="play this score (needs engine.render.make_live_source)")
+    ap.add_argument("--rt", action="store_true", help="real-time scheduling, as `gdance live --rt`")
     args = ap.parse_args()
+    if args.rt:
+        from engine.clock import request_realtime_priority
+
+        why = request_realtime_priority()
+        if why:
+            raise SystemExit(why)
 
     from pythonosc.dispatcher import Dispatcher
     from pythonosc.osc_server import ThreadingOSCUDPServer
@@ -143,7 +153,8 @@ def main() -> None:
         server.shutdown()
     c = res.clock
     print(f"{what}, {res.fps:g} fps, {args.seconds:g} s, MIDI {'through JACK' if args.jack else 'queue'} at "
-          f"{args.rate:g} msg/s, OSC to loopback ({os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f})")
+          f"{args.rate:g} msg/s, OSC to loopback, {'SCHED_FIFO' if args.rt else 'normal priority'} "
+          f"({os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f})")
     print(f"  frames            {c.frames} (expected {int(round(args.seconds * res.fps))})")
     print(f"  drift             {c.drift_frames:+.3f} frames at the end "
           f"(elapsed {c.elapsed_s:.4f} s for {(c.frames - 1) / res.fps:.4f} s of deadlines)")

@@ -26,6 +26,7 @@ COMMAND_MODULES = [
     "engine.cli_corpus",
     "engine.cli_render",
     "engine.cli_live",
+    "engine.cli_views",
 ]
 
 

@@ -64,6 +64,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="only neighbours from this take (repeatable)")
     q.add_argument("--json", action="store_true", help="print a JSON object")
     q.set_defaults(func=cmd_query)
+    __import__("engine.cli_views", fromlist=["_"]).register_corpus_views(csub)  # corpus map, corpus vary
 
 
 def _help(p: argparse.ArgumentParser) -> int:

@@ -45,6 +45,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--corpus", metavar="FILE", help="corpus to render from (default: the score's)")
     p.add_argument("--seed", type=int, help="seed (default: the score's)")
     p.add_argument("--no-status", action="store_true", help="no status line")
+    p.add_argument("--rt", action="store_true",
+                   help="run the frame loop with real-time scheduling (Linux, needs root or CAP_SYS_NICE): "
+                        "steadier frames on a busy machine")
     # Hidden, for tests and benchmarks: replay a BVH take instead of rendering a score.
     p.add_argument("--replay-bvh", metavar="FILE", help=argparse.SUPPRESS)
     p.add_argument("--replay-fps", type=float, default=None, help=argparse.SUPPRESS)
@@ -131,6 +134,12 @@ def cmd_live(args: argparse.Namespace) -> int:
                 duration = timeline.duration
         if duration is None and source.duration is None and args.offline:
             raise GdanceError("--offline needs --duration (or --midi-file, whose length it takes)")
+        if args.rt:
+            from engine.clock import request_realtime_priority
+
+            why = request_realtime_priority()
+            if why:
+                print(f"gdance live: warning: {why}", file=sys.stderr)
         _announce(source, midi_in, osc, args)
         result = live.run_live(source, duration=duration, midi_in=midi_in, osc_out=osc, record_path=args.record,
                                take_path=args.output, status=False if args.no_status else None,

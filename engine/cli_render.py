@@ -29,11 +29,15 @@ def cmd_render(args: argparse.Namespace) -> int:
     program = load_score(args.score, corpus=args.corpus)
     corpus = open_corpus_for(program, args.corpus)
     controllers = None
+    duration = args.duration
     if args.midi_file:
         from engine.midi import read_midi_file
 
-        controllers = read_midi_file(args.midi_file, fps=program.fps)
-    result = render_program(program, corpus, seed=args.seed, duration=args.duration,
+        bound = [(b.channel, b.cc) for b in program.midi_bindings()]
+        controllers = read_midi_file(args.midi_file, fps=program.fps, bound=bound)
+        if duration is None and controllers.duration:
+            duration = controllers.duration  # a recorded live take replays at its own length
+    result = render_program(program, corpus, seed=args.seed, duration=duration,
                             controllers=controllers, progress=not args.no_progress and sys.stderr.isatty())
     paths = write_output(args.output, result.dancers, split=args.split)
     for path in paths:

@@ -20,13 +20,14 @@ the CPU time is the frame's own work.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["FrameClock", "ClockStats"]
+__all__ = ["FrameClock", "ClockStats", "request_realtime_priority"]
 
 #: A long wait first sleeps until this many seconds before the deadline, then sleeps the rest:
 #: the second, short sleep starts from a fresh reading of the clock, so the wake-up error is
@@ -179,3 +180,23 @@ class FrameClock:
         return ClockStats(frames=self._frames, missed=self.missed, compute_p50_ms=p50, compute_p99_ms=p99,
                           compute_max_ms=cmax, cpu_p50_ms=u50, cpu_p99_ms=u99, lateness_max_ms=self._max_lateness * 1e3,
                           drift_frames=self._last_lateness * self.fps, elapsed_s=elapsed)
+
+
+def request_realtime_priority(priority: int = 10) -> str | None:
+    """Ask the OS to run this thread (and threads it starts later) under ``SCHED_FIFO``.
+
+    On a busy machine a normal process waits behind others for the CPU, which shows up as
+    frames whose wall time is several times their CPU time; a real-time thread runs as soon as
+    it wakes. The live loop sleeps most of each frame, and Linux keeps 5 % of the CPU for normal
+    processes by default, so the rest of the system stays responsive. Needs root or
+    ``CAP_SYS_NICE`` (or an rtprio limit, as audio users have); Linux only.
+
+    Returns None on success, else a one-line reason (the loop then runs at normal priority).
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        return "real-time scheduling is not available on this system"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (PermissionError, OSError) as e:
+        return f"could not switch to real-time scheduling ({e.strerror or e}); running at normal priority"
+    return None

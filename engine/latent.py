@@ -32,12 +32,11 @@ __all__ = ["VoiceTrajectory", "LatentContext", "evaluate_source", "take_time", "
 
 
 def signal_values(sig, times: np.ndarray, rng, controllers) -> np.ndarray:
-    """``sig`` evaluated at ``times`` as float64, with a recorded controller timeline (an object
-    with ``value_at(channel, cc, times)``) bound to those times; plain mappings pass through."""
+    """``sig`` evaluated at ``times`` as float64, with a recorded controller timeline
+    (:class:`engine.midi.ControllerTimeline`) bound to those times; mappings pass through."""
     t = np.asarray(times, dtype=np.float64)
-    if controllers is not None and not isinstance(controllers, dict) and hasattr(controllers, "value_at"):
-        timeline = controllers
-        controllers = lambda ch, cc: timeline.value_at(ch, cc, t)  # noqa: E731
+    if hasattr(controllers, "controllers"):  # an engine.midi.ControllerTimeline
+        controllers = controllers.controllers(t)
     return np.asarray(sig.evaluate(t, rng, controllers), dtype=np.float64)
 
 

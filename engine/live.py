@@ -138,8 +138,8 @@ class ReplaySource:
         self._speed = Midi(*self.SPEED, 0.0, 2.0, default=1.0)
         self._turn = Midi(*self.TURN, -180.0, 180.0, default=0.0)
         self._values: dict[tuple[int, int], int] = {}
+        self._params = (self._param(self._speed), self._param(self._turn))
         self._pos = float(self.start)
-        self._frame = 0
         self._roots: list[np.ndarray] = []
         self._rots: list[np.ndarray] = []
         self._rot64 = motion.rotations.astype(np.float64)
@@ -153,15 +153,17 @@ class ReplaySource:
 
     def set_controller(self, channel: int, cc: int, value: int, time: float) -> None:
         self._values[(int(channel), int(cc))] = int(value)
+        # the bindings do not depend on time: evaluate them when a controller moves, not per frame
+        self._params = (self._param(self._speed), self._param(self._turn))
 
     def _param(self, sig) -> float:
-        return float(sig.evaluate(self._frame / self.fps, None, self._values)[0])
+        return float(sig.evaluate(0.0, None, self._values)[0])
 
     def bound_parameters(self) -> dict[str, float]:
-        return {"speed": self._param(self._speed), "turn": self._param(self._turn)}
+        return {"speed": self._params[0], "turn": self._params[1]}
 
     def next_frame(self) -> list[Pose]:
-        speed, turn = self._param(self._speed), self._param(self._turn)
+        speed, turn = self._params
         last = self.motion.num_frames - 1
         i = min(int(math.floor(self._pos)), last - 1)
         f = self._pos - i
@@ -174,7 +176,6 @@ class ReplaySource:
         pose = (root.astype(np.float32), rot.astype(np.float32))
         self._roots.append(pose[0])
         self._rots.append(pose[1])
-        self._frame += 1
         self._pos += speed * self.motion.fps / self.fps
         if self._pos >= last:
             span = last - self.start
@@ -369,7 +370,10 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
     own_sender = False
     if osc_out is not None and not isinstance(osc_out, OscFrameSender):
         host, port = osc_out
-        osc_out = OscFrameSender(host, port, [sk for _, sk in dancers])
+        try:
+            osc_out = OscFrameSender(host, port, [sk for _, sk in dancers])
+        except OSError as e:  # an unknown host name
+            raise GdanceError(f"cannot send OSC to {host}:{port} ({e.strerror or e})") from None
         own_sender = True
     if not isinstance(status, StatusLine):
         status = StatusLine(enabled=status)

@@ -39,8 +39,8 @@ from engine.score import program as P
 
 __all__ = ["RenderStats", "RenderResult", "render_program", "Controllers"]
 
-#: Controller values for MIDI-bound signals: None (defaults), a mapping {(ch, cc): value}, or an
-#: object with ``value_at(channel, cc, times) -> array | None`` (a recorded controller timeline).
+#: Controller values for MIDI-bound signals: None (defaults), a mapping {(ch, cc): value}, or a
+#: recorded :class:`engine.midi.ControllerTimeline` (values change over score time).
 Controllers = object
 
 

@@ -568,8 +568,8 @@ def controller_value(controllers: Controllers, channel: int, cc: int):
 class Midi(Signal):
     """A MIDI control change mapped onto ``lo..hi``: 0 gives ``lo``, 127 gives ``hi``, along ``curve``.
 
-    Until the controller has a value (``controllers`` has none for it) the signal is ``default``
-    (``lo`` if not given). ``channel`` is 1..16, ``cc`` 0..127.
+    Until the controller has a value (``controllers`` has none for it, or NaN at the times before
+    its first message) the signal is ``default`` (``lo`` if not given). ``channel`` is 1..16, ``cc`` 0..127.
     """
 
     channel: int
@@ -581,10 +581,14 @@ class Midi(Signal):
 
     def _eval(self, t, rng, controllers, state):
         v = controller_value(controllers, self.channel, self.cc)
+        default = self.lo if self.default is None else float(self.default)
         if v is None:
-            return np.full(t.shape, self.lo if self.default is None else float(self.default))
-        u = np.clip(np.broadcast_to(np.asarray(v, dtype=np.float64), t.shape), 0.0, 127.0) / 127.0
-        return self.curve.apply(u, np.full(t.shape, self.lo), np.full(t.shape, self.hi))
+            return np.full(t.shape, default)
+        v = np.broadcast_to(np.asarray(v, dtype=np.float64), t.shape)
+        u = np.clip(np.nan_to_num(v, nan=0.0), 0.0, 127.0) / 127.0
+        out = self.curve.apply(u, np.full(t.shape, self.lo), np.full(t.shape, self.hi))
+        # NaN: no message yet at that time (a recorded timeline before the first one)
+        return np.where(np.isnan(v), default, out)
 
     def bounds(self):
         vals = [self.lo, self.hi] + ([] if self.default is None else [float(self.default)])

@@ -142,7 +142,8 @@ def test_fewer_candidates_than_k_are_padded():
 def test_approximate_index_recall_on_real_latents(real_latents, kind, min_recall):
     z, labels = real_latents
     exact = GrainIndex(z, takes=labels, kind="exact")
-    approx = GrainIndex(z, takes=labels, kind=kind)
+    # exact_limit=0: restricted searches go through FAISS's id selector too, not a subset scan.
+    approx = GrainIndex(z, takes=labels, kind=kind, exact_limit=0)
     rng = np.random.default_rng(1)
     q = z[rng.choice(len(z), 300, replace=False)] + 0.05 * rng.standard_normal((300, z.shape[1])).astype(np.float32)
     truth = exact.search(q, 8)
@@ -155,7 +156,7 @@ def test_approximate_index_recall_on_real_latents(real_latents, kind, min_recall
     assert np.allclose(found.distances[ok], d, rtol=1e-4, atol=1e-5)
     # Restrictions hold on the approximate path too.
     res = approx.search(q[:20], 8, takes=[2], exclude=truth.ids[:20, :2].ravel())
-    assert np.all(labels[res.ids[res.ids >= 0]] == 2)
+    assert np.all(res.ids >= 0) and np.all(labels[res.ids] == 2)
     assert not np.isin(res.ids, truth.ids[:20, :2]).any()
 
 

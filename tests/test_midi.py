@@ -87,8 +87,6 @@ def test_controllers_feed_score_bindings():
     assert Midi(2, 7, 0.0, 1.0, default=0.25).evaluate(t, None, tl.controllers(t)).tolist() == [0.25] * 4
 
 
-@pytest.mark.xfail(strict=True, reason="engine.signals.Midi maps NaN (no value yet at some of the times) to NaN, "
-                                       "not to its default: needs np.where(np.isnan(v), default, mapped)")
 def test_a_binding_evaluated_across_its_first_event_uses_the_default_before_it():
     tl = ControllerTimeline([(1.0, 1, 7, 127)])
     t = np.array([0.5, 1.0])
