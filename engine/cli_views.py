@@ -129,9 +129,10 @@ def cmd_vary(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     _output(args.output, ".html")
     _need_matplotlib()
+    import numpy as np
+
     from corpus.store import Corpus
     from engine.report import build_report, write_report
-    import numpy as np
 
     corpus = Corpus.open(args.corpus)
     rep = build_report(args.file, corpus, args.scale)

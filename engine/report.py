@@ -24,9 +24,10 @@ import base64
 import html
 import io
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -40,17 +41,17 @@ if TYPE_CHECKING:
 __all__ = [
     "CONTACT_TOLERANCE",
     "PERCENTILES",
-    "SkateStats",
     "Report",
-    "joint_speeds",
-    "speed_percentiles",
+    "SkateStats",
+    "build_report",
+    "encode_motion",
     "foot_joints",
     "foot_skating",
+    "joint_speeds",
     "nearest_distances",
     "read_render",
-    "encode_motion",
-    "build_report",
     "report_html",
+    "speed_percentiles",
     "write_report",
 ]
 
@@ -175,7 +176,7 @@ def read_render(path: str | os.PathLike) -> dict[str, Motion]:
     raise GdanceError(f"a render is a .bvh or .npz file (found '{suffix or 'no extension'}')", str(path))
 
 
-def encode_motion(corpus: "Corpus", motion: Motion, scale: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+def encode_motion(corpus: Corpus, motion: Motion, scale: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Cut ``motion`` into grains as the corpus cut its takes and encode them.
 
     The motion is resampled to the corpus frame rate if needed (no trim: a render has no
@@ -238,7 +239,7 @@ def _positions(motion: Motion) -> np.ndarray:
                                  root_positions=motion.root_positions.astype(np.float64)))
 
 
-def build_report(path: str | os.PathLike, corpus: "Corpus", scale: str | None = None,
+def build_report(path: str | os.PathLike, corpus: Corpus, scale: str | None = None,
                  stats: dict | None = None) -> Report:
     """Measure every dancer of the render at ``path`` against ``corpus`` (module doc)."""
     dancers = read_render(path)
@@ -290,7 +291,7 @@ def _png_data_uri(fig) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
-def _figures(rep: Report, corpus: "Corpus") -> list[tuple[str, str, str]]:
+def _figures(rep: Report, corpus: Corpus) -> list[tuple[str, str, str]]:
     """(title, caption, data URI) of each figure."""
     from matplotlib.figure import Figure
 
@@ -313,8 +314,8 @@ def _figures(rep: Report, corpus: "Corpus") -> list[tuple[str, str, str]]:
     ax.set_ylabel("density (log)")
     ax.legend(frameon=False)
     fig.tight_layout()
-    figs.append(("Joint speeds", "Distribution of every joint's frame-to-frame speed; a seam pop shows as "
-                 "speeds to the right of anything the corpus reaches.", _png_data_uri(fig)))
+    figs.append(("Joint speeds", ("Distribution of every joint's frame-to-frame speed; a seam pop shows as "
+                 "speeds to the right of anything the corpus reaches."), _png_data_uri(fig)))
     # 2. Foot speed over time with contact.
     fig = Figure(figsize=(9, 1.9 + 1.6 * len(rep.dancers)))
     for k, d in enumerate(rep.dancers):
@@ -330,8 +331,8 @@ def _figures(rep: Report, corpus: "Corpus") -> list[tuple[str, str, str]]:
         ax.legend(frameon=False, fontsize=8, loc="upper right")
     ax.set_xlabel("time (s)")
     fig.tight_layout()
-    figs.append(("Foot skating", "Horizontal speed of each foot; bold where the foot is within "
-                 f"{CONTACT_TOLERANCE:g} figure heights of the floor, where it should be still.", _png_data_uri(fig)))
+    figs.append(("Foot skating", ("Horizontal speed of each foot; bold where the foot is within "
+                 f"{CONTACT_TOLERANCE:g} figure heights of the floor, where it should be still."), _png_data_uri(fig)))
     # 3. Novelty over time.
     fig = Figure(figsize=(9, 3.4))
     ax = fig.add_subplot(1, 1, 1)
@@ -343,15 +344,15 @@ def _figures(rep: Report, corpus: "Corpus") -> list[tuple[str, str, str]]:
     ax.set_ylim(bottom=0)
     ax.legend(frameon=False)
     fig.tight_layout()
-    figs.append(("Novelty", f"Latent distance (scale {rep.scale}) of each rendered grain to its nearest corpus "
-                 "grain: 0 is a replay of recorded movement.", _png_data_uri(fig)))
+    figs.append(("Novelty", (f"Latent distance (scale {rep.scale}) of each rendered grain to its nearest corpus "
+                 "grain: 0 is a replay of recorded movement."), _png_data_uri(fig)))
     # 4. Where in the corpus: the map with the render's grains.
     from engine.views import draw_map
 
     fig = draw_map(corpus, rep.scale, method="pca", color="take",
                    render={d.name: d.latents for d in rep.dancers}, width=1000, height=720)
-    figs.append(("Latent map", "Every corpus grain (PCA of the latent codes, coloured by take, consecutive "
-                 "grains joined) and the rendered grains on top, joined in time.", _png_data_uri(fig)))
+    figs.append(("Latent map", ("Every corpus grain (PCA of the latent codes, coloured by take, consecutive "
+                 "grains joined) and the rendered grains on top, joined in time."), _png_data_uri(fig)))
     return figs
 
 
@@ -359,7 +360,7 @@ def _fmt(x: float, digits: int = 3) -> str:
     return f"{x:.{digits}g}" if abs(x) < 1000 else f"{x:,.0f}"
 
 
-def report_html(rep: Report, corpus: "Corpus") -> str:
+def report_html(rep: Report, corpus: Corpus) -> str:
     """The report as one self-contained HTML page (figures embedded as base64 PNG)."""
     e = html.escape
     pct = [p for p in PERCENTILES]
@@ -420,7 +421,7 @@ Speeds in figure heights per second (figure height {rep.height:.3g} file units).
 """
 
 
-def write_report(path: str | os.PathLike, rep: Report, corpus: "Corpus") -> Path:
+def write_report(path: str | os.PathLike, rep: Report, corpus: Corpus) -> Path:
     """Write :func:`report_html` to ``path`` atomically."""
     from corpus.atomic import atomic_write_bytes
 

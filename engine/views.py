@@ -21,8 +21,9 @@ import io
 import math
 import os
 import sys
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -33,17 +34,17 @@ if TYPE_CHECKING:
     from corpus.store import Corpus
 
 __all__ = [
-    "METHODS",
     "CENTRE_COLOR",
+    "METHODS",
     "OFFSET_COLOR",
+    "draw_map",
+    "draw_vary",
+    "parse_dims",
     "pca_fit",
     "project_2d",
-    "draw_map",
     "render_map",
-    "sweep_latents",
-    "draw_vary",
     "render_vary",
-    "parse_dims",
+    "sweep_latents",
 ]
 
 METHODS = ("tsne", "umap", "pca")
@@ -129,7 +130,7 @@ def _save_png(fig, path: str | os.PathLike) -> None:
 
 
 # --- the map ------------------------------------------------------------------------------
-def draw_map(corpus: "Corpus", scale: str | None = None, *, method: str = "pca", color: str = "take",
+def draw_map(corpus: Corpus, scale: str | None = None, *, method: str = "pca", color: str = "take",
              render: Mapping[str, np.ndarray] | None = None, seed: int = 0, width: int = 1400,
              height: int = 1000, quiet: bool = False):
     """A matplotlib Figure of the grain map (module doc).
@@ -202,7 +203,7 @@ def draw_map(corpus: "Corpus", scale: str | None = None, *, method: str = "pca",
     return fig
 
 
-def render_map(corpus: "Corpus", path: str | os.PathLike, scale: str | None = None, *, method: str = "pca",
+def render_map(corpus: Corpus, path: str | os.PathLike, scale: str | None = None, *, method: str = "pca",
                color: str = "take", render_path: str | os.PathLike | None = None, seed: int = 0,
                width: int = 1400, height: int = 1000, quiet: bool = False) -> dict:
     """Write :func:`draw_map` as a PNG at ``path``; ``render_path`` (``.bvh``/``.npz``) is
@@ -252,7 +253,7 @@ def sweep_latents(centre: np.ndarray, dims: Sequence[int], offsets: np.ndarray, 
     return z
 
 
-def draw_vary(corpus: "Corpus", take: str, time: float, dims: Sequence[int], *, steps: int = 7,
+def draw_vary(corpus: Corpus, take: str, time: float, dims: Sequence[int], *, steps: int = 7,
               spread: float = 2.0, scale: str | None = None, azimuth: float = 20.0, width: int = 1400):
     """A matplotlib Figure of the dimension sweep (module doc).
 
@@ -263,7 +264,6 @@ def draw_vary(corpus: "Corpus", take: str, time: float, dims: Sequence[int], *, 
     from matplotlib.collections import LineCollection
     from matplotlib.figure import Figure
 
-    from corpus import quat
     from corpus.fk import end_site_positions, figure_height, forward_kinematics
     from engine.preview import _drawing, find_dancers, project
 
@@ -301,9 +301,7 @@ def draw_vary(corpus: "Corpus", take: str, time: float, dims: Sequence[int], *, 
     label_w = 0.9 * fig_h
     content_w = steps * cell_w + label_w + 0.2 * fig_h
     content_h = len(dims) * row_h + 0.5 * fig_h
-    height = int(math.ceil(width * content_h / content_w)) + 60
-    from matplotlib.figure import Figure  # noqa: F811
-
+    height = math.ceil(width * content_h / content_w) + 60
     fig = Figure(figsize=(width / 100, height / 100), dpi=100)
     ax = fig.add_axes((0, 0, 1, (height - 50) / height))
     ax.set_axis_off()
@@ -335,13 +333,15 @@ def draw_vary(corpus: "Corpus", take: str, time: float, dims: Sequence[int], *, 
         ax.text(c * cell_w, row_h - 0.12 * fig_h, "centre" if c == steps // 2 else f"{o:+.2g} σ", ha="center",
                 va="center", fontsize=10, color=CENTRE_COLOR if c == steps // 2 else "#333333")
     tk = corpus.takes[int(s.take[gid])].name
-    fig.text(0.01, 1 - 22 / height, f"latent sweep · take {tk} @ {s.start[gid] / corpus.fps:.2f} s (grain {gid}) · "
-             f"scale {s.name} · middle frame of each decoded grain · offsets in standard deviations of each "
-             f"dimension over the corpus", fontsize=11, color="#222222", va="center")
+    size = min(11.0, width / 95)
+    fig.text(0.01, 1 - 18 / height, f"latent sweep · take {tk} @ {s.start[gid] / corpus.fps:.2f} s (grain {gid}) · "
+             f"scale {s.name}", fontsize=size, color="#222222", va="center")
+    fig.text(0.01, 1 - 38 / height, "middle frame of each decoded grain; offsets in standard deviations of the "
+             "dimension over the corpus", fontsize=size * 0.85, color="#555555", va="center")
     return fig
 
 
-def render_vary(corpus: "Corpus", path: str | os.PathLike, take: str, time: float, dims: str | Sequence[int], *,
+def render_vary(corpus: Corpus, path: str | os.PathLike, take: str, time: float, dims: str | Sequence[int], *,
                 steps: int = 7, spread: float = 2.0, scale: str | None = None, width: int = 1400) -> dict:
     """Write :func:`draw_vary` as a PNG at ``path``; ``dims`` like ``"0-3"`` or a list."""
     s = corpus.scale(scale)

@@ -53,9 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     clip = corpus.grains_to_motion(grains, c.skeleton, name="latent walk")
     corpus.write_bvh(clip, out / "latent_walk.bvh")
     mid = np.arange(len(grains)) * grains.length + grains.length // 2  # the middle frame of every grain
-    poses = corpus.Motion(c.skeleton, clip.fps, clip.root_positions[mid], clip.rotations[mid], name="latent walk")
-    # One pose per cell; the times under the poses count steps (one per 1/fps "second").
-    sheet = render_contact_sheet(poses.copy(fps=1.0), out / "latent_walk.png", every=1, columns=min(9, len(mid)))
+    # One pose per cell at "1 fps", so the time written under each pose is its step number.
+    poses = corpus.Motion(c.skeleton, 1.0, clip.root_positions[mid], clip.rotations[mid], name="latent walk")
+    sheet = render_contact_sheet(poses, out / "latent_walk.png", every=1, columns=min(9, len(mid)))
     print(f"wrote {sheet.path} ({sheet.width}x{sheet.height}, {sheet.frames} poses) and {out / 'latent_walk.bvh'}")
 
     found = corpus.nearest(c, walk.astype(np.float32), k=1, scale=args.scale)

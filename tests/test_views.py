@@ -183,7 +183,7 @@ def test_map_coloured_by_a_descriptor(corpus, renders, tmp_path):
 def test_pca_axes_are_the_principal_directions():
     rng = np.random.default_rng(0)
     x = rng.normal(size=(500, 4)) * [5.0, 2.0, 0.5, 0.1]
-    mean, axes, share = views.pca_fit(x)
+    _mean, axes, share = views.pca_fit(x)
     assert np.allclose(np.abs(axes[0]), [1, 0, 0, 0], atol=0.05)
     assert np.allclose(np.abs(axes[1]), [0, 1, 0, 0], atol=0.05)
     assert share[0] > share[1] > 0.1
