@@ -142,6 +142,15 @@ def bench_size(label: str, x: np.ndarray, rng: np.random.Generator, variants: li
     return rows
 
 
+def ivf_alternatives(n: int) -> list[tuple[str, dict]]:
+    """IVF settings compared with the default (auto = sq8 codes, nlist 2.5 sqrt(N), nprobe 64)."""
+    r = int(round(np.sqrt(n)))
+    return [
+        ("ivf flat nlist=sqrt(N) nprobe=32", {"kind": "ivf", "codes": "flat", "nlist": r, "nprobe": 32}),
+        ("ivf sq8 nlist=4sqrt(N) nprobe=32", {"kind": "ivf", "nlist": 4 * r, "nprobe": 32}),
+    ]
+
+
 def bench_build(out: Path) -> dict:
     from corpus.errors import GdanceError
     from corpus.store import Corpus, build_corpus, load_scale_sources, read_catalog
@@ -172,7 +181,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip the 3M-grain case")
     ap.add_argument("--no-build", action="store_true", help="skip building the default corpus")
-    ap.add_argument("--hnsw-3m", action="store_true", help="also build HNSW at 3M (tens of minutes on 2 cores)")
+    ap.add_argument("--no-hnsw", action="store_true", help="skip HNSW at 300k (about 5 minutes to build per size)")
+    ap.add_argument("--hnsw-3m", action="store_true", help="also build HNSW at 3M (about an hour on 2 cores)")
     ap.add_argument("--json", type=Path, default=None, help="write the results here")
     args = ap.parse_args()
     import torch
@@ -203,20 +213,15 @@ def main() -> None:
 
     for d in dims:
         x = clip_latents(300_000, d, rng)
-        results["rows"] += bench_size("300k", x, rng, [
-            ("auto", {}),
-            ("ivf nlist=4*sqrt(N) nprobe=32", {"kind": "ivf", "nlist": int(4 * np.sqrt(len(x)))}),
-            ("hnsw M32 efC200 efS64", {"kind": "hnsw"}),
-        ], singles=500)
+        variants = [("auto", {})] + ivf_alternatives(len(x))
+        if not args.no_hnsw:
+            variants.append(("hnsw M32 efC200 efS64", {"kind": "hnsw"}))
+        results["rows"] += bench_size("300k", x, rng, variants, singles=500)
         del x
     if not args.quick:
         for d in dims:
             x = clip_latents(3_000_000, d, rng)
-            variants = [
-                ("auto", {}),
-                ("ivf nlist=4*sqrt(N) nprobe=32", {"kind": "ivf", "nlist": int(4 * np.sqrt(len(x)))}),
-                ("ivf nlist=4*sqrt(N) nprobe=64", {"kind": "ivf", "nlist": int(4 * np.sqrt(len(x))), "nprobe": 64}),
-            ]
+            variants = [("auto", {})] + ivf_alternatives(len(x))
             if args.hnsw_3m:
                 variants.append(("hnsw M32 efC200 efS64", {"kind": "hnsw"}))
             results["rows"] += bench_size("3M", x, rng, variants, singles=300)

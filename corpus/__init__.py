@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import importlib
 import os
-from typing import TYPE_CHECKING, Any, Sequence
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,7 +31,14 @@ from .bvh import format_bvh, parse_bvh, read_bvh, write_bvh
 from .catalog import Catalog
 from .errors import BVHError, CorpusError, GdanceError
 from .fk import figure_height, fk_motion, forward_kinematics
-from .grains import Features, Grains, cut_grains, integrate_root, motion_features, prepare_take
+from .grains import (
+    Features,
+    Grains,
+    cut_grains,
+    integrate_root,
+    motion_features,
+    prepare_take,
+)
 from .motion import EndSite, Motion, Skeleton
 from .store import Corpus, add_takes, build_corpus, load_scale_sources, read_catalog
 
@@ -98,7 +106,7 @@ def __dir__() -> list[str]:
     return sorted(set(globals()) | set(_LAZY))
 
 
-def open(path_or_default: str | os.PathLike = "default") -> Corpus:  # noqa: A001 (corpus.open reads well)
+def open(path_or_default: str | os.PathLike = "default") -> Corpus:
     """Read a corpus file whole into memory (``"default"``: the embedded CMU salsa corpus).
 
     Same as :meth:`Corpus.open`. The corpus holds every take's per-frame features at its
@@ -127,7 +135,7 @@ def decode(corpus: Corpus, z: np.ndarray, scale: str | int | None = None) -> Gra
 
 
 def nearest(corpus: Corpus, queries: np.ndarray, k: int = 8, scale: str | int | None = None,
-            space: str = "latent") -> "SearchResult":
+            space: str = "latent") -> SearchResult:
     """The ``k`` grains of ``scale`` nearest each query, nearest first.
 
     ``queries`` : ``(D,)`` or ``(Q, D)`` latent codes (``space="latent"``) or standardized

@@ -164,8 +164,8 @@ PRESETS: dict[str, ModelConfig] = {
                      pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                      w_root=0.1, w_prior=0.01, train_hop=1, batch_size=64, lr=3e-4, lr_disc=5e-4,
                      weight_decay=1e-4, epochs=60, patience=8, mirror=False),
-    "64": ModelConfig(name="64", grain_length=64, hop=16, latent_dim=32, hidden=128, dense=256,
-                      pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
+    "64": ModelConfig(name="64", grain_length=64, hop=16, latent_dim=32, hidden=256, dense=256,
+                      pca_skip=True, dropout=0.2, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                       w_root=0.1, w_prior=0.01, train_hop=4, batch_size=32, lr=3e-4, lr_disc=5e-4,
                       weight_decay=1e-4, epochs=50, patience=6, mirror=False),
 }

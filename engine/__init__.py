@@ -90,7 +90,7 @@ def score_from_text(text: str, corpus: str | None = None, path: str | None = Non
     return _from_text(text, corpus=corpus, path=path)
 
 
-def _program(score: ScoreProgram | str | os.PathLike, corpus: "str | Corpus | None") -> ScoreProgram:
+def _program(score: ScoreProgram | str | os.PathLike, corpus: str | Corpus | None) -> ScoreProgram:
     if isinstance(score, ScoreProgram):
         return score
     # The score is checked against the corpus it will render from.
@@ -102,9 +102,9 @@ def _program(score: ScoreProgram | str | os.PathLike, corpus: "str | Corpus | No
     return load_score(score, corpus=spec)
 
 
-def render_result(score: ScoreProgram | str | os.PathLike, corpus: "str | Corpus | None" = None, *,
+def render_result(score: ScoreProgram | str | os.PathLike, corpus: str | Corpus | None = None, *,
                   seed: int | None = None, duration: float | None = None,
-                  controllers: Any = None, progress: bool = False) -> "RenderResult":
+                  controllers: Any = None, progress: bool = False) -> RenderResult:
     """Render a score and return the full :class:`RenderResult` (``.dancers``, ``.stats``).
 
     Same arguments as :func:`render`.
@@ -115,7 +115,7 @@ def render_result(score: ScoreProgram | str | os.PathLike, corpus: "str | Corpus
     return _render(program, corpus, seed=seed, duration=duration, controllers=controllers, progress=progress)
 
 
-def render(score: ScoreProgram | str | os.PathLike, corpus: "str | Corpus | None" = None, *,
+def render(score: ScoreProgram | str | os.PathLike, corpus: str | Corpus | None = None, *,
            seed: int | None = None, duration: float | None = None, controllers: Any = None,
            progress: bool = False) -> dict[str, Motion]:
     """Render a score to one :class:`~corpus.motion.Motion` per dancer, in score order.

@@ -10,8 +10,8 @@ gives one latent vector per event, ``(E, D)``:
   per event, step and limit evaluated per event, reflected at ``limit``;
 * ``offset`` adds a value (every dimension) or a vector; ``interpolate``/``extrapolate`` mix two
   sources event by event;
-* a voice name reads that voice's targets at these times (held before its first and after its
-  last event, linear between its events).
+* a voice name reads that voice's targets at these times (its latest event at or before each
+  time: causal, so a live performance equals its offline replay).
 
 Follow sources also report where in which take they are (``TakePosition``), so that ``match``
 can prefer the very grain the trajectory passes through (exact reconstruction).
@@ -48,11 +48,13 @@ class VoiceTrajectory:
     z: np.ndarray
 
     def at(self, times: np.ndarray) -> np.ndarray:
-        """Targets read at other ``times`` ``(M,)``: linear between events, held at the ends."""
+        """Targets read at other ``times`` ``(M,)``: the latest event at or before each time
+        (the first event before it starts). Holding, not interpolating toward the next event,
+        keeps the render causal: a follower never depends on events still to come."""
         if self.times.size == 0:
             raise GdanceError("a followed voice has no grain events to follow")
-        t = np.asarray(times, dtype=np.float64)
-        return np.stack([np.interp(t, self.times, self.z[:, d]) for d in range(self.z.shape[1])], axis=1)
+        idx = np.searchsorted(self.times, np.asarray(times, dtype=np.float64), side="right") - 1
+        return self.z[np.clip(idx, 0, self.times.size - 1)]
 
 
 @dataclass
@@ -62,7 +64,8 @@ class LatentContext:
     take_trajectory(take, scale) -> (grain start times (N,) seconds, latents (N, D)).
     point(take, time, scale) -> (D,) latent of the grain of ``take`` starting nearest ``time``.
     voices : targets of the voices computed so far, by qualified name.
-    rng : generator for walks of this voice.
+    rngs : the voice's random streams, ``rngs(purpose) -> Generator`` (engine.render.VoiceRandom);
+        every random part of a source tree draws from its own stream, named by its place in the tree.
     controllers : MIDI controller values for signals.
     fps, num_frames : the timeline.
     """
@@ -70,20 +73,20 @@ class LatentContext:
     take_trajectory: Callable[[str, str], tuple[np.ndarray, np.ndarray]]
     point: Callable[[str, float, str], np.ndarray]
     voices: dict[str, VoiceTrajectory]
-    rng: np.random.Generator
+    rngs: Callable[[str], np.random.Generator]
     controllers: object
     fps: float
     num_frames: int
 
 
-def take_time(src: P.FollowSource, times: np.ndarray, ctx: LatentContext) -> np.ndarray:
+def take_time(src: P.FollowSource, times: np.ndarray, ctx: LatentContext, path: str = "source") -> np.ndarray:
     """Take time (seconds) a follow source is at, at each score time in ``times``.
 
     The rate signal is integrated on the frame grid from ``src.at`` (before it the source waits
     at ``start``); past ``end`` it holds, or wraps with ``loop``.
     """
     grid = np.arange(ctx.num_frames + 1) / ctx.fps
-    rate = signal_values(src.rate, grid, ctx.rng, ctx.controllers)
+    rate = signal_values(src.rate, grid, ctx.rngs(path + ".rate"), ctx.controllers)
     moving = (grid >= src.at).astype(np.float64)
     travelled = np.concatenate([[0.0], np.cumsum(rate[:-1] * moving[:-1] / ctx.fps)])
     pos = src.start + np.interp(np.asarray(times, dtype=np.float64), grid, travelled)
@@ -94,14 +97,14 @@ def take_time(src: P.FollowSource, times: np.ndarray, ctx: LatentContext) -> np.
 
 
 def evaluate_source(src: P.SourceSpec, times: np.ndarray, scale: str, ctx: LatentContext,
-                    dim: int) -> tuple[np.ndarray, tuple[str, np.ndarray] | None]:
+                    dim: int, path: str = "source") -> tuple[np.ndarray, tuple[str, np.ndarray] | None]:
     """Latent targets ``(E, dim)`` of ``src`` at event ``times``; plus ``(take, take times)``
     when the source is a plain ``follow`` (used by ``match`` to find the grain passed through)."""
     t = np.asarray(times, dtype=np.float64)
     e = t.size
     if isinstance(src, P.FollowSource):
         starts, lat = ctx.take_trajectory(src.take, scale)
-        tt = take_time(src, t, ctx)
+        tt = take_time(src, t, ctx, path)
         idx = np.interp(tt, starts, np.arange(len(starts), dtype=np.float64))
         return navigate.sample_trajectory(lat, idx).reshape(e, dim), (src.take, tt)
     if isinstance(src, P.PointSource):
@@ -117,25 +120,27 @@ def evaluate_source(src: P.SourceSpec, times: np.ndarray, scale: str, ctx: Laten
                               f"this voice's scale {scale!r} needs {dim}: follow a voice of the same scale")
         return traj.at(t), None
     if isinstance(src, P.OffsetSource):
-        base, _ = evaluate_source(src.source, t, scale, ctx, dim)
+        base, _ = evaluate_source(src.source, t, scale, ctx, dim, path + ".source")
         if isinstance(src.amount, tuple):
             if len(src.amount) != dim:
                 raise GdanceError(f"offset vector has {len(src.amount)} values; scale {scale!r} latents have {dim}")
-            amount = np.stack([signal_values(a, t, ctx.rng, ctx.controllers) for a in src.amount], axis=1)
+            amount = np.stack([signal_values(a, t, ctx.rngs(f"{path}.amount{i}"), ctx.controllers)
+                               for i, a in enumerate(src.amount)], axis=1)
         else:
-            amount = signal_values(src.amount, t, ctx.rng, ctx.controllers)[:, None]
+            amount = signal_values(src.amount, t, ctx.rngs(path + ".amount"), ctx.controllers)[:, None]
         return navigate.offset_trajectory(base, np.broadcast_to(amount, base.shape)), None
     if isinstance(src, P.InterpolateSource):
-        a, _ = evaluate_source(src.a, t, scale, ctx, dim)
-        b, _ = evaluate_source(src.b, t, scale, ctx, dim)
-        return navigate.interpolate(a, b, signal_values(src.t, t, ctx.rng, ctx.controllers)).reshape(e, dim), None
+        a, _ = evaluate_source(src.a, t, scale, ctx, dim, path + ".a")
+        b, _ = evaluate_source(src.b, t, scale, ctx, dim, path + ".b")
+        amount = signal_values(src.t, t, ctx.rngs(path + ".t"), ctx.controllers)
+        return navigate.interpolate(a, b, amount).reshape(e, dim), None
     if isinstance(src, P.WalkSource):
-        origin, _ = evaluate_source(src.origin, t, scale, ctx, dim)
+        origin, _ = evaluate_source(src.origin, t, scale, ctx, dim, path + ".origin")
         if e == 0:
             return origin, None
-        step = signal_values(src.step, t, ctx.rng, ctx.controllers)
-        limit = None if src.limit is None else signal_values(src.limit, t, ctx.rng, ctx.controllers)
+        step = signal_values(src.step, t, ctx.rngs(path + ".step"), ctx.controllers)
+        limit = None if src.limit is None else signal_values(src.limit, t, ctx.rngs(path + ".limit"), ctx.controllers)
         # The walk is an offset around the origin, which may itself move (a followed voice).
-        walk = navigate.random_walk(np.zeros(dim), e, step, ctx.rng, limit=limit, mode=src.smooth)
+        walk = navigate.random_walk(np.zeros(dim), e, step, ctx.rngs(path + ".walk"), limit=limit, mode=src.smooth)
         return origin + walk, None
     raise TypeError(f"unknown latent source {type(src).__name__}")  # pragma: no cover

@@ -83,21 +83,21 @@ class Performance:
     renders : how many offline renders were made so far (the cost).
     """
 
-    def __init__(self, program: ScoreProgram | str | os.PathLike, corpus: "str | Corpus | None" = None,
+    def __init__(self, program: ScoreProgram | str | os.PathLike, corpus: str | Corpus | None = None,
                  seed: int | None = None, duration: float | None = None):
         import engine
         from engine.api import open_corpus_for
 
         self.program: ScoreProgram = engine._program(program, corpus)
-        self.corpus: "Corpus" = open_corpus_for(self.program, corpus)
+        self.corpus: Corpus = open_corpus_for(self.program, corpus)
         self.seed: int = self.program.seed if seed is None else int(seed)
         self.fps: float = float(self.program.fps)
         self.duration: float = float(self.program.duration if duration is None else duration)
         if not (math.isfinite(self.duration) and self.duration > 0):
             raise GdanceError(f"duration must be a positive number of seconds, got {self.duration:g}")
-        self.num_frames: int = int(round(self.duration * self.fps))
+        self.num_frames: int = round(self.duration * self.fps)
         self.renders: int = 0
-        self._signals: dict[Binding, "Midi"] = {
+        self._signals: dict[Binding, Midi] = {
             (b.channel, b.cc): b.signals[0] for b in self.program.midi_bindings() if b.signals}
         self._timeline = ControllerTimeline()
         self._values: dict[Binding, int] = {}

@@ -37,7 +37,7 @@ from engine.resolve import MatchRequest, match_events
 from engine.scheduler import apply_jitter, onsets_from_density
 from engine.score import program as P
 
-__all__ = ["RenderStats", "RenderResult", "render_program", "Controllers"]
+__all__ = ["RenderStats", "RenderResult", "render_program", "make_live_source", "Controllers", "VoiceRandom"]
 
 #: Controller values for MIDI-bound signals: None (defaults), a mapping {(ch, cc): value}, or a
 #: recorded :class:`engine.midi.ControllerTimeline` (values change over score time).
@@ -95,19 +95,32 @@ class RenderResult:
 _ev = signal_values
 
 
-def _voice_rngs(seed: int, qualname: str) -> dict[str, np.random.Generator]:
-    """Independent generators per voice and purpose, stable under adding other voices."""
-    ss = np.random.SeedSequence(entropy=int(seed) & (2**63 - 1), spawn_key=(zlib.crc32(qualname.encode()),))
-    kids = ss.spawn(4)
-    return {name: np.random.Generator(np.random.PCG64(k)) for name, k in zip(("onsets", "params", "latent", "match"), kids)}
+class VoiceRandom:
+    """A voice's random streams: one generator per purpose (``"density"``, ``"gain"``, ...).
+
+    Each stream is derived from the score seed, the voice's qualified name and the purpose
+    (``numpy.random.SeedSequence``), so streams never share draws: how many values one
+    parameter draws (which depends on how many events there are, which a controller can change
+    later in a performance) never shifts another parameter's values. With every random signal
+    drawing its values in event order, a render is *causal*: frame ``k`` depends only on what
+    happened up to frame ``k`` -- what a live performance needs to equal its offline replay.
+    """
+
+    def __init__(self, seed: int, qualname: str):
+        self.seed = int(seed) & (2**63 - 1)
+        self.key = zlib.crc32(qualname.encode())
+
+    def __call__(self, purpose: str) -> np.random.Generator:
+        ss = np.random.SeedSequence(entropy=self.seed, spawn_key=(self.key, zlib.crc32(purpose.encode())))
+        return np.random.Generator(np.random.PCG64(ss))
 
 
-def _windows(spec: P.WindowSpec, length: int, times: np.ndarray, rng, controllers) -> np.ndarray:
+def _windows(spec: P.WindowSpec, length: int, times: np.ndarray, rngs: VoiceRandom, controllers) -> np.ndarray:
     """``(E, L)`` window per event (computed once per distinct parameter set)."""
     names = sorted(spec.params)
     if not names or times.size == 0:
         return np.broadcast_to(spec.shape(length), (times.size, length))
-    vals = np.stack([_ev(spec.params[p], times, rng, controllers) for p in names], axis=1)
+    vals = np.stack([_ev(spec.params[p], times, rngs(f"window.{p}"), controllers) for p in names], axis=1)
     uniq, inverse = np.unique(vals, axis=0, return_inverse=True)
     try:
         table = np.stack([spec.shape(length, **dict(zip(names, map(float, row)))) for row in uniq])
@@ -152,24 +165,23 @@ class _Render:
     # --- one voice -------------------------------------------------------------------------
     def schedule(self, voice: P.VoiceProgram, weight: P.Signal | None, voices: dict[str, VoiceTrajectory]
                  ) -> VoiceEvents:
-        rngs = _voice_rngs(self.seed, voice.qualname)
+        rngs = VoiceRandom(self.seed, voice.qualname)
         c = self.controllers
         grid = np.arange(self.num_frames) / self.fps
-        density = _ev(voice.density, grid, rngs["params"], c)
+        density = _ev(voice.density, grid, rngs("density"), c)
         ons = onsets_from_density(np.maximum(density, 0.0), self.fps)
-        jitter = _ev(voice.jitter, ons.times, rngs["params"], c) if len(ons) else np.zeros(0)
-        ons = apply_jitter(ons, jitter, self.fps, self.num_frames, rngs["onsets"])
+        jitter = _ev(voice.jitter, ons.times, rngs("jitter"), c) if len(ons) else np.zeros(0)
+        ons = apply_jitter(ons, jitter, self.fps, self.num_frames, rngs("onsets"))
         t = ons.times
         scale = self.corpus.scale(voice.scale)
-        gains = _ev(voice.gain, t, rngs["params"], c)
+        gains = _ev(voice.gain, t, rngs("gain"), c)
         if weight is not None:
-            gains = gains * _ev(weight, t, rngs["params"], c)
+            gains = gains * _ev(weight, t, rngs("mix"), c)
         else:
             gains = np.zeros_like(gains)
-        ctx = LatentContext(self.take_trajectory, self.point, voices, rngs["latent"], c,
-                            self.fps, self.num_frames)
+        ctx = LatentContext(self.take_trajectory, self.point, voices, rngs, c, self.fps, self.num_frames)
         z, follow = evaluate_source(voice.source, t, scale.name, ctx, scale.latent_dim)
-        win = _windows(voice.window, scale.length, t, rngs["params"], c)
+        win = _windows(voice.window, scale.length, t, rngs, c)
         exact = np.full(t.size, -1, np.int64)
         if follow is not None:
             take, tt = follow
@@ -178,7 +190,7 @@ class _Render:
             exact = rows[np.clip(idx, 0, len(rows) - 1)]
         return VoiceEvents(voice, ons.frames, t, gains, np.asarray(win, np.float32), z, exact)
 
-    def match_request(self, ev: VoiceEvents, rng) -> MatchRequest:
+    def match_request(self, ev: VoiceEvents, rngs: VoiceRandom) -> MatchRequest:
         spec: P.MatchSpec = ev.voice.resolve
         t = ev.times
         c = self.controllers
@@ -192,16 +204,17 @@ class _Render:
             raw = np.tile(scale.descriptor_mean, (e, 1)).astype(np.float64)
             for name, sig in spec.targets.items():
                 j = names.index(name)
-                raw[:, j] = _ev(sig, t, rng, c)
+                raw[:, j] = _ev(sig, t, rngs(f"match.target.{name}"), c)
                 w = spec.weights.get(name)
-                weight[:, j] = 1.0 if w is None else _ev(w, t, rng, c)
+                weight[:, j] = 1.0 if w is None else _ev(w, t, rngs(f"match.weight.{name}"), c)
             target = self.corpus.standardized_descriptors(scale.name, raw).astype(np.float64)
         takes = None if spec.takes is None else [self.corpus.take_index(n) for n in spec.takes]
         return MatchRequest(
             z=ev.z, frames=ev.frames,
-            k=np.maximum(np.rint(_ev(spec.k, t, rng, c)), 1).astype(np.int64),
-            latent=_ev(spec.latent, t, rng, c), join=_ev(spec.join, t, rng, c), taboo=_ev(spec.taboo, t, rng, c),
-            radius=np.full(e, np.inf) if spec.radius is None else _ev(spec.radius, t, rng, c),
+            k=np.maximum(np.rint(_ev(spec.k, t, rngs("match.k"), c)), 1).astype(np.int64),
+            latent=_ev(spec.latent, t, rngs("match.latent"), c), join=_ev(spec.join, t, rngs("match.join"), c),
+            taboo=_ev(spec.taboo, t, rngs("match.taboo"), c),
+            radius=np.full(e, np.inf) if spec.radius is None else _ev(spec.radius, t, rngs("match.radius"), c),
             desc_target=target, desc_weight=weight, takes=takes, exact=ev.exact,
         )
 
@@ -230,8 +243,8 @@ class _Render:
             heard = ev.gains > 0
             _keep(ev, heard)
             if isinstance(ev.voice.resolve, P.MatchSpec):
-                rng = _voice_rngs(self.seed, qn)["match"]
-                ids = match_events(self.corpus, ev.voice.scale, self.match_request(ev, rng))
+                req = self.match_request(ev, VoiceRandom(self.seed, qn))
+                ids = match_events(self.corpus, ev.voice.scale, req)
                 found = ids >= 0
                 stats.dropped += int(np.count_nonzero(~found))
                 _keep(ev, found)
@@ -241,17 +254,9 @@ class _Render:
                 decode_jobs.setdefault(ev.voice.scale, []).append((qn, ev.z))
                 stats.decodes += len(ev.frames)
         for scale, jobs in decode_jobs.items():
-            zs = np.concatenate([z for _, z in jobs], axis=0)
-            if zs.shape[0] == 0:
-                for qn, _ in jobs:
-                    events[qn].decoded = None
-                continue
-            decoded = self.corpus.model(scale).decode(zs.astype(np.float32))
-            at = 0
+            model = self.corpus.model(scale) if any(z.shape[0] for _, z in jobs) else None
             for qn, z in jobs:
-                n = z.shape[0]
-                events[qn].decoded = _slice_grains(decoded, at, at + n)
-                at += n
+                events[qn].decoded = _decode(model, z) if z.shape[0] else None
         bar.update(1)
         stats.events = stats.lookups + stats.decodes
         dancers: dict[str, Motion] = {}
@@ -302,6 +307,26 @@ class _Render:
         if y:
             mixed.root_height = mixed.root_height + np.float32(y)
         return mixed.to_motion(self.corpus.skeleton, x, z, facing, name=dancer.name)
+
+
+#: Latents decoded per model call. Every call gets exactly this many rows (the last one padded
+#: with zeros), so each event's frames come from the same arithmetic however many events there
+#: are -- batch size changes the BLAS kernels torch uses, and with them the last bits.
+DECODE_BATCH = 256
+
+
+def _decode(model, z: np.ndarray):
+    """Decode ``z`` ``(E, D)`` in fixed-size batches (see :data:`DECODE_BATCH`)."""
+    from corpus.grains import Grains
+
+    e = z.shape[0]
+    padded = np.zeros((-(-e // DECODE_BATCH) * DECODE_BATCH, z.shape[1]), np.float32)
+    padded[:e] = z
+    parts = [model.decode(padded[i:i + DECODE_BATCH], batch_size=DECODE_BATCH)
+             for i in range(0, padded.shape[0], DECODE_BATCH)]
+    cat = lambda name: np.concatenate([getattr(p, name) for p in parts])[:e]  # noqa: E731
+    return Grains(cat("rotations"), cat("root_height"), cat("root_velocity"), cat("yaw_rate"), cat("starts"),
+                  parts[0].fps)
 
 
 def _keep(ev: VoiceEvents, mask: np.ndarray) -> None:
@@ -360,3 +385,14 @@ def render_program(program: P.ScoreProgram, corpus: Corpus, *, seed: int | None 
         raise GdanceError(f"duration {dur:g} s is longer than 24 hours")
     s = program.seed if seed is None else int(seed)
     return _Render(program, corpus, s, dur, controllers).run(progress)
+
+
+def make_live_source(score, corpus=None, seed: int | None = None):
+    """The source ``gdance live`` plays: an :class:`engine.performance.Performance` of ``score``.
+
+    Frames equal an offline render of the controller changes so far (the render is causal);
+    each controller change re-renders the score, so long scores react with a delay.
+    """
+    from engine.performance import Performance
+
+    return Performance(score, corpus, seed)

@@ -83,20 +83,20 @@ def match_events(corpus: Corpus, scale: str, req: MatchRequest) -> np.ndarray:
         return np.zeros(0, np.int64)
     s = corpus.scale(scale)
     index = corpus.index(scale)
-    kmax = int(np.max(req.k))
     taboo_on = np.any(req.taboo > 0)
-    extra = 0
+    extra = np.zeros(e, np.int64)
     if taboo_on:
-        # Fetch enough candidates to survive removing the voice's recent grains: at most as
-        # many as the voice has events inside one taboo span.
+        # Enough candidates to survive removing the voice's recent grains: as many more as the
+        # voice played inside the event's taboo span (its own count: an event never depends on
+        # later ones, which keeps live play equal to its replay).
         horizon = np.searchsorted(req.frames, req.frames - req.taboo * corpus.fps, side="left")
-        extra = int(min(max(len(s) - kmax, 0), np.max(np.arange(e) - horizon)))
-    res = index.search(req.z.astype(np.float32), k=min(kmax + max(extra, 0), len(s)),
-                       takes=req.takes)
+        extra = np.where(req.taboo > 0, np.arange(e) - horizon, 0)
+    fetch = int(min(np.max(req.k + extra), len(s)))
+    res = index.search(req.z.astype(np.float32), k=fetch, takes=req.takes)
     ids = np.asarray(res.ids, dtype=np.int64).reshape(e, -1)
     dist = np.asarray(res.distances, dtype=np.float64).reshape(e, -1)
-    # Each event considers its own first k (+ the taboo margin) neighbours.
-    valid = (ids >= 0) & (np.arange(ids.shape[1])[None, :] < req.k[:, None] + extra)
+    # Each event considers its own first k (+ its taboo margin) neighbours.
+    valid = (ids >= 0) & (np.arange(ids.shape[1])[None, :] < (req.k + extra)[:, None])
     # The grain a follow trajectory passes through joins the candidates at its true distance.
     has_exact = req.exact >= 0
     if np.any(has_exact):

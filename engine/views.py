@@ -21,6 +21,7 @@ import io
 import math
 import os
 import sys
+import textwrap
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -300,16 +301,28 @@ def draw_vary(corpus: Corpus, take: str, time: float, dims: Sequence[int], *, st
     xy = xy + shift
     label_w = 0.9 * fig_h
     content_w = steps * cell_w + label_w + 0.2 * fig_h
-    content_h = len(dims) * row_h + 0.5 * fig_h
-    height = math.ceil(width * content_h / content_w) + 60
+    # From the offset labels over the first row to a margin under the last row's floor.
+    content_h = len(dims) * row_h + 0.2 * fig_h
+    # The title, wrapped to the width (at 100 dpi a character is about 0.8 * size pixels).
+    size = max(7.5, min(11.0, width / 95))
+    chars = max(20, int(0.96 * width / (0.8 * size)))
+    tk = corpus.takes[int(s.take[gid])].name
+    lines = [(t, size, "#222222") for t in textwrap.wrap(
+        f"latent sweep · take {tk} @ {s.start[gid] / corpus.fps:.2f} s (grain {gid}) · scale {s.name}", chars)]
+    lines += [(t, size * 0.85, "#555555") for t in textwrap.wrap(
+        "middle frame of each decoded grain; offsets in standard deviations of the dimension over the corpus",
+        int(chars / 0.85))]
+    line_px = [1.9 * sz for _, sz, _ in lines]
+    band = math.ceil(sum(line_px) + 14)
+    height = math.ceil(width * content_h / content_w) + band
     fig = Figure(figsize=(width / 100, height / 100), dpi=100)
-    ax = fig.add_axes((0, 0, 1, (height - 50) / height))
+    ax = fig.add_axes((0, 0, 1, (height - band) / height))
     ax.set_axis_off()
     ax.set_aspect("equal")
     x0 = -cell_w / 2 - label_w
     ax.set_xlim(x0, x0 + content_w)
-    y_top = row_h - 0.05 * fig_h + 0.3 * fig_h
-    ax.set_ylim(y_top - content_h - 0.1 * fig_h, y_top)
+    y_top = row_h
+    ax.set_ylim(y_top - content_h, y_top)
     is_centre = cols == steps // 2
     lw = max(1.0, min(2.4, 2.2 * width / (steps * 200)))
     for col, sel in ((OFFSET_COLOR, ~is_centre), (CENTRE_COLOR, is_centre)):
@@ -330,14 +343,12 @@ def draw_vary(corpus: Corpus, take: str, time: float, dims: Sequence[int], *, st
         ax.text(-cell_w / 2 - 0.1 * fig_h, y + 0.45 * fig_h, f"dim {d}", ha="right", va="center", fontsize=12,
                 color="#333333")
     for c, o in enumerate(offsets):
-        ax.text(c * cell_w, row_h - 0.12 * fig_h, "centre" if c == steps // 2 else f"{o:+.2g} σ", ha="center",
+        ax.text(c * cell_w, row_h - 0.15 * fig_h, "centre" if c == steps // 2 else f"{o:+.2g} σ", ha="center",
                 va="center", fontsize=10, color=CENTRE_COLOR if c == steps // 2 else "#333333")
-    tk = corpus.takes[int(s.take[gid])].name
-    size = min(11.0, width / 95)
-    fig.text(0.01, 1 - 18 / height, f"latent sweep · take {tk} @ {s.start[gid] / corpus.fps:.2f} s (grain {gid}) · "
-             f"scale {s.name}", fontsize=size, color="#222222", va="center")
-    fig.text(0.01, 1 - 38 / height, "middle frame of each decoded grain; offsets in standard deviations of the "
-             "dimension over the corpus", fontsize=size * 0.85, color="#555555", va="center")
+    y = 8.0
+    for (text, sz, col), px in zip(lines, line_px):
+        fig.text(0.01, 1 - (y + px / 2) / height, text, fontsize=sz, color=col, va="center")
+        y += px
     return fig
 
 

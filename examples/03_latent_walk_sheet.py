@@ -1,6 +1,6 @@
 """Walk the latent space around one grain, decode every step, and lay the poses out on a sheet.
 
-    python examples/03_latent_walk_sheet.py [OUT_DIR] [--take 61_07] [--at 12] [--steps 16] [--step 0.3]
+    python examples/03_latent_walk_sheet.py [OUT_DIR] [--take 61_07] [--at 12] [--steps 16] [--step 0.6]
 
 Takes the grain of ``--take`` starting nearest ``--at`` seconds (64-frame grains, 1.28 s),
 walks ``--steps`` random steps of length ``--step`` from its latent code (a seeded numpy
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--at", type=float, default=12.0, help="seconds into the take")
     ap.add_argument("--scale", default="64", help="grain scale (grain length in frames)")
     ap.add_argument("--steps", type=int, default=16)
-    ap.add_argument("--step", type=float, default=0.3, help="length of each step in latent units")
+    ap.add_argument("--step", type=float, default=0.6, help="length of each step in latent units")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)
     out = Path(args.out_dir or tempfile.mkdtemp(prefix="gdance-example-"))

@@ -48,7 +48,7 @@ def test_importing_the_packages_and_checking_a_score_loads_neither_torch_nor_fai
             "assert not heavy, heavy\n"
             "corpus.GrainModel\n"  # a lazy name does load torch, on first use
             "assert 'torch' in sys.modules\n")
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    out = subprocess.run([sys.executable, "-c", code], check=False, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
 
 
@@ -66,7 +66,7 @@ def test_engine_render_is_the_function_and_the_renderer_module_still_imports():
 
 def _documented(package: str) -> list[str]:
     text = (ROOT / "docs" / "api.md").read_text()
-    return re.findall(rf"^\| `{package}\.([A-Za-z_][A-Za-z0-9_]*)` \|", text, flags=re.M)
+    return re.findall(rf"^\| `{package}\.([A-Za-z_][A-Za-z0-9_]*)` \|", text, flags=re.MULTILINE)
 
 
 @pytest.mark.parametrize("package", [corpus, engine], ids=["corpus", "engine"])
@@ -126,7 +126,7 @@ def test_api_render_and_cli_render_write_identical_bvh(tmp_path: Path, gdance_cm
     score = ROOT / "scores" / "duet.gds"
     cli_out = tmp_path / "cli.bvh"
     run = subprocess.run([*gdance_cmd, "render", str(score), "-o", str(cli_out), "--seed", "5", "--duration", "2",
-                          "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+                          "--no-progress"], check=False, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     dancers = engine.render(score, seed=5, duration=2)
     api_out = engine.write_output(tmp_path / "api.bvh", dancers)[0]
@@ -157,7 +157,7 @@ def test_a_performance_stepped_from_python_equals_the_offline_render_of_its_cont
 
     assert isinstance(perf, LiveSource) and perf.bindings() == {(1, 1), (2, 7)}
     values = []
-    perf.set((2, 7), 1.0)  # every bound controller is set at frame 0 (see docs/api.md, known limit)
+    perf.set((2, 7), 1.0)
     for k in range(perf.num_frames):
         if k % 15 == 0:
             values.append(perf.set((1, 1), 12 + 10 * np.sin(k / 20)))
@@ -211,10 +211,15 @@ def test_a_performance_plays_in_the_live_loop(tmp_path: Path):
     assert np.array_equal(played.motions()[0].rotations, first.motions()[0].rotations)
 
 
-@pytest.mark.xfail(strict=True, reason="engine.signals.Midi gives NaN, not its default, before a controller's "
-                                       "first event when evaluated across it (tests/test_midi.py)")
-def test_a_controller_first_set_after_the_start_renders():
-    perf = engine.Performance(CAUSAL_SCORE, duration=1)
+def test_a_controller_first_set_after_the_start_keeps_its_default_before():
+    perf = engine.Performance(CAUSAL_SCORE, duration=1.5)
     list(perf.frames(20))
-    perf.set((1, 1), 30.0)
-    assert len(list(perf.frames())) == 30
+    assert perf.renders == 1
+    perf.set((1, 1), 30.0)  # first message at 0.4 s: the binding's default (10/s) holds before it
+    assert len(list(perf.frames())) == 55 and perf.renders == 2
+    offline = engine.render(CAUSAL_SCORE, duration=1.5, controllers=perf.timeline)["d"]
+    plain = engine.render(CAUSAL_SCORE, duration=1.5)["d"]
+    take = perf.motions()[0]
+    assert np.array_equal(take.rotations, offline.rotations)
+    assert np.array_equal(take.rotations[:20], plain.rotations[:20])
+    assert not np.array_equal(take.rotations, plain.rotations)

@@ -37,7 +37,7 @@ TAKE = ROOT / "tests" / "data" / "cmu_salsa" / "61_01_scaled.bvh"
 #: What plays. None: the test source (a real take replayed, speed and turn on ch 1 cc 1 / cc 2).
 #: Once the renderer provides engine.render.make_live_source, set this to a score with MIDI
 #: bindings (e.g. ROOT / "scores" / "live.gds") -- the one line to change.
-SCORE: Path | None = None
+SCORE: Path | None = ROOT / "tests" / "data" / "live.gds"
 
 
 def live_source_args() -> list[str]:

@@ -377,20 +377,6 @@ def test_live_command_stops_on_ctrl_c_and_still_writes_take_and_recording(tmp_pa
     assert len(tl) == 0 and tl.duration == frames / 60
 
 
-def test_live_score_without_a_renderer_says_so(tmp_path: Path, capsys):
-    import importlib
-    import importlib.util
-
-    from engine.cli import main
-
-    render = importlib.util.find_spec("engine.render")
-    if render is not None and hasattr(importlib.import_module("engine.render"), "make_live_source"):
-        pytest.skip("the renderer provides make_live_source: covered by tests/test_live_jack.py")
-    assert main(["live", str(tmp_path / "any.gds")]) == 1
-    err = capsys.readouterr().err
-    assert "needs" in err and "renderer" in err and "Traceback" not in err
-
-
 def test_live_command_argument_errors(capsys):
     from engine.cli import main
 

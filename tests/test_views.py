@@ -284,3 +284,15 @@ def test_cli_mistakes_are_one_line(argv, message, tmp_path, monkeypatch, capsys)
     assert main(argv) != 0
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
+
+
+def test_tsne_is_deterministic_given_a_seed_and_embeds_extra_points_with_the_corpus():
+    pytest.importorskip("sklearn")
+    rng = np.random.default_rng(2)
+    x = np.concatenate([rng.normal(0, 1, (30, 4)), rng.normal(8, 1, (30, 4))])
+    a = views.project_2d(x, [x[:3] + 0.01], "tsne", seed=4, quiet=True)
+    b = views.project_2d(x, [x[:3] + 0.01], "tsne", seed=4, quiet=True)
+    assert a[2] == "tsne" and np.array_equal(a[0], b[0]) and np.array_equal(a[1][0], b[1][0])
+    # the two clusters stay apart; the extra points land beside the grains they copy
+    gap = np.linalg.norm(a[0][:30].mean(0) - a[0][30:].mean(0))
+    assert np.linalg.norm(a[1][0] - a[0][:3], axis=1).max() < 0.5 * gap
