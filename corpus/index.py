@@ -12,10 +12,10 @@ How it searches (measured in ``benchmarks/bench_index.py``; see ``docs/corpus.md
   with one OpenMP thread, and it keeps taboo masks and tie-breaking under our control.
 * **ivf** above that: FAISS ``IndexIVFScalarQuantizer`` (8-bit codes, ``nlist =
   round(2.5 sqrt(N))`` lists, ``nprobe = 64``, seeded k-means), whose candidates are re-ranked
-  with the exact float vectors. At 3M grains on 2 cores this answers a k=8 query in about
-  0.3-0.4 ms with recall@8 about 0.96 on clip-structured latents, where ``IVFFlat`` with
-  ``nlist = sqrt(N)``, ``nprobe = 32`` needs 0.5-0.9 ms for 0.95-0.98 (measured in the
-  benchmark; ``codes="flat"`` and ``nlist``/``nprobe`` select it).
+  with the exact float vectors. At 3M grains on 2 cores this answers a k=8 query in
+  0.33-0.48 ms (16-32 dimensions) with recall@8 0.985-0.972 on clip-structured latents, where
+  ``IVFFlat`` with ``nlist = sqrt(N)``, ``nprobe = 32`` needs 0.66-1.02 ms for 0.976-0.954
+  (``benchmarks/bench_index.py``; ``codes="flat"`` and ``nlist``/``nprobe`` select it).
 * **hnsw** on request: FAISS ``IndexHNSWFlat`` (M 32, efConstruction 200, efSearch 64).
   Fast to query, slow to build (minutes at 300k grains on 2 cores).
 

@@ -83,11 +83,13 @@ class ModelConfig:
     Loss weights: ``w_norm`` (quaternion unit-norm deviation), ``w_quat`` (joint-orientation
     geodesic difference), ``w_pos`` (FK joint-position difference, in figure heights),
     ``w_root`` (root channels, normalized units), ``w_prior`` (adversarial).
-    Regularization: ``dropout``, ``input_noise`` (std of Gaussian noise added to the
-    normalized input), ``latent_noise`` (std of noise added to ``z`` before decoding), ``weight_decay`` (AdamW, not on the PCA skip paths), ``mirror``
-    (also train on left/right mirrored takes), ``speeds`` (also train on every take played
-    at these speed factors, e.g. ``[0.9, 1.1]``), ``ema`` (validate and keep an exponential
-    moving average of the autoencoder weights with this decay per step; 0 = off).
+    Regularization: ``dropout``; ``input_noise`` (std of Gaussian noise added to the
+    normalized input); ``latent_noise`` (std of noise added to ``z`` before decoding);
+    ``weight_decay`` (AdamW, not on the PCA skip paths); ``mirror`` (also train on
+    left/right mirrored takes); ``speeds`` (also train on every take played at these speed
+    factors, e.g. ``[0.9, 1.1]``); ``ema`` (validate and keep an exponential moving average
+    of the autoencoder weights with this decay per step; 0 = off). ``pca_skip`` adds the
+    linear paths that start the model at PCA.
     """
 
     name: str = "8"
@@ -152,7 +154,9 @@ class ModelConfig:
 # embedded default models use: smaller networks (they generalize better to unseen takes
 # and train in the time this machine has), the PCA skip path, and a prior weight of 0.01
 # because reconstruction losses here are ~1e-2 and 0.1 swamps them (DESIGN, "What training
-# this model here taught us"). See docs/models.md.
+# this model here taught us"); pos 1.0 so the FK term is comparable to the quaternion term.
+# No mirroring: salsa "follow" motion is asymmetric, mirrored takes made PCA and the
+# held-out prior fit worse. See docs/models.md for the measurements behind each choice.
 PRESETS: dict[str, ModelConfig] = {
     "model8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=512, dense=512,
                           pca_skip=False, dropout=0.0, input_noise=0.0, w_prior=0.1, w_root=0.1,
@@ -164,8 +168,8 @@ PRESETS: dict[str, ModelConfig] = {
                      pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                      w_root=0.1, w_prior=0.01, train_hop=1, batch_size=64, lr=3e-4, lr_disc=5e-4,
                      weight_decay=1e-4, epochs=60, patience=8, mirror=False),
-    "64": ModelConfig(name="64", grain_length=64, hop=16, latent_dim=32, hidden=256, dense=256,
-                      pca_skip=True, dropout=0.2, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
+    "64": ModelConfig(name="64", grain_length=64, hop=16, latent_dim=32, hidden=128, dense=256,
+                      pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                       w_root=0.1, w_prior=0.01, train_hop=4, batch_size=32, lr=3e-4, lr_disc=5e-4,
                       weight_decay=1e-4, epochs=50, patience=6, mirror=False),
 }
@@ -173,10 +177,9 @@ PRESETS: dict[str, ModelConfig] = {
 
 def preset(name: str) -> ModelConfig:
     """A fresh copy of preset ``name`` (``KeyError`` names the presets)."""
-    key = name.removeprefix("default")
-    if key not in PRESETS:
+    if name not in PRESETS:
         raise KeyError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
-    return PRESETS[key].replace()
+    return PRESETS[name].replace()
 
 
 # ----------------------------------------------------------------------------------------
