@@ -512,9 +512,18 @@ def motion_channels(motion: Motion) -> np.ndarray:
             cols.append(rot_cols)
         elif order:
             out[:, rot_cols] = _joint_euler(motion.rotations[:, ji], order)
+    rot = motion.rotations
+    # Joints that never move (fingers and eyes in a render) are converted once, not per frame.
+    still = np.all(rot == rot[:1], axis=(0, 2)) if f else np.zeros(skel.num_joints, bool)
     for order, (joints, cols) in by_order.items():
-        eul = quat.to_euler_continuous(motion.rotations[:, joints].astype(np.float64), order)
-        out[:, np.array(cols)] = np.degrees(eul)
+        joints, cols = np.array(joints), np.array(cols)
+        moving = ~still[joints]
+        if moving.any():
+            eul = quat.to_euler_continuous(rot[:, joints[moving]].astype(np.float64), order)
+            out[:, cols[moving]] = np.degrees(eul)
+        if (~moving).any():
+            eul = quat.to_euler(rot[0, joints[~moving]].astype(np.float64), order)
+            out[:, cols[~moving]] = np.degrees(eul)[None]
     return out
 
 

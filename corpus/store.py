@@ -344,10 +344,14 @@ class Corpus:
                               path=self._src)
         return int(rows[np.argmin(np.abs(s.start[rows] / self.fps - time))])
 
-    def grain_features(self, scale: str | int | None, grain_ids: np.ndarray | Sequence[int]) -> Grains:
+    def grain_features(self, scale: str | int | None, grain_ids: np.ndarray | Sequence[int],
+                       canonical: bool = True) -> Grains:
         """The source frames of grains as :class:`~corpus.grains.Grains` (what was encoded).
 
-        ``starts`` are each grain's first frame within its take.
+        ``starts`` are each grain's first frame within its take. ``canonical=False`` skips the
+        per-grain sign normalization the encoder needs (:func:`~corpus.grains.canonical_hemisphere`);
+        the stored frames are already continuous within a take, and the mixer picks signs
+        itself, so rendering saves that pass over every frame.
         """
         s = self.scale(scale)
         ids = np.asarray(grain_ids, dtype=np.int64).reshape(-1)
@@ -356,8 +360,9 @@ class Corpus:
         offsets = np.array([t.frame_offset for t in self.takes], dtype=np.int64)
         first = offsets[s.take[ids]] + s.start[ids]
         idx = first[:, None] + np.arange(s.length)
+        rot = self.full_rotations()[idx]
         return Grains(
-            rotations=canonical_hemisphere(self.full_rotations()[idx]).astype(np.float32),
+            rotations=(canonical_hemisphere(rot) if canonical else rot).astype(np.float32, copy=False),
             root_height=self.root_height[idx],
             root_velocity=self.root_velocity[idx],
             yaw_rate=self.yaw_rate[idx],

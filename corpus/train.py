@@ -35,6 +35,7 @@ from .atomic import atomic_path
 from .bvh import read_bvh
 from .errors import GdanceError
 from .evaluate import evaluate_model, latent_stats
+from .store import expand_inputs  # noqa: F401  (re-exported: the one way to name inputs)
 from .grains import Features, Grains, cut_grains, motion_features, prepare_take
 from .model import GrainModel, ModelConfig, ModelStats, detect_animated_joints, grain_channels
 from .motion import Motion, Skeleton
@@ -48,22 +49,6 @@ class Take:
     name: str
     motion: Motion      # trimmed and resampled
     features: Features
-
-
-def expand_inputs(paths: list[str | os.PathLike]) -> list[Path]:
-    """BVH files named directly, plus every ``*.bvh`` inside named directories (sorted)."""
-    out: list[Path] = []
-    for p in map(Path, paths):
-        if p.is_dir():
-            found = sorted(q for q in p.iterdir() if q.suffix.lower() == ".bvh")
-            if not found:
-                raise GdanceError("no .bvh files in directory", path=str(p))
-            out.extend(found)
-        elif p.exists():
-            out.append(p)
-        else:
-            raise GdanceError("no such file or directory", path=str(p))
-    return out
 
 
 def load_takes(paths: list[str | os.PathLike], fps: float, source_fps: float | None = None,

@@ -21,7 +21,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 
 __all__ = ["WALK_MODES", "random_walk", "offset_trajectory", "interpolate", "sample_trajectory"]
 
@@ -125,6 +124,8 @@ def _leaky(x: np.ndarray, s: float) -> np.ndarray:
     """``y_t = s y_{t-1} + x_t`` along axis 0, from rest (the recurrence of the loop below)."""
     if x.shape[0] == 0:
         return x.copy()
+    from scipy.signal import lfilter  # here, not at import: scipy.signal takes 1.5 s to import
+
     return lfilter([1.0], [1.0, -s], x, axis=0)
 
 

@@ -279,7 +279,7 @@ class _Render:
             if ev.frames.size == 0:
                 continue
             if ev.grains is not None:
-                grains = self.corpus.grain_features(ev.voice.scale, ev.grains)
+                grains = self.corpus.grain_features(ev.voice.scale, ev.grains, canonical=False)
             elif ev.decoded is not None:
                 grains = ev.decoded
             else:

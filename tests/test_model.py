@@ -148,11 +148,10 @@ def test_random_latents_decode_to_plausible_motion(take, fitted):
     """N(0, I) latents give unit quaternions moving no faster than the corpus ever does.
 
     Uses the embedded default models when they exist (limit: the fastest each joint moves in
-    any of the 12 takes), else the small fitted model (limit: its training take). Measured
-    on 4096 draws: scale 8 never exceeds the limit (worst grain 0.92 of it); scale 64 does in
-    6 grains (0.15 %, all with |z| > 5.5 where a typical draw has 5.6), by at most 12 %. So the
-    test allows 0.5 % of grains up to 1.25 times the limit, and requires the typical grain to
-    stay well inside it.
+    any of the 12 takes), else the small fitted model (limit: its training take). Measured on
+    4096 draws the shipped models' worst grain reaches 0.92 (scale 8) and 0.93 (scale 64) of
+    the limit; a hidden-256 scale-64 candidate exceeded it in 0.15 % of far-out draws, which
+    is why this checks every grain rather than a percentile.
     """
     models = [load_model(p) for p in DEFAULT_MODELS.values() if p.exists()]
     if models:
@@ -169,6 +168,5 @@ def test_random_latents_decode_to_plausible_motion(take, fitted):
         np.testing.assert_allclose(np.linalg.norm(out.rotations, axis=-1), 1, atol=1e-5)
         joints = model.config.joint_indices
         ratio = (_angular_speeds(out.rotations, out.fps)[..., joints] / limit_all[joints]).max(axis=(1, 2))
-        assert np.mean(ratio > 1) <= 0.005, (model.config.name, np.mean(ratio > 1))
-        assert ratio.max() <= 1.25, (model.config.name, ratio.max())
+        assert ratio.max() <= 1.0, (model.config.name, ratio.max())
         assert np.median(ratio) < 0.6, (model.config.name, np.median(ratio))

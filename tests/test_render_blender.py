@@ -11,6 +11,7 @@ import pytest
 from corpus.fk import figure_height
 from engine.output import read_dancers_bvh
 from test_blender import run_blender
+from test_render import _bone_speed_p999_of_takes
 
 pytestmark = pytest.mark.blender
 
@@ -32,4 +33,5 @@ def test_blender_opens_the_rendered_duet(blender_exe, gdance_cmd, tmp_path):
     height = figure_height(next(iter(read_dancers_bvh(out).values())).skeleton)
     speed = np.linalg.norm(np.diff(view.heads, axis=0), axis=-1) * 50 / height
     assert np.isfinite(speed).all()
-    (tmp_path / "max_bone_speed.txt").write_text(f"{speed.max():.4f}\n")
+    limit = 1.5 * _bone_speed_p999_of_takes(height)
+    assert speed.max() <= limit, f"fastest bone {speed.max():.2f} heights/s > {limit:.2f}"
