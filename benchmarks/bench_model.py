@@ -20,7 +20,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from corpus import read_bvh
 from corpus.model import preset
 from corpus.train import build_trainer, load_takes
 

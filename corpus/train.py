@@ -24,7 +24,6 @@ import math
 import os
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable
 
 import numpy as np
@@ -34,10 +33,10 @@ import torch.nn.functional as F
 from .atomic import atomic_path
 from .bvh import read_bvh
 from .errors import GdanceError
-from .evaluate import evaluate_model, latent_stats
+from .evaluate import evaluate_model
 from .store import expand_inputs  # noqa: F401  (re-exported: the one way to name inputs)
 from .grains import Features, Grains, cut_grains, motion_features, prepare_take
-from .model import GrainModel, ModelConfig, ModelStats, detect_animated_joints, grain_channels
+from .model import GrainModel, ModelConfig, detect_animated_joints, grain_channels
 from .motion import Motion, Skeleton
 
 __all__ = ["Take", "load_takes", "expand_inputs", "split_takes", "mirror_features", "mirror_map",

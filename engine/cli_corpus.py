@@ -159,18 +159,18 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
-def _parse_near(text: str) -> tuple[str, float]:
+def parse_take_time(text: str, flag: str = "--near") -> tuple[str, float]:
+    """``TAKE@TIME`` (``61_03@10s``, ``61_03@1:05``) as (take, seconds); ``flag`` names the option in errors."""
     from corpus.errors import GdanceError
 
     take, sep, when = text.rpartition("@")
     if not sep or not take:
-        raise GdanceError(f"--near expects TAKE@TIME (e.g. 61_03@10s), got {text!r}")
+        raise GdanceError(f"{flag} expects TAKE@TIME (e.g. 61_03@10s), got {text!r}")
     w = when.strip().lower().removesuffix("s")
     m = re.fullmatch(r"(?:(\d+):)?(\d+(?:\.\d*)?|\.\d+)", w)
     if not m:
-        raise GdanceError(f"--near: cannot read the time {when!r} (seconds, '12.5s' or 'm:ss')")
-    seconds = float(m.group(2)) + (60.0 * int(m.group(1)) if m.group(1) else 0.0)
-    return take, seconds
+        raise GdanceError(f"{flag}: cannot read the time {when!r} (seconds, '12.5s' or 'm:ss')")
+    return take, float(m.group(2)) + (60.0 * int(m.group(1)) if m.group(1) else 0.0)
 
 
 def cmd_query(args: argparse.Namespace) -> int:
@@ -183,7 +183,7 @@ def cmd_query(args: argparse.Namespace) -> int:
         raise GdanceError(f"-k must be >= 1, got {args.k}")
     if args.taboo < 0:
         raise GdanceError(f"--taboo must be >= 0, got {args.taboo:g}")
-    take, seconds = _parse_near(args.near)
+    take, seconds = parse_take_time(args.near)
     c = Corpus.open(args.corpus)
     s = c.scale(args.scale)
     gid = c.grain_at(s.name, take, seconds)

@@ -9,7 +9,6 @@ Heavy modules (torch, matplotlib, scikit-learn) are imported only when a command
 from __future__ import annotations
 
 import argparse
-import re
 
 
 def register_corpus_views(csub: argparse._SubParsersAction) -> None:
@@ -98,22 +97,11 @@ def cmd_map(args: argparse.Namespace) -> int:
     return 0
 
 
-def _parse_take_time(text: str) -> tuple[str, float]:
-    from corpus.errors import GdanceError
-
-    take, sep, when = text.rpartition("@")
-    if not sep or not take:
-        raise GdanceError(f"--take expects TAKE@TIME (e.g. 61_03@10s), got {text!r}")
-    w = when.strip().lower().removesuffix("s")
-    m = re.fullmatch(r"(?:(\d+):)?(\d+(?:\.\d*)?|\.\d+)", w)
-    if not m:
-        raise GdanceError(f"--take: cannot read the time {when!r} (seconds, '12.5s' or 'm:ss')")
-    return take, float(m.group(2)) + (60.0 * int(m.group(1)) if m.group(1) else 0.0)
-
-
 def cmd_vary(args: argparse.Namespace) -> int:
     _output(args.output, ".png")
-    take, time = _parse_take_time(args.take)
+    from engine.cli_corpus import parse_take_time
+
+    take, time = parse_take_time(args.take, "--take")
     _need_matplotlib()
     from corpus.store import Corpus
     from engine.views import render_vary
