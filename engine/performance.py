@@ -160,6 +160,12 @@ class Performance:
             self._current = None  # the render no longer holds; the next frame renders again
         self._values[key] = v
 
+    def prepare(self) -> None:
+        """Render now what the next frames need (a live loop calls this before its clock starts,
+        so the first render is not a missed deadline)."""
+        if self._current is None:
+            self._current = self._render()
+
     def next_frame(self) -> list[Pose]:
         """The next frame: per dancer ``(root_position (3,) float32, local rotations (J, 4) float32)``.
 
@@ -168,8 +174,7 @@ class Performance:
         """
         if self.done:
             raise GdanceError(f"the performance is over ({self.num_frames} frames, {self.duration:g} s)")
-        if self._current is None:
-            self._current = self._render()
+        self.prepare()
         k = self._frame
         poses: list[Pose] = []
         for i, name in enumerate(self._names):

@@ -395,4 +395,6 @@ def make_live_source(score, corpus=None, seed: int | None = None):
     """
     from engine.performance import Performance
 
-    return Performance(score, corpus, seed)
+    performance = Performance(score, corpus, seed)
+    performance.prepare()  # the first render happens before the live clock starts
+    return performance
