@@ -23,9 +23,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_render(args: argparse.Namespace) -> int:
     from engine.api import load_score, open_corpus_for
-    from engine.output import write_output
+    from engine.output import check_output_path, write_output
     from engine.render import render_program
 
+    check_output_path(args.output, args.split)
     program = load_score(args.score, corpus=args.corpus)
     corpus = open_corpus_for(program, args.corpus)
     controllers = None

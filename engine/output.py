@@ -321,14 +321,25 @@ def write_output(path: str | os.PathLike, dancers: Dancers,
     ``.bvh``: one file with every dancer, or with ``split`` one file per dancer;
     ``.npz``: the arrays for programs (``split`` is not allowed). Returns the written paths.
     """
-    suffix = Path(path).suffix.lower()
+    suffix = check_output_path(path, split)
     if suffix == ".bvh":
         return write_split_bvh(path, dancers) if split else [write_dancers_bvh(path, dancers)]
-    if suffix == ".npz":
-        if split:
-            raise GdanceError("--split applies to .bvh output; an .npz file already keeps dancers apart", str(path))
-        return [write_dancers_npz(path, dancers)]
-    raise GdanceError(f"output must end in .bvh or .npz (found '{suffix or 'no extension'}')", str(path))
+    return [write_dancers_npz(path, dancers)]
+
+
+def check_output_path(path: str | os.PathLike, split: bool = False) -> str:
+    """The output's kind (``".bvh"`` or ``".npz"``), or a :class:`GdanceError` saying why ``path``
+    cannot be written -- called before a render starts, so a typo costs no render time."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in (".bvh", ".npz"):
+        raise GdanceError(f"output must end in .bvh or .npz (found '{suffix or 'no extension'}')", str(path))
+    if suffix == ".npz" and split:
+        raise GdanceError("--split applies to .bvh output; an .npz file already keeps dancers apart", str(path))
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise GdanceError("output folder does not exist", str(parent))
+    return suffix
 
 
 @contextlib.contextmanager

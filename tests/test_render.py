@@ -150,3 +150,12 @@ def test_cli_render_bad_input_is_one_clear_error(tmp_path, gdance_cmd):
     assert p.returncode in (1, 2)
     assert "Traceback" not in p.stderr and f"{bad}:5:" in p.stderr
     assert not out.exists()
+
+
+@pytest.mark.parametrize("name,message", [("out.txt", "must end in .bvh or .npz"),
+                                          ("missing/out.bvh", "output folder does not exist")])
+def test_cli_render_refuses_an_unwritable_output_before_rendering(tmp_path, gdance_cmd, name, message):
+    p = subprocess.run(gdance_cmd + ["render", str(ROOT / "scores" / "duet.gds"), "-o", str(tmp_path / name)],
+                       capture_output=True, text=True)
+    assert p.returncode == 1 and message in p.stderr and "Traceback" not in p.stderr
+    assert "frames" not in p.stdout  # nothing was rendered
