@@ -64,15 +64,6 @@ __all__ = ["BasePose", "GrainEvent", "GrainBatch", "Mix", "mix", "batches_from_e
 #: Accepted values of ``mix(..., base_rule=...)``.
 BASE_RULES = ("remainder", "product")
 
-#: Grain rows processed together in the hemisphere pass: small blocks stay in cache.
-_CHUNK = 2048
-
-#: A unit quaternion with w above this lies within 41 degrees of the identity on the 3-sphere
-#: (cos 45 deg = 0.707, with room for quaternion norms up to 1.06), so two such quaternions
-#: are less than 90 degrees apart there: their dot is positive.
-_CAP = 0.75
-
-
 @dataclass(frozen=True)
 class BasePose:
     """The pose a timeline starts from (shown wherever grains do not cover it).

@@ -178,8 +178,8 @@ def test_sign_of_input_quaternions_does_not_matter(feats):
                                   ev.window, ev.gain))
     res = mix(180, base, batches_from_events(flipped), FPS)
     assert _deg(res.rotations, ref.rotations).max() < 1e-3
-    # The chest never bends far (w > 0.97 on these takes), so it is on the fast path that skips
-    # the dot products; flipping it in half the events must move it off that path.
+    # Flip one joint (the chest) in every other event: the sign chain must put those events back
+    # on the others' hemisphere.
     flip_chest = np.where(np.arange(43) == 2, -1, 1).astype(np.float32)[:, None]
     chest = [GrainEvent(ev.start, ev.rotations * flip_chest, ev.root_height, ev.root_velocity, ev.yaw_rate,
                         ev.window, ev.gain) for ev in events[::2]]
