@@ -575,17 +575,6 @@ def mix(num_frames: int, base: BasePose, batches: Sequence[GrainBatch], fps: flo
     )
 
 
-def _gather_rows(prepared: list[_Batch], bidx: np.ndarray, cols: np.ndarray, joints: np.ndarray,
-                 num_joints: int) -> np.ndarray:
-    """``(n, 4)`` float64 quaternions of joint ``joints[i]`` of contribution row ``cols[i]``."""
-    out = np.empty((bidx.size, 4))
-    for bi, b in enumerate(prepared):
-        m = np.flatnonzero(bidx == bi)
-        if m.size:
-            out[m] = b.rot.reshape(-1, num_joints, 4)[cols[m], joints[m]]
-    return out
-
-
 def _non_finite_rotations(batches: Sequence[GrainBatch]) -> str:
     """Error message naming the first event with non-finite rotations (only on the error path)."""
     for k, b in enumerate(batches):
