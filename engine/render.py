@@ -292,15 +292,12 @@ class _Render:
         else:
             g = first[1]
             base = BasePose(g.rotations[0, 0], float(g.root_height[0, 0]))
+        batches = [GrainBatch.from_grains(grains, ev.frames, ev.windows, ev.gains) for ev, grains in sources]
+        mixed = mix(self.num_frames, base, batches, self.fps)
         # Joints no take animates (fingers, eyes) hold a per-take constant; grains from different
         # takes would make them jump. A dancer keeps the base pose's values throughout.
         still = np.setdiff1d(np.arange(self.corpus.skeleton.num_joints), self.corpus.animated_joints)
-        batches = []
-        for ev, grains in sources:
-            if still.size:
-                grains.rotations[:, :, still] = base.rotations[still]
-            batches.append(GrainBatch.from_grains(grains, ev.frames, ev.windows, ev.gains))
-        mixed = mix(self.num_frames, base, batches, self.fps)
+        mixed.rotations[:, still] = base.rotations[still]
         t0 = np.zeros(1)
         x, y, z = (float(_ev(s, t0, None, self.controllers)[0]) for s in dancer.position)
         facing = np.radians(float(_ev(dancer.facing, t0, None, self.controllers)[0]))
