@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -104,7 +105,10 @@ def main() -> None:
     ap.add_argument("--dancers", type=int, default=2)
     ap.add_argument("--rate", type=float, default=50.0, help="MIDI messages per second")
     ap.add_argument("--jack", action="store_true", help="send the sweep through a JACK port")
-    ap.add_argument("--score", help="play this score (needs engine.render.make_live_source)")
+    ap.add_argument("--score", help="play this score (engine.render.make_live_source)")
+    ap.add_argument("--bind-density", action="store_true",
+                    help="with --score: bind every `density 4/s` of the score to ch 1 cc 1 (2..8/s), so the "
+                         "sweep's cc 1 messages really change what is rendered")
     ap.add_argument("--rt", action="store_true", help="real-time scheduling, as `gdance live --rt`")
     args = ap.parse_args()
     if args.rt:
@@ -120,8 +124,14 @@ def main() -> None:
     if args.score:
         from engine.cli_live import _score_source
 
-        source = _score_source(args.score, None, None)
-        what = args.score
+        score = args.score
+        if args.bind_density:
+            text = Path(score).read_text().replace("density 4/s", "density midi cc 1 ch 1 -> 2/s..8/s default 4/s")
+            tmp = Path(tempfile.mkdtemp()) / Path(score).name
+            tmp.write_text(text)
+            score = str(tmp)
+        source = _score_source(score, None, None)
+        what = args.score + (" (density bound to ch 1 cc 1)" if args.bind_density else "")
     else:
         takes = [read_bvh(DATA / f"{TAKES[i % len(TAKES)]}_scaled.bvh", fps=60) for i in range(args.dancers)]
         source = Ensemble([live.ReplaySource(m, start=8) for m in takes])
@@ -165,6 +175,11 @@ def main() -> None:
     print(f"  CPU per frame     p50 {c.cpu_p50_ms:.3f} ms  p99 {c.cpu_p99_ms:.3f} ms (the loop thread's own work)")
     print(f"  MIDI              {res.counts.summary()}")
     print(f"  OSC               {res.osc_sent} sent, {res.osc_errors} failed, {received[0]} received")
+    if hasattr(source, "frames_rerendered"):
+        changes = max(1, source.renders - 1)
+        print(f"  renderer          {source.blocks} blocks of {source.block} frames, {source.frames_rendered} timeline "
+              f"frames rendered, {source.frames_rerendered} again after {source.renders - 1} changes "
+              f"({source.frames_rerendered / changes:.1f} per change)")
     ok = abs(c.drift_frames) <= 1 and c.compute_p99_ms <= 5.0
     print("  targets           " + ("met" if ok else "NOT met") + " (drift <= 1 frame, p99 <= 5 ms)")
 

@@ -1,12 +1,15 @@
 """Grain-model speed: training step time and decode throughput per preset.
 
     python benchmarks/bench_model.py [--threads 2] [--presets 8 64 model8 model128] [--steps 20]
+                                     [--refine-steps 20]
 
 For each preset: median time of one training step (discriminator + autoencoder update, the
-preset's batch size) and decode frames per second for batches of 1 and 64 latents (median
+preset's batch size), decode frames per second for batches of 1 and 64 latents (median
 of repeated calls, torch.no_grad, the model's real decode path to full-skeleton unit
-quaternions). The model is initialized from one real take (statistics + PCA) but not
-trained: speed does not depend on the weights.
+quaternions), and encode grains per second of one take's grains (``GrainModel.encode``,
+plain and with ``--refine-steps`` steps of encode-time refinement, see corpus/refine.py).
+The model is initialized from one real take (statistics + PCA) but not trained: speed does
+not depend on the weights.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ def _median_time(fn, repeat: int) -> float:
     return statistics.median(ts)
 
 
-def bench(name: str, steps: int) -> dict:
+def bench(name: str, steps: int, refine_steps: int = 20) -> dict:
     takes = load_takes([DATA / "61_09_scaled.bvh", DATA / "61_10_scaled.bvh"], 50, 60)
     cfg = preset(name).replace(val_fraction=0.5)
     tr = build_trainer(takes, cfg, seed=0)
@@ -50,6 +53,11 @@ def bench(name: str, steps: int) -> dict:
         z = rng.standard_normal((b, cfg.latent_dim)).astype(np.float32)
         t = _median_time(lambda: model.decode(z), max(5, 200 // b if cfg.grain_length <= 16 else 20 // max(b // 16, 1)))
         out[f"decode_frames_per_s_batch{b}"] = round(b * cfg.grain_length / t)
+    grains = tr.val_grains
+    for r in (0, refine_steps):
+        t = _median_time(lambda r=r: model.encode(grains, refine_steps=r), 1 if r else 3)
+        out[f"encode_grains_per_s_refine{r}"] = round(len(grains) / t, 1)
+    out["encode_grains"] = len(grains)
     return out
 
 
@@ -58,11 +66,12 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--presets", nargs="+", default=["8", "64", "model8", "model128"])
     ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--refine-steps", type=int, default=20, help="refinement steps for the encode timing")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {args.threads} thread(s)")
     for name in args.presets:
-        print(json.dumps(bench(name, args.steps)), flush=True)
+        print(json.dumps(bench(name, args.steps, args.refine_steps)), flush=True)
 
 
 if __name__ == "__main__":

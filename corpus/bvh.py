@@ -31,7 +31,7 @@ from .atomic import atomic_write_bytes
 from .errors import BVHError
 from .motion import EndSite, Motion, Skeleton
 
-__all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh", "motion_channels"]
+__all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh", "format_bvh_bytes", "motion_channels"]
 
 #: lower-case channel name -> canonical spelling
 _CHANNEL_NAMES = {c.lower(): c for c in ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")}
@@ -519,12 +519,36 @@ def motion_channels(motion: Motion) -> np.ndarray:
         joints, cols = np.array(joints), np.array(cols)
         moving = ~still[joints]
         if moving.any():
-            eul = quat.to_euler_continuous(rot[:, joints[moving]].astype(np.float64), order)
-            out[:, cols[moving]] = np.degrees(eul)
+            _euler_columns(out, rot, joints[moving], cols[moving], order)
         if (~moving).any():
             eul = quat.to_euler(rot[0, joints[~moving]].astype(np.float64), order)
             out[:, cols[~moving]] = np.degrees(eul)[None]
     return out
+
+
+#: Joints converted per task by :func:`_euler_columns`: a block's arrays stay in the caches.
+EULER_BLOCK = 4
+
+
+def _euler_columns(out: np.ndarray, rot: np.ndarray, joints: np.ndarray, cols: np.ndarray, order: str) -> None:
+    """Fill ``out[:, cols]`` with the continuous Euler angles (degrees) of ``rot[:, joints]``.
+
+    Joints are independent along time, so blocks of :data:`EULER_BLOCK` joints are converted
+    on up to two threads (numpy releases the GIL); the result does not depend on the blocking.
+    """
+    def work(k: int) -> None:
+        sl = slice(k, k + EULER_BLOCK)
+        out[:, cols[sl]] = np.degrees(quat.to_euler_continuous(rot[:, joints[sl]].astype(np.float64), order))
+
+    starts = range(0, len(joints), EULER_BLOCK)
+    if rot.shape[0] * len(joints) < 50_000 or len(starts) < 2:
+        for k in starts:
+            work(k)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
+        list(pool.map(work, starts))
 
 
 def format_bvh(motion: Motion, frame_time: float | None = None) -> str:
@@ -534,37 +558,77 @@ def format_bvh(motion: Motion, frame_time: float | None = None) -> str:
     decimals (degrees for angles), one frame per line; angles are continuous along time
     (no jumps of 360 degrees, none at gimbal lock).
     """
+    return format_bvh_bytes(motion, frame_time).decode("utf-8")
+
+
+def format_bvh_bytes(motion: Motion, frame_time: float | None = None) -> bytes:
+    """:func:`format_bvh` as UTF-8 bytes (what a file gets; saves a copy of the text)."""
     values = motion_channels(motion)
-    values = np.where(np.abs(values) < 5e-7, 0.0, values)  # no "-0.000000"
     ft = 1.0 / motion.fps if frame_time is None else frame_time
     header = (_hierarchy_text(motion.skeleton)
-              + f"MOTION\nFrames: {motion.num_frames}\nFrame Time: {_fmt_frame_time(ft)}\n")
+              + f"MOTION\nFrames: {motion.num_frames}\nFrame Time: {_fmt_frame_time(ft)}\n").encode("utf-8")
     if values.shape[0] == 0 or values.shape[1] == 0:
-        return header + "\n" * values.shape[0]
-    return header + format_fixed(values)
+        return header + b"\n" * values.shape[0]
+    return header + format_fixed_bytes(values)
 
 
 def format_fixed(values: np.ndarray, decimals: int = 6) -> str:
     """Rows of numbers as text, ``decimals`` places, columns right-aligned, one row per line.
 
-    Vectorized: the digits of every value are computed with integer arithmetic on the whole
-    ``(F, C)`` array and laid into one byte buffer, about 10x faster than ``%``-formatting 8 M
-    numbers one by one. Fields are separated by at least one space (BVH readers split on
-    whitespace) and every line ends with a space, as the CMU files do. Values that round to
-    zero are written without a sign.
+    Fields are separated by at least one space (BVH readers split on whitespace) and every
+    line ends with a space, as the CMU files do. Values that round to zero are written
+    without a sign. See :func:`format_fixed_bytes` for how.
+    """
+    return format_fixed_bytes(values, decimals).decode("ascii")
+
+
+#: Values per block of :func:`format_fixed_bytes`: small enough that a block's working arrays
+#: stay in the CPU caches, large enough that numpy's per-call overhead does not show.
+FORMAT_BLOCK = 1 << 16
+
+
+def format_fixed_bytes(values: np.ndarray, decimals: int = 6) -> bytes:
+    """:func:`format_fixed` as ASCII bytes.
+
+    Vectorized: the digits of every value are computed with integer arithmetic on whole
+    blocks of rows and laid into byte buffers, more than 10x faster than ``%``-formatting
+    millions of numbers one by one. Blocks of about :data:`FORMAT_BLOCK` values are
+    formatted on up to two threads (numpy releases the GIL); every block uses the same field
+    width, so the columns line up and the bytes do not depend on the blocking. (One width
+    for all columns: per-column widths would save about 14 % of the bytes but need a byte
+    scatter that doubles the time.)
     """
     v = np.asarray(values, dtype=np.float64)
+    f, c = v.shape
+    if not np.all(np.isfinite(v)):
+        bad = np.argwhere(~np.isfinite(v))[0]
+        raise ValueError(f"cannot write {v[tuple(bad)]!r} (row {bad[0]}, column {bad[1]}): BVH values must be finite")
+    scale = 10 ** decimals
+    top = float(np.abs(v).max()) if v.size else 0.0
+    if np.rint(top * scale) // scale >= 2**31:
+        raise ValueError(f"cannot write {top:g}: BVH values must be below 2e9")
+    nint = len(str(int(np.rint(top * scale) // scale)))
+    rows = max(1, FORMAT_BLOCK // max(c, 1))
+    spans = [(a, min(a + rows, f)) for a in range(0, f, rows)]
+    work = lambda span: _format_block(v[span[0]:span[1]], decimals, nint)  # noqa: E731
+    if len(spans) < 4:
+        return b"".join(map(work, spans))
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
+        return b"".join(pool.map(work, spans))
+
+
+def _format_block(v: np.ndarray, decimals: int, nint: int) -> bytes:
+    """Rows ``v (F, C)`` as fixed-width text: fields of separator, sign, ``nint`` integer
+    digits, point and ``decimals`` digits, built digit position by digit position (each a
+    contiguous row of ``cols``) and transposed into place once at the end."""
     f, c = v.shape
     scale = 10 ** decimals
     mag = np.rint(np.abs(v) * scale).astype(np.int64)
     neg = (v < 0) & (mag > 0)
     ip64, fp64 = np.divmod(mag, scale)
-    if ip64.size and ip64.max() >= 2**31:
-        raise ValueError(f"cannot write {float(np.abs(v).max()):g}: BVH values must be below 2e9")
     ip, fp = ip64.astype(np.int32), fp64.astype(np.int32)  # int32 arithmetic is twice as fast
-    nint = len(str(int(ip.max()))) if ip.size else 1
-    # Field: separator, sign, nint integer digits, point, decimals. Built column by column
-    # (each a contiguous row of ``cols``), transposed into place once at the end.
     width = 2 + nint + 1 + decimals
     n = f * c
     ip, fp, neg = ip.reshape(n), fp.reshape(n), neg.reshape(n)
@@ -591,9 +655,9 @@ def format_fixed(values: np.ndarray, decimals: int = 6) -> str:
     out[:, :-2] = cols.T.reshape(f, c * width)[:, 1:]
     out[:, -2] = ord(" ")
     out[:, -1] = ord("\n")
-    return out.tobytes().decode("ascii")
+    return out.tobytes()
 
 
 def write_bvh(motion: Motion, path: str | os.PathLike, frame_time: float | None = None) -> None:
     """Write ``motion`` to ``path`` as UTF-8 BVH, atomically (a failed write leaves no partial file)."""
-    atomic_write_bytes(path, format_bvh(motion, frame_time).encode("utf-8"))
+    atomic_write_bytes(path, format_bvh_bytes(motion, frame_time))

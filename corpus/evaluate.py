@@ -98,16 +98,20 @@ def _rmse(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(sq.mean()))
 
 
-def evaluate_model(model, grains: Grains) -> dict[str, float]:
+def evaluate_model(model, grains: Grains, refine_steps: int | None = None) -> dict[str, float]:
     """All metrics of ``model`` (a :class:`corpus.model.GrainModel`) on ``grains``.
+
+    ``refine_steps``: encode-time refinement steps (default: the model's
+    ``config.refine_steps``; see :mod:`corpus.refine`), reported back as ``refine_steps``.
 
     Returns ``angle_error_deg``, ``mpjpe_rel``, ``root_velocity_rmse``, ``yaw_rate_rmse``, their
     ``pca_*`` counterparts, ``angle_error_ratio`` (model / PCA),
-    the three ``latent_*`` numbers, ``num_grains`` and ``num_frames``.
+    the three ``latent_*`` numbers, ``refine_steps``, ``num_grains`` and ``num_frames``.
     """
     sk = model.skeleton
     joints = model.config.joint_indices
-    z = model.encode(grains)
+    steps = model.config.refine_steps if refine_steps is None else int(refine_steps)
+    z = model.encode(grains, refine_steps=steps)
     rec = model.decode(z)
     pca = model.pca_reconstruct(grains)
     out = reconstruction_metrics(grains, rec, sk.parents, sk.offsets, model.figure_height, joints)
@@ -118,6 +122,7 @@ def evaluate_model(model, grains: Grains) -> dict[str, float]:
     out["pca_yaw_rate_rmse"] = base["yaw_rate_rmse"]
     out["angle_error_ratio"] = out["angle_error_deg"] / base["angle_error_deg"] if base["angle_error_deg"] > 0 else float("nan")
     out.update(latent_stats(z))
+    out["refine_steps"] = steps
     out["num_grains"] = int(len(grains))
     out["num_frames"] = int(len(grains) * grains.length)
     return out

@@ -326,10 +326,19 @@ class GrainIndex:
             ef = max(HNSW_EF_SEARCH, fetch)
             self._faiss.hnsw.efSearch = ef
             params = None if sel is None else faiss.SearchParametersHNSW(efSearch=ef, sel=sel)
-        if params is None:
-            _, ids = self._faiss.search(q, fetch)
-        else:
-            _, ids = self._faiss.search(q, fetch, params=params)
+        # FAISS computes a batch's distances to the coarse centroids with BLAS from
+        # distance_compute_blas_threshold (20) queries on and with a SIMD loop below: the last
+        # bits differ, and near a tie so do the lists probed. Always the SIMD loop: a query's
+        # candidates then never depend on the other queries of its batch.
+        threshold = faiss.cvar.distance_compute_blas_threshold
+        faiss.cvar.distance_compute_blas_threshold = 2 ** 30
+        try:
+            if params is None:
+                _, ids = self._faiss.search(q, fetch)
+            else:
+                _, ids = self._faiss.search(q, fetch, params=params)
+        finally:
+            faiss.cvar.distance_compute_blas_threshold = threshold
         return ids.astype(np.int64)
 
     def _rerank(self, q: np.ndarray, cand: np.ndarray, k: int, excl: list[np.ndarray] | None,

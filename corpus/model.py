@@ -26,6 +26,7 @@ The model file is a safetensors blob (tensors + a JSON header); no pickle anywhe
 from __future__ import annotations
 
 import json
+import os
 import struct
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -89,7 +90,14 @@ class ModelConfig:
     left/right mirrored takes); ``speeds`` (also train on every take played at these speed
     factors, e.g. ``[0.9, 1.1]``); ``ema`` (validate and keep an exponential moving average
     of the autoencoder weights with this decay per step; 0 = off). ``pca_skip`` adds the
-    linear paths that start the model at PCA.
+    linear paths that start the model at PCA. ``quat_loss``: ``"sin_half"`` (the ``quat``
+    term is the mean ``sin(theta / 2)``, about half the angle) or ``"angle"`` (the mean
+    geodesic angle ``theta`` itself, in radians: what ``angle_error_deg`` measures).
+    Encoding: ``refine_steps`` > 0 refines every encoding by that many Adam steps (learning
+    rate ``refine_lr``) through the fixed decoder on the grain's own reconstruction error
+    (geodesic angle + ``refine_w_pos`` x FK position + ``refine_w_root`` x root channels +
+    ``refine_prior`` x mean ``z**2``), starting from the encoder's output; see
+    :mod:`corpus.refine`. 0 = the encoder's output as is.
     """
 
     name: str = "8"
@@ -111,6 +119,13 @@ class ModelConfig:
     w_pos: float = 0.1
     w_root: float = 0.1
     w_prior: float = 0.1
+    quat_loss: str = "sin_half"
+    # encoding (corpus.refine)
+    refine_steps: int = 0
+    refine_lr: float = 0.1
+    refine_prior: float = 1e-3
+    refine_w_pos: float = 1.0
+    refine_w_root: float = 0.1
     # training
     train_hop: int = 1
     batch_size: int = 64
@@ -156,7 +171,12 @@ class ModelConfig:
 # because reconstruction losses here are ~1e-2 and 0.1 swamps them (DESIGN, "What training
 # this model here taught us"); pos 1.0 so the FK term is comparable to the quaternion term.
 # No mirroring: salsa "follow" motion is asymmetric, mirrored takes made PCA and the
-# held-out prior fit worse. See docs/models.md for the measurements behind each choice.
+# held-out prior fit worse. quat_loss "angle": the loss is the angle the evaluation measures
+# (with sin(theta/2), about theta/2, the position term weighed twice as much relative to it);
+# held-out angle error 6.43 -> 6.09 deg (scale 8), 9.01 -> 8.79 (scale 64). Encode-time
+# refinement (refine_steps) is off in the presets and set per trained model
+# (`gdance train --refine-steps 20`): it makes every encode ~20 decoder passes dearer.
+# See docs/models.md for the measurements behind each choice.
 PRESETS: dict[str, ModelConfig] = {
     "model8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=512, dense=512,
                           pca_skip=False, dropout=0.0, input_noise=0.0, w_prior=0.1, w_root=0.1,
@@ -167,11 +187,11 @@ PRESETS: dict[str, ModelConfig] = {
     "8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=128, dense=128,
                      pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                      w_root=0.1, w_prior=0.01, train_hop=1, batch_size=64, lr=3e-4, lr_disc=5e-4,
-                     weight_decay=1e-4, epochs=60, patience=8, mirror=False),
+                     weight_decay=1e-4, epochs=60, patience=8, mirror=False, quat_loss="angle"),
     "64": ModelConfig(name="64", grain_length=64, hop=16, latent_dim=32, hidden=128, dense=256,
                       pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                       w_root=0.1, w_prior=0.01, train_hop=4, batch_size=32, lr=3e-4, lr_disc=5e-4,
-                      weight_decay=1e-4, epochs=50, patience=6, mirror=False),
+                      weight_decay=1e-4, epochs=50, patience=6, mirror=False, quat_loss="angle"),
 }
 
 
@@ -315,6 +335,8 @@ class Decoder(nn.Module):
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         n = z.shape[0]
         h = self.drop(torch.tanh(self.fc2(self.drop(torch.tanh(self.fc1(z))))))
+        if not self.training and self.skip is not None and self.lstm.num_layers == 2:
+            return self._infer(z, h)
         seq = h.unsqueeze(1).expand(n, self.length, h.shape[-1])
         if self.skip is None:
             r, _ = self.lstm(seq)
@@ -322,6 +344,64 @@ class Decoder(nn.Module):
         lin = self.skip(z).view(n, self.length, self.c)
         r, _ = self.lstm(torch.cat([seq, lin], dim=-1))
         return lin + self.out(r)
+
+    def _infer_weights(self, dense: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``W_h (4H, dense)``, ``W_z (L, 4H, D)``, ``b_z (L, 4H)`` for :meth:`_infer`.
+
+        ``lin_t = A_t z + b_t`` is linear in ``z``, so its input product is too:
+        ``W_l lin_t = (W_l A_t) z + W_l b_t``, one ``(L*4H, D) x (D, N)`` product per call
+        instead of ``(N*L, C) x (C, 4H)``. The products of weights are cached until a weight
+        changes (their version counters), so a one-grain decode does not pay for them.
+        """
+        lstm, skip = self.lstm, self.skip
+        key = (dense, lstm.weight_ih_l0._version, lstm.weight_ih_l0.data_ptr(),
+               skip.weight._version, skip.weight.data_ptr(), skip.bias._version, skip.bias.data_ptr())
+        cached = getattr(self, "_infer_cache", None)
+        if cached is None or cached[0] != key:
+            with torch.no_grad():
+                w_ih = lstm.weight_ih_l0
+                w_h, w_l = w_ih[:, :dense].contiguous(), w_ih[:, dense:]                  # (4H, dense), (4H, C)
+                a = skip.weight.view(self.length, self.c, -1)                           # (L, C, D)
+                w_z = torch.matmul(w_l, a)                                              # (L, 4H, D)
+                b_z = skip.bias.view(self.length, self.c) @ w_l.t()                     # (L, 4H)
+            cached = (key, (w_h, w_z, b_z))
+            self._infer_cache = cached
+        return cached[1]
+
+    def _infer(self, z: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` in eval mode, same function, about 40 % fewer multiply-adds.
+
+        The first LSTM layer sees ``[h, lin_t]`` at every frame, and ``h`` is the same for all
+        ``L`` frames of a grain: ``nn.LSTM`` would multiply it by its input weights ``L`` times
+        (for scale 64 that product is half the decoder's work). Here it is multiplied once per
+        grain and the first layer's recurrence is stepped by hand; the second layer runs as
+        ``nn.LSTM`` does (one input product for all frames). Gate order and formulas are
+        PyTorch's (i, f, g, o); results agree with ``nn.LSTM`` to float32 rounding.
+        """
+        n, length, lstm, hidden = z.shape[0], self.length, self.lstm, self.lstm.hidden_size
+        lin = self.skip(z).view(n, length, self.c)
+        dense = h.shape[-1]
+        w_hh = lstm.weight_hh_l0
+        w_h, w_z, b_z = self._infer_weights(dense)
+        # Feature-major ("transposed") from here on, (4H, N) per frame: the gate blocks i, f,
+        # g, o and every per-frame slice are then contiguous, and the whole input product is
+        # one (L*4H, D) x (D, N) matrix product.
+        const = torch.addmm((lstm.bias_ih_l0 + lstm.bias_hh_l0).unsqueeze(1), w_h, h.t())  # (4H, N)
+        pre = torch.addmm(b_z.reshape(-1, 1), w_z.reshape(length * 4 * hidden, -1), z.t())
+        pre = pre.view(length, 4 * hidden, n).add_(const)                               # (L, 4H, N)
+        r1 = torch.empty(length, hidden, n, dtype=z.dtype)
+        ht = torch.zeros(hidden, n, dtype=z.dtype)
+        ct = torch.zeros(hidden, n, dtype=z.dtype)
+        for t in range(length):  # L steps of a few batched ops each: no per-grain work
+            gates = torch.addmm(pre[t], w_hh, ht)
+            i, f, g, o = gates.chunk(4, dim=0)
+            ct = torch.sigmoid(f).mul_(ct).addcmul_(torch.sigmoid(i), torch.tanh(g))
+            ht = torch.mul(torch.sigmoid(o), torch.tanh(ct), out=r1[t])
+        zeros = torch.zeros(1, n, hidden, dtype=z.dtype)
+        r2 = torch._VF.lstm(r1.transpose(1, 2).contiguous(), (zeros, zeros),
+                            [lstm.weight_ih_l1, lstm.weight_hh_l1, lstm.bias_ih_l1, lstm.bias_hh_l1],
+                            True, 1, 0.0, False, False, False)[0]                        # (L, N, H)
+        return lin + self.out(r2).transpose(0, 1)
 
 
 class Autoencoder(nn.Module):
@@ -485,14 +565,43 @@ class GrainModel:
                               f"the grains have {grains.rotations.shape[2]}")
 
     # --- public inference -------------------------------------------------------------------
-    def encode(self, grains: Grains, batch_size: int = 1024) -> np.ndarray:
-        """Latent vectors ``(N, D)`` float32 of ``grains`` (deterministic, no dropout/noise)."""
+    def encode(self, grains: Grains, batch_size: int = 1024, refine_steps: int | None = None) -> np.ndarray:
+        """Latent vectors ``(N, D)`` float32 of ``grains`` (deterministic, no dropout/noise).
+
+        ``refine_steps`` (default ``config.refine_steps``): Adam steps of encode-time
+        refinement through the fixed decoder (:mod:`corpus.refine`); 0 = the encoder's output.
+        Each grain is refined on its own, so a grain's latent does not depend on the others;
+        with refinement grains go through in chunks of ``corpus.refine.REFINE_CHUNK``
+        whatever ``batch_size`` says (see there). Not usable under ``torch.inference_mode``
+        when refining (it needs autograd); ``torch.no_grad`` is fine.
+        """
+        from .refine import refine_latents
+
+        from .refine import REFINE_CHUNK
+
+        steps = self.config.refine_steps if refine_steps is None else int(refine_steps)
+        cfg = self.config
         x = self.grain_tensor(grains)
+        n = len(x)
+        if steps > 0 and n % REFINE_CHUNK:
+            # Fixed-size chunks: float rounding in the batched products depends on the batch
+            # shape, and refinement amplifies it, so every grain is refined in a chunk of the
+            # same size (padded with copies of the last grain) and gets the same latent
+            # whichever other grains it is encoded with.
+            x = torch.cat([x, x[-1:].expand((REFINE_CHUNK - n % REFINE_CHUNK,) + x.shape[1:])])
+        if steps > 0:
+            batch_size = REFINE_CHUNK
         self.autoencoder.eval()
         out = []
-        with torch.no_grad():
-            for i in range(0, len(x), batch_size):
-                out.append(self.autoencoder.encoder(x[i:i + batch_size]))
+        for i in range(0, len(x), batch_size):
+            xb = x[i:i + batch_size]
+            with torch.no_grad():
+                z = self.autoencoder.encoder(xb)
+            if steps > 0:
+                z = refine_latents(self, xb, z, steps, cfg.refine_lr, cfg.refine_prior, cfg.refine_w_pos,
+                                   cfg.refine_w_root)
+            out.append(z)
+        out = [torch.cat(out)[:n]] if out else out
         if not out:
             return np.zeros((0, self.config.latent_dim), np.float32)
         return torch.cat(out).numpy().astype(np.float32)
@@ -516,21 +625,44 @@ class GrainModel:
             raise CorpusError(f"model {self.config.name!r} decodes latent vectors of size "
                               f"{self.config.latent_dim}, got shape {z.shape}")
         self.autoencoder.eval()
-        rots, roots = [], []
-        with torch.no_grad():
-            zt = torch.from_numpy(z)
-            for i in range(0, len(zt), batch_size):
-                q, root = self.decode_tensor(zt[i:i + batch_size])
-                rots.append(self.full_rotations(q))
-                roots.append(root)
+        zt = torch.from_numpy(z)
         n, length, j = len(z), self.config.grain_length, self.skeleton.num_joints
-        rot = torch.cat(rots).numpy() if rots else np.zeros((0, length, j, 4), np.float32)
-        root = torch.cat(roots).numpy() if roots else np.zeros((0, length, 5), np.float32)
+        # Written in place by the batches: no concatenation of the (N, L, J, 4) result.
+        rot = np.empty((n, length, j, 4), np.float32)
+        rot[:] = self.stats.constant_rotations
+        root = np.empty((n, length, 5), np.float32)
+        joints = np.asarray(self.config.joint_indices)
+
+        def work(i: int) -> None:
+            with torch.no_grad():
+                q, r = self.decode_tensor(zt[i:i + batch_size])
+            rot[i:i + batch_size, :, joints] = q.numpy()
+            root[i:i + batch_size] = r.numpy()
+
+        starts = range(0, n, batch_size)
+        workers = min(len(starts), decode_workers())
+        if workers > 1:
+            # Batches in parallel, one torch thread each: torch's own threading splits every
+            # small op of the recurrence and waits for all threads at each one, which costs
+            # 10x and more as soon as another process holds a core. Each batch's arithmetic
+            # is the same on any thread, so the result does not depend on the scheduling.
+            from concurrent.futures import ThreadPoolExecutor
+
+            threads = torch.get_num_threads()
+            torch.set_num_threads(1)
+            try:
+                with ThreadPoolExecutor(max_workers=workers) as pool:
+                    list(pool.map(work, starts))
+            finally:
+                torch.set_num_threads(threads)
+        else:
+            for i in starts:
+                work(i)
         return Grains(
-            rotations=rot.astype(np.float32),
-            root_height=root[..., 0].astype(np.float32),
-            root_velocity=root[..., 1:4].astype(np.float32),
-            yaw_rate=root[..., 4].astype(np.float32),
+            rotations=rot,
+            root_height=root[..., 0],
+            root_velocity=root[..., 1:4],
+            yaw_rate=root[..., 4],
             starts=np.zeros(n, dtype=np.int64),
             fps=float(self.config.fps),
         )
@@ -567,10 +699,19 @@ class GrainModel:
         pt = self.positions(self.full_rotations(qt), ht)
         return {
             "norm": ((q.norm(dim=-1) - 1.0) ** 2).mean(),
-            "quat": torch.sqrt((1.0 - d * d).clamp_min(0.0) + 1e-8).mean(),
+            "quat": self._quat_term(d),
             "pos": (p - pt).norm(dim=-1).mean(),
             "root": ((y[..., height_ch:] - target[..., height_ch:]) ** 2).mean(),
         }
+
+    def _quat_term(self, d: torch.Tensor) -> torch.Tensor:
+        """The ``quat`` loss from the dot products ``d`` of unit quaternions (``config.quat_loss``)."""
+        s = torch.sqrt((1.0 - d * d).clamp_min(0.0) + 1e-8)  # sin(theta / 2), smooth at 0
+        if self.config.quat_loss == "angle":
+            return (2.0 * torch.atan2(s, d.abs())).mean()
+        if self.config.quat_loss != "sin_half":
+            raise CorpusError(f"unknown quat_loss {self.config.quat_loss!r}; use 'sin_half' or 'angle'")
+        return s.mean()
 
     def positions(self, rotations: torch.Tensor, root_height: torch.Tensor) -> torch.Tensor:
         """FK joint positions ``(..., J, 3)`` in figure heights, root at ``(0, height, 0)``."""
@@ -676,6 +817,16 @@ def read_safetensors_metadata(data: bytes, source: str = "<bytes>") -> dict[str,
 def save_model(model: GrainModel, path: str | Path, half: bool = False) -> None:
     """Write ``model`` to ``path`` atomically (safetensors)."""
     atomic_write_bytes(path, model.to_bytes(half=half))
+
+
+def decode_workers() -> int:
+    """Threads :meth:`GrainModel.decode` spreads its batches over: the CPUs this process may
+    use, at most 8."""
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        cpus = os.cpu_count() or 1
+    return max(1, min(8, cpus))
 
 
 def load_model(path: str | Path) -> GrainModel:

@@ -13,6 +13,10 @@
   each epoch's order from ``numpy.random.default_rng([seed, epoch])``: a run resumed from a
   checkpoint at any step continues bit-identically.
 * Early stopping keeps the weights with the lowest validation angle error.
+* ``all_takes=True`` (``gdance train --all-takes``) trains on every take with no held-out
+  take: it runs the given number of epochs (choose it from a held-out run of the same
+  recipe), keeps the last weights, and its per-epoch ``val_*`` metrics are on the training
+  takes (a fit check, not a generalization number).
 * Under ``torchrun`` (``WORLD_SIZE > 1``) it runs DistributedDataParallel with gloo; each
   rank takes its slice of every global batch, rank 0 writes metrics and checkpoints.
 """
@@ -178,8 +182,10 @@ class Trainer:
     """A training run: model, optimizers, data, position, best weights; checkpointable."""
 
     def __init__(self, model: GrainModel, train_x: np.ndarray, val_grains: Grains, seed: int,
-                 info: dict | None = None):
+                 info: dict | None = None, keep_last: bool = False):
         self.model = model
+        #: no held-out takes: no early stopping, the last weights are the result
+        self.keep_last = bool(keep_last)
         self.cfg = model.config
         self.seed = int(seed)
         self.train_x = torch.as_tensor(train_x)  # normalized (N, L, C)
@@ -278,14 +284,22 @@ class Trainer:
 
     # --- validation -------------------------------------------------------------------------
     def validate(self) -> dict[str, float]:
-        """Metrics on the validation grains (of the EMA weights when ``config.ema > 0``)."""
+        """Metrics on the validation grains (of the EMA weights when ``config.ema > 0``).
+
+        Encodings are refined as the model will encode (``config.refine_steps``), so early
+        stopping picks the epoch that is best for the encode path that ships: with
+        refinement the decoder keeps improving for epochs after the plain encoder starts to
+        overfit (docs/models.md). With ``all_takes`` (no held-out take) the check on the
+        training takes uses the plain encoder, which is cheaper and selects nothing.
+        """
+        steps = 0 if self.keep_last else None
         if self.ema_state is None:
-            return evaluate_model(self.model, self.val_grains)
+            return evaluate_model(self.model, self.val_grains, refine_steps=steps)
         ae = self.model.autoencoder
         current = {k: v.detach().clone() for k, v in ae.state_dict().items()}
         ae.load_state_dict(self.ema_state)
         try:
-            return evaluate_model(self.model, self.val_grains)
+            return evaluate_model(self.model, self.val_grains, refine_steps=steps)
         finally:
             ae.load_state_dict(current)
 
@@ -336,6 +350,9 @@ class Trainer:
         if saved != self.cfg.to_dict():
             diff = sorted(k for k in saved if saved[k] != self.cfg.to_dict().get(k))
             raise GdanceError(f"checkpoint was made with a different configuration ({', '.join(diff)})")
+        if bool(json.loads(ck["info"]).get("all_takes", False)) != self.keep_last:
+            raise GdanceError("checkpoint was made " + ("with" if not self.keep_last else "without")
+                              + " --all-takes; resume it the same way")
         if ck["world"] != self.world:
             raise GdanceError(f"checkpoint was made with {ck['world']} process(es), this run has {self.world}")
         self.load_weights(ck["weights"])
@@ -415,7 +432,7 @@ class Trainer:
             self.best_state = self._selected_weights()
         else:
             self.bad_epochs += 1
-            if self.bad_epochs >= self.cfg.patience:
+            if self.bad_epochs >= self.cfg.patience and not self.keep_last:
                 self.done = True
         rec["best_val_angle_error_deg"] = self.best
         rec["best_epoch"] = self.best_epoch
@@ -439,19 +456,26 @@ class Trainer:
 
     def best_model(self) -> GrainModel:
         """The model with the best validation weights loaded (current weights if none yet)."""
-        if self.best_state is not None:
+        if self.best_state is not None and not self.keep_last:
             self.load_weights(self.best_state)
         m = self.model
-        m.info = dict(self.info, best_epoch=self.best_epoch, epochs_run=self.epoch,
+        m.info = dict(self.info, best_epoch=self.epoch if self.keep_last else self.best_epoch, epochs_run=self.epoch,
                       best_val_angle_error_deg=self.best, train_time_s=round(self.elapsed, 1),
                       final_val=self.history[-1] if self.history else None)
         return m
 
 
-def build_trainer(takes: list[Take], config: ModelConfig, seed: int = 0) -> Trainer:
-    """Split takes, cut grains, fit normalization/PCA on the training grains, build a Trainer."""
+def build_trainer(takes: list[Take], config: ModelConfig, seed: int = 0, all_takes: bool = False) -> Trainer:
+    """Split takes, cut grains, fit normalization/PCA on the training grains, build a Trainer.
+
+    ``all_takes``: train on every take, no early stopping, keep the last weights; the
+    per-epoch validation metrics are then computed on the training takes.
+    """
     names = [t.name for t in takes]
-    tr, va = split_takes(names, config.val_fraction, seed)
+    if all_takes:
+        tr = va = list(range(len(names)))
+    else:
+        tr, va = split_takes(names, config.val_fraction, seed)
     skeleton = takes[0].motion.skeleton
     config = config.replace(num_joints=skeleton.num_joints, fps=float(takes[0].motion.fps))
     if not config.joint_indices:
@@ -463,10 +487,11 @@ def build_trainer(takes: list[Take], config: ModelConfig, seed: int = 0) -> Trai
     val_g = take_grains([takes[i] for i in va], config.grain_length, config.hop)
     model = GrainModel.from_training_grains(config, skeleton, train_g, seed)
     x = model.normalize(torch.as_tensor(grain_channels(train_g, config.joint_indices))).numpy()
-    info = {"train_takes": [names[i] for i in tr], "val_takes": [names[i] for i in va], "seed": seed,
+    info = {"train_takes": [names[i] for i in tr], "val_takes": [] if all_takes else [names[i] for i in va],
+            "all_takes": bool(all_takes), "seed": seed,
             "train_grains": int(len(train_g)), "val_grains": int(len(val_g)),
             "mirror": perm is not None, "speeds": list(config.speeds)}
-    return Trainer(model, x, val_g, seed, info)
+    return Trainer(model, x, val_g, seed, info, keep_last=all_takes)
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:
@@ -482,12 +507,16 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
 def train(takes: list[Take], config: ModelConfig, seed: int = 0, epochs: int | None = None,
           resume: str | os.PathLike | None = None, checkpoint: str | os.PathLike | None = None,
           checkpoint_every: int = 1, metrics: str | os.PathLike | None = None,
-          progress: bool = True, max_steps: int | None = None) -> GrainModel:
-    """Train a model on ``takes`` and return it with its best validation weights."""
+          progress: bool = True, max_steps: int | None = None, all_takes: bool = False) -> GrainModel:
+    """Train a model on ``takes`` and return it with its best validation weights.
+
+    ``all_takes``: no held-out takes; trains exactly ``epochs`` epochs and returns the last
+    weights (see :func:`build_trainer`).
+    """
     ck = load_checkpoint(resume) if resume is not None else None
     if ck is not None:
         seed = int(ck["seed"])  # the split and data order belong to the checkpointed run
-    trainer = build_trainer(takes, config, seed)
+    trainer = build_trainer(takes, config, seed, all_takes)
     if ck is not None:
         trainer.load_state_dict(ck)
     trainer.run(epochs if epochs is not None else config.epochs, checkpoint, checkpoint_every, metrics,

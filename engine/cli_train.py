@@ -25,6 +25,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="checkpoint file to write (default: OUTPUT with .ckpt appended)")
     p.add_argument("--checkpoint-every", type=int, default=1, metavar="N", help="checkpoint every N epochs (default 1)")
     p.add_argument("--metrics", metavar="FILE.jsonl", default=None, help="append one JSON line per epoch")
+    p.add_argument("--all-takes", action="store_true",
+                   help="train on every take, none held out: runs exactly --epochs epochs (required; take it "
+                        "from a held-out run of the same recipe) and keeps the last weights")
+    p.add_argument("--refine-steps", type=int, default=None, metavar="N",
+                   help="encode-time refinement steps stored in the model (default: the preset's)")
     p.add_argument("--max-steps", type=int, default=None, metavar="N", help="stop after N steps (for tests)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process")
     p.add_argument("--half", action="store_true", help="store weights as float16")
@@ -38,6 +43,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a model file, a corpus file, or 'default' (the embedded default models)")
     p.add_argument("inputs", nargs="+", metavar="BVH", help="BVH files or folders")
     p.add_argument("--source-fps", type=float, default=None, help="true frame rate of the inputs")
+    p.add_argument("--refine-steps", type=int, default=None, metavar="N",
+                   help="encode-time refinement steps (default: each model's own setting; 0 = encoder only)")
     p.add_argument("--json", action="store_true", help="print {\"scales\": {name: metrics}}")
     p.set_defaults(func=cmd_evaluate)
 
@@ -68,6 +75,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise GdanceError(str(e.args[0]), path="--preset") from None
     if args.fps is not None:
         cfg = cfg.replace(fps=float(args.fps))
+    if args.refine_steps is not None:
+        if args.refine_steps < 0:
+            raise GdanceError(f"--refine-steps must be 0 or more, got {args.refine_steps}")
+        cfg = cfg.replace(refine_steps=int(args.refine_steps))
+    if args.all_takes and args.epochs is None:
+        raise GdanceError("--all-takes needs --epochs N (there is no held-out take to stop on)")
     distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
     if distributed and not dist.is_initialized():
         dist.init_process_group("gloo")
@@ -77,7 +90,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         ckpt = args.checkpoint or (args.output + ".ckpt")
         model = train(takes, cfg, seed=args.seed, epochs=args.epochs, resume=args.resume, checkpoint=ckpt,
                       checkpoint_every=args.checkpoint_every, metrics=args.metrics,
-                      progress=not args.no_progress, max_steps=args.max_steps)
+                      progress=not args.no_progress, max_steps=args.max_steps, all_takes=args.all_takes)
         rank = dist.get_rank() if distributed else 0
         if rank == 0:
             save_model(model, args.output, half=args.half)
@@ -115,7 +128,8 @@ def load_models(spec: str) -> dict:
     return {m.config.name: m}
 
 
-def evaluate_takes(models: dict, inputs: list[str], source_fps: float | None) -> dict:
+def evaluate_takes(models: dict, inputs: list[str], source_fps: float | None,
+                   refine_steps: int | None = None) -> dict:
     """``{"scales": {name: metrics}}`` for every model on every grain of ``inputs``."""
     from corpus.evaluate import evaluate_model
     from corpus.train import load_takes, take_grains
@@ -133,7 +147,7 @@ def evaluate_takes(models: dict, inputs: list[str], source_fps: float | None) ->
             raise CorpusError(f"recordings do not use the skeleton model {name!r} was trained on",
                               path=inputs[0])
         grains = take_grains(takes, model.config.grain_length, model.config.hop)
-        out[name] = evaluate_model(model, grains)
+        out[name] = evaluate_model(model, grains, refine_steps)
     return {"scales": out}
 
 
@@ -142,12 +156,16 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     _positive(args.source_fps, "--source-fps")
     torch.set_num_threads(min(torch.get_num_threads(), 2))
-    result = evaluate_takes(load_models(args.corpus), args.inputs, args.source_fps)
+    if args.refine_steps is not None and args.refine_steps < 0:
+        from corpus.errors import GdanceError
+
+        raise GdanceError(f"--refine-steps must be 0 or more, got {args.refine_steps}")
+    result = evaluate_takes(load_models(args.corpus), args.inputs, args.source_fps, args.refine_steps)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
     for name, m in result["scales"].items():
-        print(f"scale {name}: {m['num_grains']} grains")
+        print(f"scale {name}: {m['num_grains']} grains, {m['refine_steps']} refinement steps")
         print(f"  angle error   {m['angle_error_deg']:.3f} deg   (PCA {m['pca_angle_error_deg']:.3f}, "
               f"ratio {m['angle_error_ratio']:.3f})")
         print(f"  MPJPE/height  {m['mpjpe_rel']:.4f}       (PCA {m['pca_mpjpe_rel']:.4f})")

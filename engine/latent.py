@@ -31,13 +31,14 @@ from engine.score import program as P
 __all__ = ["VoiceTrajectory", "LatentContext", "evaluate_source", "take_time", "signal_values"]
 
 
-def signal_values(sig, times: np.ndarray, rng, controllers) -> np.ndarray:
+def signal_values(sig, times: np.ndarray, rng, controllers, state: dict | None = None) -> np.ndarray:
     """``sig`` evaluated at ``times`` as float64, with a recorded controller timeline
-    (:class:`engine.midi.ControllerTimeline`) bound to those times; mappings pass through."""
+    (:class:`engine.midi.ControllerTimeline`) bound to those times; mappings pass through.
+    ``state``: see :mod:`engine.signals` (consecutive chunks of times continue each other)."""
     t = np.asarray(times, dtype=np.float64)
     if hasattr(controllers, "controllers"):  # an engine.midi.ControllerTimeline
         controllers = controllers.controllers(t)
-    return np.asarray(sig.evaluate(t, rng, controllers), dtype=np.float64)
+    return np.asarray(sig.evaluate(t, rng, controllers, state), dtype=np.float64)
 
 
 @dataclass
@@ -49,12 +50,16 @@ class VoiceTrajectory:
 
     def at(self, times: np.ndarray) -> np.ndarray:
         """Targets read at other ``times`` ``(M,)``: the latest event at or before each time
-        (the first event before it starts). Holding, not interpolating toward the next event,
-        keeps the render causal: a follower never depends on events still to come."""
+        (the origin, zeros, before the voice's first event). Holding, not interpolating toward
+        the next event, keeps the render causal: a follower never depends on events still to come."""
+        t = np.asarray(times, dtype=np.float64)
+        idx = np.searchsorted(self.times, t, side="right") - 1
         if self.times.size == 0:
-            raise GdanceError("a followed voice has no grain events to follow")
-        idx = np.searchsorted(self.times, np.asarray(times, dtype=np.float64), side="right") - 1
-        return self.z[np.clip(idx, 0, self.times.size - 1)]
+            return np.zeros((t.size, self.z.shape[1]))
+        out = self.z[np.clip(idx, 0, self.times.size - 1)]
+        if idx.size and idx[0] < 0:
+            out = np.where((idx < 0)[:, None], 0.0, out)
+        return out
 
 
 @dataclass
@@ -68,6 +73,12 @@ class LatentContext:
         every random part of a source tree draws from its own stream, named by its place in the tree.
     controllers : MIDI controller values for signals.
     fps, num_frames : the timeline.
+    states : ``states(purpose, signal) -> dict`` the signal state of each purpose (a render
+        evaluating block by block keeps them; ``None``: every call starts afresh).
+    carry : what source nodes carry from block to block, by path (follow: distance travelled;
+        walk: position, velocity, acceleration); ``None``: a fresh dict.
+    block : ``(a, b)`` the timeline frames of this block (``None``: the whole timeline); the
+        event times are frames of it.
     """
 
     take_trajectory: Callable[[str, str], tuple[np.ndarray, np.ndarray]]
@@ -77,19 +88,39 @@ class LatentContext:
     controllers: object
     fps: float
     num_frames: int
+    states: Callable[[str, object], dict] | None = None
+    carry: dict | None = None
+    block: tuple[int, int] | None = None
+
+    def values(self, purpose: str, sig, times: np.ndarray) -> np.ndarray:
+        """``sig`` at ``times``, drawing from the purpose's stream and continuing its state."""
+        state = None if self.states is None else self.states(purpose, sig)
+        return signal_values(sig, times, self.rngs(purpose), self.controllers, state)
+
+    def carried(self, path: str) -> dict:
+        if self.carry is None:
+            self.carry = {}
+        return self.carry.setdefault(path, {})
 
 
 def take_time(src: P.FollowSource, times: np.ndarray, ctx: LatentContext, path: str = "source") -> np.ndarray:
     """Take time (seconds) a follow source is at, at each score time in ``times``.
 
     The rate signal is integrated on the frame grid from ``src.at`` (before it the source waits
-    at ``start``); past ``end`` it holds, or wraps with ``loop``.
+    at ``start``); past ``end`` it holds, or wraps with ``loop``. ``times`` are frame times of
+    the block (``ctx.block``); the distance travelled before the block is carried.
     """
-    grid = np.arange(ctx.num_frames + 1) / ctx.fps
-    rate = signal_values(src.rate, grid, ctx.rngs(path + ".rate"), ctx.controllers)
+    a, b = ctx.block if ctx.block is not None else (0, ctx.num_frames)
+    grid = np.arange(a, b) / ctx.fps
+    rate = ctx.values(path + ".rate", src.rate, grid)
     moving = (grid >= src.at).astype(np.float64)
-    travelled = np.concatenate([[0.0], np.cumsum(rate[:-1] * moving[:-1] / ctx.fps)])
-    pos = src.start + np.interp(np.asarray(times, dtype=np.float64), grid, travelled)
+    carry = ctx.carried(path)
+    # travelled[f] = sum of the steps before frame f: one sequential sum across blocks.
+    travelled = np.cumsum(np.concatenate([[carry.get("travelled", 0.0)], rate * moving / ctx.fps]))
+    carry["travelled"] = float(travelled[-1])
+    t = np.asarray(times, dtype=np.float64)
+    frames = np.rint(t * ctx.fps).astype(np.int64)
+    pos = src.start + travelled[np.clip(frames - a, 0, b - a)]
     span = src.end - src.start
     if src.loop and span > 0:
         return src.start + np.mod(pos - src.start, span)
@@ -124,23 +155,24 @@ def evaluate_source(src: P.SourceSpec, times: np.ndarray, scale: str, ctx: Laten
         if isinstance(src.amount, tuple):
             if len(src.amount) != dim:
                 raise GdanceError(f"offset vector has {len(src.amount)} values; scale {scale!r} latents have {dim}")
-            amount = np.stack([signal_values(a, t, ctx.rngs(f"{path}.amount{i}"), ctx.controllers)
-                               for i, a in enumerate(src.amount)], axis=1)
+            amount = np.stack([ctx.values(f"{path}.amount{i}", a, t) for i, a in enumerate(src.amount)], axis=1)
         else:
-            amount = signal_values(src.amount, t, ctx.rngs(path + ".amount"), ctx.controllers)[:, None]
+            amount = ctx.values(path + ".amount", src.amount, t)[:, None]
         return navigate.offset_trajectory(base, np.broadcast_to(amount, base.shape)), None
     if isinstance(src, P.InterpolateSource):
         a, _ = evaluate_source(src.a, t, scale, ctx, dim, path + ".a")
         b, _ = evaluate_source(src.b, t, scale, ctx, dim, path + ".b")
-        amount = signal_values(src.t, t, ctx.rngs(path + ".t"), ctx.controllers)
+        amount = ctx.values(path + ".t", src.t, t)
         return navigate.interpolate(a, b, amount).reshape(e, dim), None
     if isinstance(src, P.WalkSource):
         origin, _ = evaluate_source(src.origin, t, scale, ctx, dim, path + ".origin")
         if e == 0:
             return origin, None
-        step = signal_values(src.step, t, ctx.rngs(path + ".step"), ctx.controllers)
-        limit = None if src.limit is None else signal_values(src.limit, t, ctx.rngs(path + ".limit"), ctx.controllers)
-        # The walk is an offset around the origin, which may itself move (a followed voice).
-        walk = navigate.random_walk(np.zeros(dim), e, step, ctx.rngs(path + ".walk"), limit=limit, mode=src.smooth)
+        step = ctx.values(path + ".step", src.step, t)
+        limit = None if src.limit is None else ctx.values(path + ".limit", src.limit, t)
+        # The walk is an offset around the origin, which may itself move (a followed voice);
+        # continued from the last block's position, velocity and acceleration.
+        walk = navigate.random_walk_chunk(ctx.carried(path), e, step, ctx.rngs(path + ".walk"), dim,
+                                          limit=limit, mode=src.smooth)
         return origin + walk, None
     raise TypeError(f"unknown latent source {type(src).__name__}")  # pragma: no cover

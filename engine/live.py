@@ -6,16 +6,19 @@
     for frame k = 0, 1, ...:                      (until --duration, the source's end, or Ctrl-C)
         wait until start + k / fps                 engine.clock.FrameClock (absolute deadlines)
         t = k / fps                                the frame's score time
+        t' = (k + d) / fps                         d = the source's control_delay (0 if it has none)
         for each MIDI message queued since frame k-1:
-            bound control change -> source.set_controller(ch, cc, value, t); record (t, ch, cc, value)
+            bound control change -> source.set_controller(ch, cc, value, t'); record (t', ch, cc, value)
             anything else        -> ignored and counted (unbound / other / malformed)
         poses = source.next_frame()                one (root_position, rotations) per dancer
         send poses over OSC                        engine.osc (one bundle per frame)
+        source.work(next deadline - margin)        if the source has it: render ahead while waiting
     write the take (-o, atomically) and the recorded controllers (--record, a .mid)
 
-A message therefore takes effect at the score time of the first frame computed after it
-arrived (latency at most one frame plus that frame's compute time), and it is recorded with
-exactly that time. Offline, a :class:`~engine.midi.ControllerTimeline` read from the ``.mid``
+A message therefore takes effect at the score time of the ``d``-th frame after the first frame
+computed after it arrived (``d`` = 0: that frame; the score renderer uses ``d`` = 1, so that
+re-rendering after a change happens in the idle time before the frame it changes), and it is
+recorded with exactly that time. Offline, a :class:`~engine.midi.ControllerTimeline` read from the ``.mid``
 gives the same values at the same score times, so the take replays to the same frames: a
 source only has to evaluate its controllers *as of score time* ``t`` -- from the values set by
 :meth:`LiveSource.set_controller`, or by appending them to its own ``ControllerTimeline`` and
@@ -54,6 +57,9 @@ from engine.midi import (
 __all__ = ["LiveSource", "ReplaySource", "TimelinePlayer", "LiveResult", "StatusLine", "run_live",
            "check_take_path", "check_record_path"]
 
+#: Seconds before the next deadline at which a source's ``work`` must have returned.
+WORK_MARGIN_S = 0.003
+
 Pose = tuple[np.ndarray, np.ndarray]  # (root_position (3,), local rotations (J, 4))
 
 
@@ -83,9 +89,12 @@ class LiveSource(Protocol):
     def set_controller(self, channel: int, cc: int, value: int, time: float) -> None:
         """Controller ``(channel, cc)`` is ``value`` (0..127) from score time ``time`` on.
 
-        Called before :meth:`next_frame` computes the frame at score time ``time``; the change
-        must affect that frame and later ones exactly as an offline render with the same
-        :class:`~engine.midi.ControllerTimeline` would.
+        Called before :meth:`next_frame` computes the frame at score time ``time`` (or, for a
+        source with ``control_delay = d`` -- optional, default 0 -- the frame ``d`` frames
+        before it); the change must affect the frames from ``time`` on exactly as an offline
+        render with the same :class:`~engine.midi.ControllerTimeline` would. An optional
+        ``work(deadline)`` is called after each frame with the next frame's deadline
+        (``time.monotonic()``) minus a margin: the source may prepare frames until then.
         """
         ...
 
@@ -378,6 +387,8 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
     if not isinstance(status, StatusLine):
         status = StatusLine(enabled=status)
     bound = set(source.bindings())
+    delay = int(getattr(source, "control_delay", 0))
+    work = getattr(source, "work", None)
     clock = clock or FrameClock(fps, realtime=realtime)
     timeline = ControllerTimeline()
     counts = MessageCounts()
@@ -394,19 +405,26 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
                 clock.wait(k)
                 clock.frame_started()
                 t = k / fps
-                items = midi_in.drain(t) if midi_in is not None else ()
+                # A change takes effect at frame k + delay (the source's control_delay: time for
+                # it to re-render in the idle time below), and is recorded at that time; a
+                # recording played back is drained up to that time, so it replays unshifted.
+                t_apply = (k + delay) / fps
+                items = midi_in.drain(t_apply) if midi_in is not None else ()
                 for item in items:
                     kind, ev = classify_message(item, bound)
                     counts.add(kind)
                     if kind == "applied":
                         ch, cc, value = ev
-                        source.set_controller(ch, cc, value, t)
-                        timeline.append(t, ch, cc, value)
+                        source.set_controller(ch, cc, value, t_apply)
+                        timeline.append(t_apply, ch, cc, value)
                 poses = source.next_frame()
                 if osc_out is not None:
                     osc_out.send_frame(k, t, poses)
                 clock.frame_done()
                 k += 1
+                if work is not None and realtime:
+                    # render ahead while waiting for the next deadline (not part of the frame's time)
+                    work(clock.deadline(k) - WORK_MARGIN_S)
                 if status.enabled:
                     now = time.monotonic()
                     status.count(now, len(items))

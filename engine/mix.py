@@ -344,7 +344,7 @@ def _canonical_order(starts: np.ndarray, rot, fields, win, gains) -> np.ndarray:
     return order
 
 
-def _prepare(batches: Sequence[GrainBatch], num_joints: int) -> list[_Batch]:
+def _prepare(batches: Sequence[GrainBatch], num_joints: int, chain=None) -> list[_Batch]:
     by_len: dict[int, list[tuple]] = {}
     for k, b in enumerate(batches):
         if not isinstance(b, GrainBatch):
@@ -370,11 +370,11 @@ def _prepare(batches: Sequence[GrainBatch], num_joints: int) -> list[_Batch]:
         order = _canonical_order(starts, rot, fields, win, gains)
         out.append(_Batch(length, starts, rows, fields["root_height"], fields["root_velocity"],
                           fields["yaw_rate"], amount, order))
-    _align_events(out, num_joints)
+    _align_events(out, num_joints, chain)
     return out
 
 
-def _align_events(batches: list[_Batch], num_joints: int) -> None:
+def _align_events(batches: list[_Batch], num_joints: int, carry: dict | None = None) -> None:
     """Put every grain, as a whole, on the hemisphere of the grain that started before it.
 
     ``q`` and ``-q`` are the same rotation, but a weighted mean needs all contributions on one
@@ -388,6 +388,10 @@ def _align_events(batches: list[_Batch], num_joints: int) -> None:
     (as :func:`corpus.grains.canonical_hemisphere` leaves corpus grains), so each contribution -- and so the mean --
     is continuous; the worst case, two grains far apart, blends the long way but never jumps.
     Rows are replaced by signed copies (the caller's arrays are not modified).
+
+    ``carry`` (a dict, updated in place) continues the chain across calls: it holds the last
+    event's start, length, continuous rotations and sign, so events added block by block
+    (each block's events starting after all earlier ones) get the signs of one call.
     """
     if not batches:
         return
@@ -413,12 +417,24 @@ def _align_events(batches: list[_Batch], num_joints: int) -> None:
 
     n = starts.size
     sign = np.ones((n, j), np.float32)
+    first = np.ones(j, np.int8)
+    if carry is not None and n and "rot" in carry:
+        lag0 = min(int(starts[0] - carry["start"]), int(carry["length"]) - 1)
+        dot0 = np.einsum("kjc,kjc->kj", frame(np.zeros(1, np.int64), np.zeros(1, np.int64)), carry["rot"][lag0][None])
+        first = (carry["sign"] * np.where(dot0[0] < 0, -1, 1)).astype(np.int8)
+        sign[0] = first
     if n > 1:
         cur = np.arange(1, n)
         prev = cur - 1
         lag = np.minimum(starts[cur] - starts[prev], length[prev] - 1)
         dot = np.einsum("kjc,kjc->kj", frame(cur, np.zeros(n - 1, np.int64)), frame(prev, lag))
-        sign[1:] = np.cumprod(np.where(dot < 0, -1, 1), axis=0, dtype=np.int8)
+        sign[1:] = first * np.cumprod(np.where(dot < 0, -1, 1), axis=0, dtype=np.int8)
+    if carry is not None and n:
+        lb = batches[int(which[-1])]
+        le = int(event[-1])
+        carry["rot"] = lb.rot[le * lb.length:(le + 1) * lb.length].reshape(lb.length, j, 4).copy()
+        carry["start"], carry["length"] = int(starts[-1]), int(lb.length)
+        carry["sign"] = sign[-1].astype(np.int8)
     for bi, b in enumerate(batches):
         sel = np.flatnonzero(which == bi)
         if np.all(sign[sel] > 0):
@@ -467,6 +483,14 @@ def mix(num_frames: int, base: BasePose, batches: Sequence[GrainBatch], fps: flo
     t_len = int(num_frames)
     j = base.num_joints
     prepared = _prepare(batches, j)
+    return _mix_prepared(t_len, base, prepared, fps, base_rule, None, batches)
+
+
+def _mix_prepared(t_len: int, base: BasePose, prepared: list[_Batch], fps: float, base_rule: str,
+                  continuity: dict | None, batches=()) -> Mix:
+    """:func:`mix` of validated, signed batches; ``continuity`` (a dict, updated in place)
+    carries the last frame's raw rotations and sign flips from the previous block."""
+    j = base.num_joints
 
     # Flat contributions in canonical order: batches by length, events by rank, lags ascending.
     frames_l, amount_l, col_l, batch_l, height_l, vel_l, yaw_l = [], [], [], [], [], [], []
@@ -547,9 +571,27 @@ def mix(num_frames: int, base: BasePose, batches: Sequence[GrainBatch], fps: flo
         acc[degenerate] = ref3[degenerate]  # keep the reference there
     if not np.all(np.isfinite(norm)):
         raise ValueError(_non_finite_rotations(batches))
-    # Hemisphere continuity along time (usually already true: skip the copy when it is).
-    if t_len > 1 and np.any(np.einsum("tjc,tjc->tj", acc[1:], acc[:-1]) < 0):
-        acc = quat.make_continuous(acc, axis=0)
+    # Hemisphere continuity along time (quat.make_continuous, continued from the last block).
+    prev = None if continuity is None else continuity.get("raw")
+    if t_len:
+        if prev is not None:
+            neg = np.einsum("tjc,tjc->tj", acc[:1], prev[None]) < 0
+            dots = np.concatenate([neg, np.einsum("tjc,tjc->tj", acc[1:], acc[:-1]) < 0]) if t_len > 1 else neg
+            flip = np.logical_xor.accumulate(dots, axis=0) ^ continuity["flip"][None]
+            raw_last = acc[-1].copy()
+            if flip.any():
+                np.negative(acc, out=acc, where=flip[..., None])
+        else:
+            raw_last = acc[-1].copy()
+            flip = np.zeros((1, j), bool)
+            if t_len > 1:
+                dots = np.einsum("tjc,tjc->tj", acc[1:], acc[:-1]) < 0
+                if dots.any():
+                    f1 = np.logical_xor.accumulate(dots, axis=0)
+                    np.negative(acc[1:], out=acc[1:], where=f1[..., None])
+                    flip = np.concatenate([flip, f1])
+        if continuity is not None:
+            continuity["raw"], continuity["flip"] = raw_last, flip[-1].copy()
     rotations = acc
 
     # Root: the same normalized weights; the base stands still at its height.
@@ -582,3 +624,106 @@ def _non_finite_rotations(batches: Sequence[GrainBatch]) -> str:
         if bad.any():
             return f"grain batch {k}: rotations of event {int(np.argmax(bad))} are not finite"
     return "mixed rotations are not finite"
+
+
+# --- block by block ---------------------------------------------------------------------
+class MixStream:
+    """One dancer's timeline mixed block by block, bit-identical to one :func:`mix` call.
+
+    :meth:`add` takes the grain events that start in the next block (every one starting at
+    or after all events added before); :meth:`mix` mixes frames ``a .. b - 1`` from the
+    events that overlap them and forgets the events that end before ``b``. What is carried
+    from block to block: the events still sounding (signed, in canonical order), the
+    hemisphere chain's last event and sign (:func:`_align_events`), and the last frame's raw
+    rotations and sign flips (continuity along time). Every per-frame sum runs over the same
+    contributions in the same canonical order as in one call, so each frame has the same bits.
+    """
+
+    def __init__(self, base: BasePose, fps: float, base_rule: str = "remainder"):
+        if base_rule not in BASE_RULES:
+            raise ValueError(f"base_rule must be one of {', '.join(BASE_RULES)}, got {base_rule!r}")
+        self.base = base
+        self.fps = float(fps)
+        self.base_rule = base_rule
+        self.groups: dict[int, dict[str, np.ndarray]] = {}
+        self.chain: dict = {}
+        self.continuity: dict = {}
+
+    def add(self, batches: Sequence[GrainBatch]) -> None:
+        """Add events (any lengths); they must start at or after every event added before."""
+        j = self.base.num_joints
+        for b in _prepare(batches, j, self.chain):
+            length = b.length
+            new = {"starts": b.starts, "rot": b.rot.reshape(-1, length, j * 4), "height": b.height, "vel": b.vel,
+                   "yaw": b.yaw, "amount": b.amount, "order": b.order}
+            g = self.groups.get(length)
+            if g is None or g["starts"].size == 0:
+                self.groups[length] = new  # kept as it is, with its canonical order (no copy)
+            else:
+                a, c = _in_order(g), _in_order(new)
+                merged = {k: np.concatenate([a[k], c[k]]) for k in a if k != "order"}
+                merged["order"] = np.arange(merged["starts"].size)
+                self.groups[length] = merged
+
+    def mix(self, a: int, b: int) -> Mix:
+        """Frames ``a .. b - 1`` of the timeline (a :class:`Mix` of ``b - a`` frames)."""
+        j = self.base.num_joints
+        prepared = []
+        for length in sorted(self.groups):
+            g = self.groups[length]
+            live = g["starts"] + length > a
+            if not live.all():
+                g = _in_order(g)
+                live = g["starts"] + length > a
+                g = {k: v[live] for k, v in g.items() if k != "order"}
+                g["order"] = np.arange(g["starts"].size)
+                self.groups[length] = g
+            e = g["starts"].size
+            if e == 0:
+                continue
+            prepared.append(_Batch(length, g["starts"] - a, g["rot"].reshape(e * length, j * 4), g["height"],
+                                   g["vel"], g["yaw"], g["amount"], g["order"]))
+        return _mix_prepared(b - a, self.base, prepared, self.fps, self.base_rule, self.continuity)
+
+
+def _in_order(g: dict) -> dict:
+    """A group's events gathered into canonical order (``order`` becomes the identity)."""
+    o = g["order"]
+    if np.array_equal(o, np.arange(o.size)):
+        return g
+    out = {k: v[o] for k, v in g.items() if k != "order"}
+    out["order"] = np.arange(o.size)
+    return out
+
+
+class RootStream:
+    """Root path and heading integrated block by block from a mix, as
+    :func:`corpus.grains.features_to_motion` integrates a whole timeline: the exclusive
+    cumulative sums of heading steps and world steps continue from their carried totals
+    (sequential sums, so each frame gets the same bits as in one call)."""
+
+    def __init__(self, x: float, z: float, facing: float, fps: float):
+        self.start = np.array([x, 0.0, z], dtype=np.float64)
+        self.facing = float(facing)
+        self.fps = float(fps)
+        self.heading_sum = 0.0
+        self.disp_sum = np.zeros(3)
+
+    def place(self, m: Mix) -> tuple[np.ndarray, np.ndarray]:
+        """``(root_positions (n, 3) float32, rotations (n, J, 4) float32)`` of the mixed block."""
+        n = m.num_frames
+        if n == 0:
+            return np.zeros((0, 3), np.float32), np.zeros((0,) + m.rotations.shape[1:], np.float32)
+        steps = np.asarray(m.yaw_rate, dtype=np.float64) / self.fps
+        vel = np.asarray(m.root_velocity, dtype=np.float64)
+        sums = np.cumsum(np.concatenate([[self.heading_sum], steps]))
+        headings = self.facing + sums[:-1]
+        self.heading_sum = float(sums[-1])
+        world_step = quat.rotate(quat.from_yaw(headings), vel) / self.fps
+        disp = np.cumsum(np.concatenate([self.disp_sum[None], world_step]), axis=0)
+        self.disp_sum = disp[-1].copy()
+        pos = self.start + disp[:-1]
+        pos[:, 1] = m.root_height
+        rot = m.rotations.astype(np.float64)
+        rot[:, 0] = quat.multiply(quat.from_yaw(headings), rot[:, 0])
+        return pos.astype(np.float32), rot.astype(np.float32)

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-__all__ = ["WALK_MODES", "random_walk", "offset_trajectory", "interpolate", "sample_trajectory"]
+__all__ = ["WALK_MODES", "random_walk", "random_walk_chunk", "offset_trajectory", "interpolate", "sample_trajectory"]
 
 #: Smoothing modes of :func:`random_walk`.
 WALK_MODES = ("position", "velocity", "acceleration")
@@ -193,6 +193,112 @@ def _limited_walk(s: np.ndarray, noise: np.ndarray, mode: str, smoothing: float,
         x = p
         out[t + 1] = x
     return out
+
+
+def random_walk_chunk(state: dict, steps: int, step, rng: np.random.Generator, dim: int,
+                      limit=None, mode: str = "position", smoothing: float = 0.9) -> np.ndarray:
+    """The next ``steps`` rows ``(steps, dim)`` of a walk around the origin, continuing ``state``.
+
+    ``state`` (a dict, updated in place; start with ``{}``) carries the rows so far, the
+    position, velocity and acceleration. Over consecutive chunks the rows are bit-identical to
+    one :func:`random_walk` ``(np.zeros(dim), total, ...)`` call with the per-row ``step`` and
+    ``limit`` arrays concatenated: the noise is drawn chunk by chunk from the same generator
+    (numpy draws in pieces equal one long draw), the leaky filters continue from their last
+    output and the positions from the last position, in the same sequential order.
+    """
+    steps = int(steps)
+    if steps <= 0:
+        return np.zeros((0, dim))
+    if mode not in WALK_MODES:
+        raise ValueError(f"mode must be one of {', '.join(WALK_MODES)}, got {mode!r}")
+    step_arr = np.broadcast_to(np.asarray(step, dtype=np.float64), (steps,))
+    if not np.all(np.isfinite(step_arr) & (step_arr >= 0)):
+        raise ValueError(f"step must be a finite number >= 0, got {step}")
+    lim_arr = None if limit is None else np.broadcast_to(np.asarray(limit, dtype=np.float64), (steps,))
+    if lim_arr is not None and not np.all(lim_arr > 0):
+        raise ValueError(f"limit must be > 0 (or None for no limit), got {limit}")
+    done = int(state.get("rows", 0))
+    skip = 1 if done == 0 else 0  # row 0 of the walk is its start: no move, no draw
+    out = np.zeros((steps, dim))
+    state["rows"] = done + steps
+    n = steps - skip
+    if n == 0:
+        state.setdefault("x", np.zeros(dim)); state.setdefault("v", np.zeros(dim)); state.setdefault("a", np.zeros(dim))
+        return out
+    noise = _unit_directions(rng, n, dim) * (step_arr[skip:, None] * _noise_gain(mode, smoothing))
+    x = state.get("x", np.zeros(dim))
+    v = state.get("v", np.zeros(dim))
+    a = state.get("a", np.zeros(dim))
+    if lim_arr is None or np.all(np.isinf(lim_arr[skip:])):
+        from scipy.signal import lfilter
+
+        sm = smoothing
+        if mode == "position":
+            moves = noise
+        elif mode == "velocity":
+            moves, _ = lfilter([1.0], [1.0, -sm], noise, axis=0, zi=(sm * v)[None])
+            v = moves[-1].copy()
+        else:
+            acc, _ = lfilter([1.0], [1.0, -sm], noise, axis=0, zi=(sm * a)[None])
+            moves, _ = lfilter([1.0], [1.0, -sm], acc, axis=0, zi=(sm * v)[None])
+            a, v = acc[-1].copy(), moves[-1].copy()
+        path = np.cumsum(np.concatenate([x[None], moves]), axis=0)[1:]
+        out[skip:] = path
+        state["x"], state["v"], state["a"] = path[-1].copy(), v, a
+        return out
+    rows, (x, v, a) = _limited_steps(np.zeros(dim), x, v, a, noise, mode, smoothing, lim_arr[skip:])
+    out[skip:] = rows
+    state["x"], state["v"], state["a"] = x, v, a
+    return out
+
+
+def _limited_steps(s, x, v, a, noise, mode, sm, limits):
+    """The reflected walk's loop (as in :func:`_limited_walk`) from position ``x``, velocity
+    ``v`` and acceleration ``a``; returns the rows and the final ``(x, v, a)``."""
+    n = noise.shape[0]
+    out = np.empty((n, s.size))
+    x, v, a = x.copy(), v.copy(), a.copy()
+    for t in range(n):
+        limit = float(limits[t])
+        lim2 = limit * limit
+        if mode == "position":
+            move = noise[t]
+        elif mode == "velocity":
+            v = sm * v + noise[t]
+            move = v
+        else:
+            a = sm * a + noise[t]
+            v = sm * v + a
+            move = v
+        p = x + move
+        dp = p - s
+        if dp @ dp > lim2:
+            r = x - s
+            rn = math.sqrt(r @ r)
+            if rn > 0:
+                rhat = r / rn
+            else:
+                mn = math.sqrt(move @ move)
+                rhat = move / mn if mn > 0 else move
+            c = move @ rhat
+            if c > 0:
+                move = move - 2.0 * c * rhat
+                if mode != "position":
+                    v = move
+                    if mode == "acceleration":
+                        ca = a @ rhat
+                        if ca > 0:
+                            a = a - 2.0 * ca * rhat
+            p = x + move
+            dp = p - s
+            dn2 = dp @ dp
+            if dn2 > lim2:
+                p = s + dp * (limit / math.sqrt(dn2))
+                if mode != "position":
+                    v = p - x
+        x = p
+        out[t] = x
+    return out, (x, v, a)
 
 
 def offset_trajectory(trajectory: np.ndarray, offset: np.ndarray | float) -> np.ndarray:

@@ -49,7 +49,7 @@ import numpy as np
 
 from corpus import quat
 from corpus.atomic import atomic_path
-from corpus.bvh import format_bvh, read_bvh
+from corpus.bvh import format_bvh, format_bvh_bytes, read_bvh
 from corpus.errors import GdanceError
 from corpus.motion import EndSite, Motion, Skeleton
 
@@ -213,10 +213,10 @@ def format_dancers_bvh(dancers: Dancers) -> str:
 
 def write_dancers_bvh(path: str | os.PathLike, dancers: Dancers) -> Path:
     """Write every dancer into one BVH file at ``path``, atomically. Returns the path."""
-    text = format_dancers_bvh(dancers)
+    data = format_bvh_bytes(combine_dancers(dancers))
     path = Path(path)
     with _atomic_files([path]) as (tmp,):
-        tmp.write_bytes(text.encode("utf-8"))
+        tmp.write_bytes(data)
     return path
 
 
@@ -233,10 +233,10 @@ def write_split_bvh(path: str | os.PathLike, dancers: Dancers) -> list[Path]:
     """
     items = _dancer_items(dancers)
     paths = split_paths(path, [n for n, _ in items])
-    texts = [format_bvh(m) for _, m in items]
+    texts = [format_bvh_bytes(m) for _, m in items]
     with _atomic_files(paths) as tmps:
-        for tmp, text in zip(tmps, texts):
-            tmp.write_bytes(text.encode("utf-8"))
+        for tmp, data in zip(tmps, texts):
+            tmp.write_bytes(data)
     return paths
 
 

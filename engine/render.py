@@ -28,13 +28,10 @@ import numpy as np
 
 from corpus.errors import GdanceError
 from corpus.motion import Motion
-from corpus.resample import resample
 from corpus.store import Corpus
 from engine import windows as W
-from engine.latent import LatentContext, VoiceTrajectory, evaluate_source, signal_values
-from engine.mix import BasePose, GrainBatch, mix
-from engine.resolve import MatchRequest, match_events
-from engine.scheduler import apply_jitter, onsets_from_density
+from engine.latent import signal_values
+from engine.resolve import MatchRequest
 from engine.score import program as P
 
 __all__ = ["RenderStats", "RenderResult", "render_program", "make_live_source", "Controllers", "VoiceRandom"]
@@ -115,12 +112,13 @@ class VoiceRandom:
         return np.random.Generator(np.random.PCG64(ss))
 
 
-def _windows(spec: P.WindowSpec, length: int, times: np.ndarray, rngs: VoiceRandom, controllers) -> np.ndarray:
-    """``(E, L)`` window per event (computed once per distinct parameter set)."""
+def _windows(spec: P.WindowSpec, length: int, times: np.ndarray, ev) -> np.ndarray:
+    """``(E, L)`` window per event (computed once per distinct parameter set); ``ev(purpose,
+    signal, times)`` evaluates a signal on the voice's stream for that purpose."""
     names = sorted(spec.params)
     if not names or times.size == 0:
         return np.broadcast_to(spec.shape(length), (times.size, length))
-    vals = np.stack([_ev(spec.params[p], times, rngs(f"window.{p}"), controllers) for p in names], axis=1)
+    vals = np.stack([ev(f"window.{p}", spec.params[p], times) for p in names], axis=1)
     uniq, inverse = np.unique(vals, axis=0, return_inverse=True)
     try:
         table = np.stack([spec.shape(length, **dict(zip(names, map(float, row)))) for row in uniq])
@@ -129,201 +127,56 @@ def _windows(spec: P.WindowSpec, length: int, times: np.ndarray, rngs: VoiceRand
     return table[inverse.reshape(-1)]
 
 
-class _Render:
-    def __init__(self, program: P.ScoreProgram, corpus: Corpus, seed: int, duration: float, controllers):
-        self.program = program
-        self.corpus = corpus
-        self.seed = seed
-        self.duration = duration
-        self.controllers = controllers
-        self.fps = float(corpus.fps)
-        self.num_frames = int(np.ceil(duration * self.fps - 1e-9))
-        if program.fps != corpus.fps:
-            self.num_frames += 1  # one more frame so resampling covers the last output frame
-        self._traj_cache: dict[tuple[str, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-
-    # --- corpus access for latent sources -------------------------------------------------
-    def take_rows(self, take: str, scale: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        key = (take, scale)
-        if key not in self._traj_cache:
-            s = self.corpus.scale(scale)
-            t = self.corpus.take_index(take)
-            rows = np.nonzero(s.take == t)[0]
-            if rows.size == 0:
-                raise GdanceError(f"take {take!r} is shorter than one grain of scale {scale!r}")
-            rows = rows[np.argsort(s.start[rows], kind="stable")]
-            self._traj_cache[key] = (rows, s.start[rows] / self.fps, s.latents[rows].astype(np.float64))
-        return self._traj_cache[key]
-
-    def take_trajectory(self, take: str, scale: str):
-        _, starts, lat = self.take_rows(take, scale)
-        return starts, lat
-
-    def point(self, take: str, t: float, scale: str) -> np.ndarray:
-        return self.corpus.latents(scale)[self.corpus.grain_at(scale, take, t)].astype(np.float64)
-
-    # --- one voice -------------------------------------------------------------------------
-    def schedule(self, voice: P.VoiceProgram, weight: P.Signal | None, voices: dict[str, VoiceTrajectory]
-                 ) -> VoiceEvents:
-        rngs = VoiceRandom(self.seed, voice.qualname)
-        c = self.controllers
-        grid = np.arange(self.num_frames) / self.fps
-        density = _ev(voice.density, grid, rngs("density"), c)
-        ons = onsets_from_density(np.maximum(density, 0.0), self.fps)
-        jitter = _ev(voice.jitter, ons.times, rngs("jitter"), c) if len(ons) else np.zeros(0)
-        ons = apply_jitter(ons, jitter, self.fps, self.num_frames, rngs("onsets"))
-        t = ons.times
-        scale = self.corpus.scale(voice.scale)
-        gains = _ev(voice.gain, t, rngs("gain"), c)
-        if weight is not None:
-            gains = gains * _ev(weight, t, rngs("mix"), c)
-        else:
-            gains = np.zeros_like(gains)
-        ctx = LatentContext(self.take_trajectory, self.point, voices, rngs, c, self.fps, self.num_frames)
-        z, follow = evaluate_source(voice.source, t, scale.name, ctx, scale.latent_dim)
-        win = _windows(voice.window, scale.length, t, rngs, c)
-        exact = np.full(t.size, -1, np.int64)
-        if follow is not None:
-            take, tt = follow
-            rows, starts, _ = self.take_rows(take, scale.name)
-            idx = np.rint(np.interp(tt, starts, np.arange(len(starts)))).astype(np.int64)
-            exact = rows[np.clip(idx, 0, len(rows) - 1)]
-        return VoiceEvents(voice, ons.frames, t, gains, np.asarray(win, np.float32), z, exact)
-
-    def match_request(self, ev: VoiceEvents, rngs: VoiceRandom) -> MatchRequest:
-        spec: P.MatchSpec = ev.voice.resolve
-        t = ev.times
-        c = self.controllers
-        e = t.size
-        scale = self.corpus.scale(ev.voice.scale)
-        names = list(self.corpus.catalog().descriptors)
-        kdim = len(names)
-        target = np.zeros((e, kdim))
-        weight = np.zeros((e, kdim))
-        if spec.targets:
-            raw = np.tile(scale.descriptor_mean, (e, 1)).astype(np.float64)
-            for name, sig in spec.targets.items():
-                j = names.index(name)
-                raw[:, j] = _ev(sig, t, rngs(f"match.target.{name}"), c)
-                w = spec.weights.get(name)
-                weight[:, j] = 1.0 if w is None else _ev(w, t, rngs(f"match.weight.{name}"), c)
-            target = self.corpus.standardized_descriptors(scale.name, raw).astype(np.float64)
-        takes = None if spec.takes is None else [self.corpus.take_index(n) for n in spec.takes]
-        return MatchRequest(
-            z=ev.z, frames=ev.frames,
-            k=np.maximum(np.rint(_ev(spec.k, t, rngs("match.k"), c)), 1).astype(np.int64),
-            latent=_ev(spec.latent, t, rngs("match.latent"), c), join=_ev(spec.join, t, rngs("match.join"), c),
-            taboo=_ev(spec.taboo, t, rngs("match.taboo"), c),
-            radius=np.full(e, np.inf) if spec.radius is None else _ev(spec.radius, t, rngs("match.radius"), c),
-            desc_target=target, desc_weight=weight, takes=takes, exact=ev.exact,
-        )
-
-    # --- the whole score --------------------------------------------------------------------
-    def run(self, progress: bool = False) -> RenderResult:
-        started = _time.perf_counter()
-        prog = self.program
-        weights: dict[str, P.Signal | None] = {}
-        for d in prog.dancers:
-            entries = {m.voice: m.weight for m in d.mix}
-            for v in d.voices:
-                weights[v.qualname] = entries.get(v.name)
-        trajectories: dict[str, VoiceTrajectory] = {}
-        events: dict[str, VoiceEvents] = {}
-        order = list(prog.voice_order)
-        bar = _progress(len(order) + len(prog.dancers) + 1, progress)
-        for qn in order:
-            ev = self.schedule(prog.voice(qn), weights[qn], trajectories)
-            trajectories[qn] = VoiceTrajectory(ev.times, ev.z)
-            events[qn] = ev
-            bar.update(1)
-        stats = RenderStats(fps=prog.fps, dancers=len(prog.dancers))
-        # Resolve: only events that are heard (gain > 0) need frames.
-        decode_jobs: dict[str, list[tuple[str, np.ndarray]]] = {}
-        for qn, ev in events.items():
-            heard = ev.gains > 0
-            _keep(ev, heard)
-            if isinstance(ev.voice.resolve, P.MatchSpec):
-                req = self.match_request(ev, VoiceRandom(self.seed, qn))
-                ids = match_events(self.corpus, ev.voice.scale, req)
-                found = ids >= 0
-                stats.dropped += int(np.count_nonzero(~found))
-                _keep(ev, found)
-                ev.grains = ids[found]
-                stats.lookups += int(found.sum())
-            else:
-                decode_jobs.setdefault(ev.voice.scale, []).append((qn, ev.z))
-                stats.decodes += len(ev.frames)
-        for scale, jobs in decode_jobs.items():
-            model = self.corpus.model(scale) if any(z.shape[0] for _, z in jobs) else None
-            for qn, z in jobs:
-                events[qn].decoded = _decode(model, z) if z.shape[0] else None
-        bar.update(1)
-        stats.events = stats.lookups + stats.decodes
-        dancers: dict[str, Motion] = {}
-        for d in prog.dancers:
-            dancers[d.name] = self.mix_dancer(d, [events[v.qualname] for v in d.voices])
-            bar.update(1)
-        bar.close()
-        stats.frames = int(round(self.duration * prog.fps))
-        if prog.fps != self.fps:
-            dancers = {n: _exact_frames(resample(m, prog.fps), stats.frames) for n, m in dancers.items()}
-        else:
-            dancers = {n: _exact_frames(m, stats.frames) for n, m in dancers.items()}
-        stats.seconds = _time.perf_counter() - started
-        return RenderResult(dancers, stats, list(events.values()))
-
-    def mix_dancer(self, dancer: P.DancerProgram, voices: list[VoiceEvents]) -> Motion:
-        sources = []
-        first: tuple[int, object] | None = None
-        for ev in voices:
-            if ev.frames.size == 0:
-                continue
-            if ev.grains is not None:
-                grains = self.corpus.grain_features(ev.voice.scale, ev.grains, canonical=False)
-            elif ev.decoded is not None:
-                grains = ev.decoded
-            else:
-                continue
-            sources.append((ev, grains))
-            if first is None or ev.frames[0] < first[0]:
-                first = (int(ev.frames[0]), grains)
-        if first is None:
-            base = BasePose(self.corpus.full_rotations()[0], float(self.corpus.root_height[0]))
-        else:
-            g = first[1]
-            base = BasePose(g.rotations[0, 0], float(g.root_height[0, 0]))
-        batches = [GrainBatch.from_grains(grains, ev.frames, ev.windows, ev.gains) for ev, grains in sources]
-        mixed = mix(self.num_frames, base, batches, self.fps)
-        # Joints no take animates (fingers, eyes) hold a per-take constant; grains from different
-        # takes would make them jump. A dancer keeps the base pose's values throughout.
-        still = np.setdiff1d(np.arange(self.corpus.skeleton.num_joints), self.corpus.animated_joints)
-        mixed.rotations[:, still] = base.rotations[still]
-        t0 = np.zeros(1)
-        x, y, z = (float(_ev(s, t0, None, self.controllers)[0]) for s in dancer.position)
-        facing = np.radians(float(_ev(dancer.facing, t0, None, self.controllers)[0]))
-        if y:
-            mixed.root_height = mixed.root_height + np.float32(y)
-        return mixed.to_motion(self.corpus.skeleton, x, z, facing, name=dancer.name)
+def match_request(corpus: Corpus, ev: VoiceEvents, values) -> MatchRequest:
+    """The match parameters of a voice's events; ``values(purpose, signal, times)`` evaluates
+    a signal on the voice's stream for that purpose (``"match.k"``, ...)."""
+    spec: P.MatchSpec = ev.voice.resolve
+    t = ev.times
+    e = t.size
+    scale = corpus.scale(ev.voice.scale)
+    names = list(corpus.catalog().descriptors)
+    kdim = len(names)
+    target = np.zeros((e, kdim))
+    weight = np.zeros((e, kdim))
+    if spec.targets:
+        raw = np.tile(scale.descriptor_mean, (e, 1)).astype(np.float64)
+        for name, sig in spec.targets.items():
+            j = names.index(name)
+            raw[:, j] = values(f"match.target.{name}", sig, t)
+            w = spec.weights.get(name)
+            weight[:, j] = 1.0 if w is None else values(f"match.weight.{name}", w, t)
+        target = corpus.standardized_descriptors(scale.name, raw).astype(np.float64)
+    takes = None if spec.takes is None else [corpus.take_index(n) for n in spec.takes]
+    return MatchRequest(
+        z=ev.z, frames=ev.frames,
+        k=np.maximum(np.rint(values("match.k", spec.k, t)), 1).astype(np.int64),
+        latent=values("match.latent", spec.latent, t), join=values("match.join", spec.join, t),
+        taboo=values("match.taboo", spec.taboo, t),
+        radius=np.full(e, np.inf) if spec.radius is None else values("match.radius", spec.radius, t),
+        desc_target=target, desc_weight=weight, takes=takes, exact=ev.exact,
+    )
 
 
-#: Latents decoded per model call. Every call gets exactly this many rows (the last one padded
-#: with zeros), so each event's frames come from the same arithmetic however many events there
-#: are -- batch size changes the BLAS kernels torch uses, and with them the last bits.
+#: Latents decoded per model call at most.
 DECODE_BATCH = 256
+#: Rows decoded per model call at least (a shorter call is padded with zeros). Batch size
+#: changes the BLAS kernels torch uses, and with them the last bits: measured on the default
+#: models (torch 2.13, CPU), batches of 4 or 8 rows give other bits than 256, while from 12
+#: rows on every row's output is bit-identical whatever its position in the batch, the batch's
+#: size (up to 256) and the other rows (tests/test_stream.py checks it). So an event decodes to
+#: the same frames in a block of one event as in the whole render's batches of 256.
+DECODE_MIN_ROWS = 16
 
 
 def _decode(model, z: np.ndarray):
-    """Decode ``z`` ``(E, D)`` in fixed-size batches (see :data:`DECODE_BATCH`)."""
-    from corpus.grains import Grains
-
+    """Decode ``z`` ``(E, D)`` in calls of :data:`DECODE_MIN_ROWS` .. :data:`DECODE_BATCH` rows."""
     e = z.shape[0]
-    padded = np.zeros((-(-e // DECODE_BATCH) * DECODE_BATCH, z.shape[1]), np.float32)
+    rest = e % DECODE_BATCH
+    rows = e + (DECODE_MIN_ROWS - rest if 0 < rest < DECODE_MIN_ROWS else 0)
+    padded = np.zeros((rows, z.shape[1]), np.float32)
     padded[:e] = z
-    parts = [model.decode(padded[i:i + DECODE_BATCH], batch_size=DECODE_BATCH)
-             for i in range(0, padded.shape[0], DECODE_BATCH)]
-    cat = lambda name: np.concatenate([getattr(p, name) for p in parts])[:e]  # noqa: E731
-    return Grains(cat("rotations"), cat("root_height"), cat("root_velocity"), cat("yaw_rate"), cat("starts"),
-                  parts[0].fps)
+    g = model.decode(padded, batch_size=DECODE_BATCH)  # calls of DECODE_BATCH rows, the last >= DECODE_MIN_ROWS
+    return _slice_grains(g, 0, e)
 
 
 def _keep(ev: VoiceEvents, mask: np.ndarray) -> None:
@@ -381,17 +234,58 @@ def render_program(program: P.ScoreProgram, corpus: Corpus, *, seed: int | None 
     if dur > 24 * 3600:
         raise GdanceError(f"duration {dur:g} s is longer than 24 hours")
     s = program.seed if seed is None else int(seed)
-    return _Render(program, corpus, s, dur, controllers).run(progress)
+    from engine.stream import StreamRender
+
+    started = _time.perf_counter()
+    stream = StreamRender(program, corpus, s, dur, controllers, keep_events=True)
+    parts: dict[str, list] = {d.name: [] for d in program.dancers}
+    bar = _progress(stream.num_frames, progress)
+    while not stream.done:  # one block (RENDER_BLOCK frames each: memory stays bounded)
+        before = stream.frame
+        _, frames = stream.advance(RENDER_BLOCK)
+        for name, f in frames.items():
+            parts[name].append(f)
+        bar.update(stream.frame - before)
+    bar.close()
+    dancers = {}
+    for d in program.dancers:
+        pos = np.concatenate([p for p, _ in parts[d.name]])
+        rot = np.concatenate([r for _, r in parts[d.name]])
+        dancers[d.name] = Motion(corpus.skeleton, float(program.fps), pos, rot, name=d.name)
+    stats = stream.stats
+    stats.frames = int(round(dur * program.fps))
+    if stats.frames != stream.out:  # cannot happen: the timeline is rounded up
+        raise AssertionError(f"rendered {stream.out} frames, needs {stats.frames}")
+    stats.seconds = _time.perf_counter() - started
+    voices = [_concat_events(evs) for evs in stream.events.values()]
+    return RenderResult(dancers, stats, voices)
+
+
+#: Timeline frames per block of the offline render: big enough that per-block overhead does not
+#: count (a 10-minute score at 60 fps is one block), small enough to bound memory on long scores.
+RENDER_BLOCK = 60 * 60 * 15
+
+
+def _concat_events(evs: list[VoiceEvents]) -> VoiceEvents:
+    if len(evs) == 1:
+        return evs[0]
+    out = VoiceEvents(evs[0].voice, *(np.concatenate([getattr(e, f) for e in evs])
+                                      for f in ("frames", "times", "gains", "windows", "z", "exact")))
+    if evs[0].grains is not None:
+        out.grains = np.concatenate([e.grains for e in evs])
+    return out
 
 
 def make_live_source(score, corpus=None, seed: int | None = None):
     """The source ``gdance live`` plays: an :class:`engine.performance.Performance` of ``score``.
 
-    Frames equal an offline render of the controller changes so far (the render is causal);
-    each controller change re-renders the score, so long scores react with a delay.
+    Frames equal an offline render of the controller changes so far (the render is causal).
+    It renders block by block, ahead of the frame it plays in the loop's idle time, and a
+    controller change takes effect one frame after it arrives (``control_delay=1``), so the
+    frames it changes are re-rendered in the idle time too.
     """
     from engine.performance import Performance
 
-    performance = Performance(score, corpus, seed)
+    performance = Performance(score, corpus, seed, control_delay=1)
     performance.prepare()  # the first render happens before the live clock starts
     return performance

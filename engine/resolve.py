@@ -76,25 +76,56 @@ def pose_positions(corpus: Corpus) -> np.ndarray:
     return _POSE_CACHE[key]
 
 
-def match_events(corpus: Corpus, scale: str, req: MatchRequest) -> np.ndarray:
-    """Chosen grain id per event ``(E,)`` int64, ``-1`` where no candidate is acceptable."""
+def match_events(corpus: Corpus, scale: str, req: MatchRequest, state: dict | None = None) -> np.ndarray:
+    """Chosen grain id per event ``(E,)`` int64, ``-1`` where no candidate is acceptable.
+
+    ``state`` (a dict, updated in place; start with ``{}``) carries what the choices of later
+    events depend on -- the voice's previous grain and its frame (join cost) and its recent
+    events' frames and choices (taboo) -- so a voice's events resolved block by block give
+    exactly the choices of one call over all of them. ``state["keep_frames"]`` (set by the
+    caller) bounds how far back the taboo history is kept (``None``: all of it).
+    Each event's result depends only on its own query, never on the other events of the batch:
+    the index re-ranks every candidate with exact float64 distances, sorted by (distance, id).
+    """
     e = req.z.shape[0]
+    if state is None:
+        state = {}
+    hist_f = state.get("frames", np.zeros(0, np.int64))
+    hist_c = state.get("chosen", np.zeros(0, np.int64))
     if e == 0:
         return np.zeros(0, np.int64)
     s = corpus.scale(scale)
     index = corpus.index(scale)
+    h = hist_f.size
+    all_frames = np.concatenate([hist_f, req.frames]) if h else req.frames
+    # horizon[i]: first event (history included) inside event i's taboo span
+    horizon = np.searchsorted(all_frames, req.frames - req.taboo * corpus.fps, side="left")
     taboo_on = np.any(req.taboo > 0)
     extra = np.zeros(e, np.int64)
     if taboo_on:
         # Enough candidates to survive removing the voice's recent grains: as many more as the
         # voice played inside the event's taboo span (its own count: an event never depends on
         # later ones, which keeps live play equal to its replay).
-        horizon = np.searchsorted(req.frames, req.frames - req.taboo * corpus.fps, side="left")
-        extra = np.where(req.taboo > 0, np.arange(e) - horizon, 0)
-    fetch = int(min(np.max(req.k + extra), len(s)))
-    res = index.search(req.z.astype(np.float32), k=fetch, takes=req.takes)
-    ids = np.asarray(res.ids, dtype=np.int64).reshape(e, -1)
-    dist = np.asarray(res.distances, dtype=np.float64).reshape(e, -1)
+        extra = np.where(req.taboo > 0, h + np.arange(e) - horizon, 0)
+    need = np.minimum(req.k + extra, len(s))
+    fetch = int(np.max(need))
+    q = req.z.astype(np.float32)
+    if getattr(index, "kind", "exact") == "exact":
+        # Exact answers re-ranked by (distance, id): an event's first `need` neighbours are the
+        # same whatever `fetch` its batch asks for.
+        res = index.search(q, k=fetch, takes=req.takes)
+        ids = np.asarray(res.ids, dtype=np.int64).reshape(e, -1)
+        dist = np.asarray(res.distances, dtype=np.float64).reshape(e, -1)
+    else:
+        # Approximate search depends on k (HNSW's efSearch grows with it): ask each event's
+        # own count, so its candidates do not depend on the other events of the batch.
+        ids = np.full((e, fetch), -1, np.int64)
+        dist = np.full((e, fetch), np.inf)
+        for n in np.unique(need):
+            sel = np.flatnonzero(need == n)
+            res = index.search(q[sel], k=int(n), takes=req.takes)
+            ids[sel, :n] = np.asarray(res.ids, dtype=np.int64).reshape(sel.size, -1)
+            dist[sel, :n] = np.asarray(res.distances, dtype=np.float64).reshape(sel.size, -1)
     # Each event considers its own first k (+ its taboo margin) neighbours.
     valid = (ids >= 0) & (np.arange(ids.shape[1])[None, :] < (req.k + extra)[:, None])
     # The grain a follow trajectory passes through joins the candidates at its true distance.
@@ -116,30 +147,46 @@ def match_events(corpus: Corpus, scale: str, req: MatchRequest) -> np.ndarray:
         # Only the first k candidates (by latent distance) count, plus the followed grain.
         best = np.argmin(cost, axis=1)
         chosen = ids[np.arange(e), best]
-        return np.where(np.isfinite(cost[np.arange(e), best]), chosen, -1)
-    return _sequential_choice(corpus, s, ids, cost, req)
+        chosen = np.where(np.isfinite(cost[np.arange(e), best]), chosen, -1)
+    else:
+        chosen = _sequential_choice(corpus, s, ids, cost, req, horizon, hist_c, state)
+    found = np.flatnonzero(chosen >= 0)
+    if found.size:  # the previous grain of the next event (join cost)
+        state["prev"], state["prev_frame"] = int(chosen[found[-1]]), int(req.frames[found[-1]])
+    frames_all = all_frames
+    chosen_all = np.concatenate([hist_c, chosen]) if h else chosen
+    keep = state.get("keep_frames")
+    if keep is not None:
+        first = np.searchsorted(frames_all, frames_all[-1] - keep, side="left")
+        frames_all, chosen_all = frames_all[first:], chosen_all[first:]
+    state["frames"], state["chosen"] = frames_all.copy(), chosen_all.copy()
+    return chosen
 
 
 #: Overlap frames compared by the join cost (the first ones; enough to judge a seam).
 JOIN_FRAMES = 8
 
 
-def _sequential_choice(corpus: Corpus, s, ids: np.ndarray, cost: np.ndarray, req: MatchRequest) -> np.ndarray:
-    """Choices in time order: taboo and join cost depend on the previous choices."""
+def _sequential_choice(corpus: Corpus, s, ids: np.ndarray, cost: np.ndarray, req: MatchRequest,
+                       horizon: np.ndarray, history: np.ndarray, state: dict) -> np.ndarray:
+    """Choices in time order: taboo and join cost depend on the previous choices.
+
+    ``horizon[i]`` indexes ``history + chosen`` (the voice's earlier choices first)."""
     e = ids.shape[0]
     pose = None
     if np.any(req.join > 0):
         pose = pose_positions(corpus)[:, corpus.animated_joints]
     offsets = np.array([t.frame_offset for t in corpus.takes], dtype=np.int64)
     first_frame = offsets[s.take] + s.start  # corpus frame of each grain's frame 0
-    horizon = np.searchsorted(req.frames, req.frames - req.taboo * corpus.fps, side="left")
-    chosen = np.full(e, -1, np.int64)
-    prev = -1
-    prev_frame = 0
+    h = history.size
+    chosen_all = np.concatenate([history, np.full(e, -1, np.int64)])
+    chosen = chosen_all[h:]
+    prev = int(state.get("prev", -1))
+    prev_frame = int(state.get("prev_frame", 0))
     for i in range(e):
         c = cost[i].copy()
-        if req.taboo[i] > 0 and horizon[i] < i:
-            recent = chosen[horizon[i]:i]
+        if req.taboo[i] > 0 and horizon[i] < h + i:
+            recent = chosen_all[horizon[i]:h + i]
             c[np.isin(ids[i], recent[recent >= 0])] = np.inf
         if pose is not None and req.join[i] > 0 and prev >= 0:
             lag = int(req.frames[i] - prev_frame)

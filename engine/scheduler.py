@@ -8,8 +8,14 @@ frame by frame in a live performance and over a whole array of frames offline, w
 float64 additions in the same order (``np.cumsum`` adds sequentially), so both give the same
 events.
 
-Jitter then moves each onset by up to ``jitter / 2`` of the local interval either way,
-uniformly, drawn from the voice's own generator.
+Jitter then *delays* each onset by up to ``jitter`` of the local interval, uniformly, drawn
+from the voice's own generator. Delaying only (never moving an onset earlier) keeps the
+schedule causal: whether an event exists is decided at its undelayed frame, from densities
+before it, so a controller change never affects an event that has already sounded.
+
+The streaming form (:func:`onsets_in_block`, :class:`SchedulerState`) runs the accumulator
+over consecutive blocks of frames and gives, block by block, exactly the events of one call
+over all frames (the carried phase continues the same sequential sum).
 """
 
 from __future__ import annotations
@@ -18,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Onsets", "onsets_from_density", "apply_jitter"]
+__all__ = ["Onsets", "SchedulerState", "onsets_from_density", "onsets_in_block", "apply_jitter", "jitter_delays"]
 
 
 @dataclass
@@ -75,20 +81,75 @@ def onsets_from_density(density: np.ndarray, fps: float, phase0: float = 0.0) ->
     return Onsets(frames, frames / fps, interval)
 
 
-def apply_jitter(onsets: Onsets, jitter: np.ndarray, fps: float, num_frames: int,
-                 rng: np.random.Generator) -> Onsets:
-    """Move each onset by ``(u - 0.5) * jitter * interval`` seconds, ``u ~ U(0, 1)`` per event.
+@dataclass
+class SchedulerState:
+    """What the accumulator carries from one block of frames to the next.
 
-    ``jitter`` ``(E,)`` in [0, 1] (0: no draw is made at all, so adding ``jitter 0`` changes
-    nothing). Onsets are rounded to frames, kept inside ``0 .. num_frames - 1`` and re-sorted
-    (stable, so equal frames keep their order).
+    phase : the phase before the block's first frame; next_event : number of the next event.
+    """
+
+    phase: float = 0.0
+    next_event: int = 0
+
+
+def onsets_in_block(density: np.ndarray, fps: float, frame0: int, state: SchedulerState) -> Onsets:
+    """Onsets starting in frames ``frame0 .. frame0 + len(density) - 1`` (``density`` is theirs).
+
+    Continues ``state`` (updated in place). Over consecutive blocks the events, frames and
+    intervals are bit-identical to :func:`onsets_from_density` over all frames at once.
+    """
+    d = np.asarray(density, dtype=np.float64)
+    if d.ndim != 1:
+        raise ValueError(f"density must be one value per frame, got shape {d.shape}")
+    if not np.all(np.isfinite(d)) or np.any(d < 0):
+        raise ValueError("density must be finite and >= 0")
+    empty = Onsets(np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
+    if d.size == 0:
+        return empty
+    # phase[i] = phase before frame frame0 + i; one sequential sum continued from the carry.
+    phase = np.cumsum(np.concatenate([[state.phase], d / fps]))
+    first = state.next_event
+    last = int(np.floor(phase[-2] + 1e-12))
+    state.phase = float(phase[-1])
+    if last < first:
+        return empty
+    state.next_event = last + 1
+    n = np.arange(first, last + 1, dtype=np.float64)
+    local = np.searchsorted(phase[:-1], n - 1e-12, side="left").astype(np.int64)
+    dens = d[local]
+    interval = np.where(dens > 0, 1.0 / np.maximum(dens, 1e-300), np.inf)
+    frames = local + int(frame0)
+    return Onsets(frames, frames / fps, interval)
+
+
+def jitter_delays(onsets: Onsets, jitter: np.ndarray, fps: float, rng: np.random.Generator) -> np.ndarray:
+    """Frames each onset is delayed by: ``rint(u * jitter * interval * fps)``, ``u ~ U(0, 1)``.
+
+    One draw per onset whose ``jitter`` is > 0, in onset order (onsets with jitter 0 draw
+    nothing and are not moved, so ``jitter 0`` changes nothing); an infinite interval (density
+    0) gives no delay. Returns ``(E,)`` int64 >= 0.
     """
     j = np.asarray(jitter, dtype=np.float64)
-    if len(onsets) == 0 or not np.any(j > 0):
+    out = np.zeros(len(onsets), np.int64)
+    on = j > 0
+    if not on.any():
+        return out
+    u = rng.random(int(np.count_nonzero(on)))
+    iv = onsets.interval[on]
+    shift = u * j[on] * np.where(np.isfinite(iv), iv, 0.0)
+    out[on] = np.rint(shift * fps).astype(np.int64)
+    return out
+
+
+def apply_jitter(onsets: Onsets, jitter: np.ndarray, fps: float, num_frames: int,
+                 rng: np.random.Generator) -> Onsets:
+    """Delay each onset by :func:`jitter_delays`; onsets delayed to ``num_frames`` or later are
+    dropped; the rest are re-sorted by frame (stable: equal frames keep their order)."""
+    if len(onsets) == 0 or not np.any(np.asarray(jitter) > 0):
         return onsets
-    u = rng.random(len(onsets))
-    shift = (u - 0.5) * j * np.where(np.isfinite(onsets.interval), onsets.interval, 0.0)
-    frames = np.clip(np.rint(onsets.times * fps + shift * fps), 0, max(num_frames - 1, 0)).astype(np.int64)
+    frames = onsets.frames + jitter_delays(onsets, jitter, fps, rng)
+    keep = frames < num_frames
+    frames, interval = frames[keep], onsets.interval[keep]
     order = np.argsort(frames, kind="stable")
     frames = frames[order]
-    return Onsets(frames, frames / fps, onsets.interval[order])
+    return Onsets(frames, frames / fps, interval[order])

@@ -17,6 +17,9 @@ frame) and returns one float64 value per time::
   times (a live engine evaluating event by event) and cumulative signals continue where they
   stopped: a drunk walk from its last position, a sequence from its next step, a per-span
   random value keeps the value it drew for a span. Without it every call starts afresh.
+  :func:`assign_generators` gives each random node of a signal its own generator inside such a
+  state, so that chunks draw exactly what one call draws even where random nodes are nested
+  (the renderer does this for every signal it evaluates).
 
 Units are already resolved: times in seconds, rates per second, angles in degrees.
 :meth:`Signal.bounds` gives a static range (possibly infinite) used to check values before a
@@ -34,7 +37,7 @@ import numpy as np
 
 __all__ = [
     "Signal", "Const", "BinOp", "Neg", "Clip", "Round", "Curve", "Env", "Seq", "Uniform", "Gauss",
-    "Brown", "Lfo", "Midi", "Controllers", "ramp", "as_times", "controller_value",
+    "Brown", "Lfo", "Midi", "Controllers", "ramp", "as_times", "controller_value", "assign_generators",
 ]
 
 Controllers = Union[None, Mapping, Callable[[int, int], Any]]
@@ -94,6 +97,51 @@ def _need_rng(rng, what: str) -> np.random.Generator:
     if rng is None:
         raise ValueError(f"{what} is random: pass a numpy Generator as rng")
     return rng
+
+
+def _node_rng(sig: Signal, rng, state: dict | None, what: str) -> np.random.Generator:
+    """The generator ``sig`` draws from: its own one if :func:`assign_generators` gave it one
+    in ``state``, else ``rng``."""
+    if state is not None:
+        own = state.get(_key(sig), {}).get("rng")
+        if own is not None:
+            return own
+    return _need_rng(rng, what)
+
+
+def draws_itself(sig: Signal) -> bool:
+    """True for a signal that draws random numbers itself (not only through its children)."""
+    if isinstance(sig, (Uniform, Gauss, Brown)):
+        return True
+    return isinstance(sig, Seq) and sig.order != "cycle" and len(sig.items) > 1
+
+
+def assign_generators(sig: Signal, rng: np.random.Generator, state: dict) -> dict:
+    """Give every random node of ``sig`` its own generator in ``state`` and return ``state``.
+
+    The first random node in pre-order keeps ``rng`` itself (so a signal with one random node
+    draws exactly as before); the ``n``-th further one gets a stream spawned from ``rng``'s
+    seed sequence with ``n`` appended to its spawn key. With one generator per node, a signal
+    evaluated in consecutive chunks (``state``) draws the same numbers as in one call, however
+    its random nodes interleave their draws (a nested ``uniform(uniform(0, 1), 2)``, a ramp
+    between two random levels).
+    """
+    seen: list[Signal] = []
+    stack = [sig]
+    while stack:
+        s = stack.pop()
+        if draws_itself(s) and s not in seen:
+            seen.append(s)
+        stack.extend(reversed(s.children()))
+    ss = getattr(rng.bit_generator, "seed_seq", None)
+    for n, s in enumerate(seen):
+        if n == 0 or not isinstance(ss, np.random.SeedSequence):
+            own = rng
+        else:
+            child = np.random.SeedSequence(entropy=ss.entropy, spawn_key=tuple(ss.spawn_key) + (n,))
+            own = np.random.Generator(type(rng.bit_generator)(child))
+        state.setdefault(_key(s), {})["rng"] = own
+    return state
 
 
 # ---- arithmetic ------------------------------------------------------------------------------------
@@ -345,15 +393,19 @@ class Seq(Signal):
         if self.order == "cycle" or m == 1:
             idx = steps % m
         elif self.order == "random":
-            g = _need_rng(rng, "seq(order=random)")
+            g = _node_rng(self, rng, state, "seq(order=random)")
             idx = _draws(st, "idx", steps, needed, per_event, lambda n: g.integers(0, m, n))
         else:  # norepeat: each index moves on by 1..m-1 places from the one before
-            g = _need_rng(rng, "seq(order=norepeat)")
+            g = _node_rng(self, rng, state, "seq(order=norepeat)")
             if per_event:
+                # The first index is drawn before the jumps, so chunks draw what one call draws.
                 prev = st.get("last", None)
+                first = g.integers(0, m) if prev is None and t.shape[0] else None
                 jumps = 1 + g.integers(0, m - 1, t.shape[0])
-                if prev is None:
-                    jumps[0] = g.integers(0, m) if t.shape[0] else 0
+                if first is not None:
+                    jumps[0] = first
+                    prev = 0
+                elif prev is None:
                     prev = 0
                 idx = (prev + np.cumsum(jumps)) % m
                 if t.shape[0]:
@@ -362,9 +414,12 @@ class Seq(Signal):
                 def draw_path(n, st=st):
                     have = st.get("path")
                     prev = int(have[-1]) if have is not None and have.shape[0] else None
+                    first = g.integers(0, m) if prev is None and n else None
                     jumps = 1 + g.integers(0, m - 1, n)
-                    if prev is None:
-                        jumps[0] = g.integers(0, m) if n else 0
+                    if first is not None:
+                        jumps[0] = first
+                        prev = 0
+                    elif prev is None:
                         prev = 0
                     return (prev + np.cumsum(jumps)) % m
                 idx = _draws(st, "path", steps, needed, False, draw_path)
@@ -397,7 +452,7 @@ class Uniform(Signal):
     every: float | None = None
 
     def _eval(self, t, rng, controllers, state):
-        g = _need_rng(rng, "uniform(...)")
+        g = _node_rng(self, rng, state, "uniform(...)")
         steps, needed, st = _steps(self, t, self.every, state)
         u = _draws(st, "u", steps, needed, self.every is None, g.random)
         lo = self.lo._eval(t, rng, controllers, state)
@@ -425,7 +480,7 @@ class Gauss(Signal):
     every: float | None = None
 
     def _eval(self, t, rng, controllers, state):
-        g = _need_rng(rng, "gauss(...)")
+        g = _node_rng(self, rng, state, "gauss(...)")
         steps, needed, st = _steps(self, t, self.every, state)
         z = _draws(st, "z", steps, needed, self.every is None, g.standard_normal)
         return self.mean._eval(t, rng, controllers, state) + self.deviation._eval(t, rng, controllers, state) * z
@@ -471,7 +526,7 @@ class Brown(Signal):
     every: float | None = None
 
     def _eval(self, t, rng, controllers, state):
-        g = _need_rng(rng, "brown(...)")
+        g = _node_rng(self, rng, state, "brown(...)")
         steps, needed, st = _steps(self, t, self.every, state)
         start = (self.lo + self.hi) / 2 if self.start is None else self.start
         if self.every is None:

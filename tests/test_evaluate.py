@@ -121,3 +121,25 @@ def test_cli_evaluate_bad_model_is_one_line_error(tmp_path, capsys):
     assert main(["evaluate", "--corpus", str(bad), str(DATA / "61_10_scaled.bvh")]) == 1
     err = capsys.readouterr().err
     assert "bad.safetensors" in err and "Traceback" not in err
+
+
+def test_evaluate_reports_refinement_and_it_helps(real):
+    m, g = real
+    model = GrainModel.from_training_grains(TINY.replace(refine_steps=10), m.skeleton, g, seed=0)
+    few = cut_grains(motion_features(m), 8, 4, g.starts[:128])
+    refined = evaluate_model(model, few)
+    plain = evaluate_model(model, few, refine_steps=0)
+    assert refined["refine_steps"] == 10 and plain["refine_steps"] == 0
+    assert refined["angle_error_deg"] < plain["angle_error_deg"]
+    assert refined["pca_angle_error_deg"] == plain["pca_angle_error_deg"]  # the baseline does not move
+
+
+def test_cli_evaluate_refine_steps(real, tmp_path, capsys):
+    m, g = real
+    path = tmp_path / "m.safetensors"
+    save_model(GrainModel.from_training_grains(TINY, m.skeleton, g, seed=0), path)
+    take = str(DATA / "61_10_scaled.bvh")
+    assert main(["evaluate", "--corpus", str(path), take, "--source-fps", "60", "--refine-steps", "1", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["scales"]["t8"]["refine_steps"] == 1
+    assert main(["evaluate", "--corpus", str(path), take, "--refine-steps", "-1"]) == 1
+    assert "--refine-steps must be 0 or more" in capsys.readouterr().err

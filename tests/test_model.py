@@ -170,3 +170,78 @@ def test_random_latents_decode_to_plausible_motion(take, fitted):
         ratio = (_angular_speeds(out.rotations, out.fps)[..., joints] / limit_all[joints]).max(axis=(1, 2))
         assert ratio.max() <= 1.0, (model.config.name, ratio.max())
         assert np.median(ratio) < 0.6, (model.config.name, np.median(ratio))
+
+
+
+def test_quat_loss_angle_is_the_geodesic_angle(fitted):
+    """A target turned by 10 degrees at every animated joint: "angle" gives 10 deg in radians,
+    "sin_half" gives sin(5 deg)."""
+    from corpus.torch_fk import qmul
+
+    model, g = fitted
+    x = model.grain_tensor(g)[:16]
+    q, root = model.split_channels(model.denormalize(x))
+    half = np.radians(10.0) / 2
+    r = torch.tensor([np.cos(half), 0.0, np.sin(half), 0.0], dtype=torch.float32)
+    y = model.normalize(torch.cat([qmul(q, r.expand_as(q)).flatten(-2), root], dim=-1))
+    angle_model = GrainModel(model.config.replace(quat_loss="angle"), model.skeleton, model.stats,
+                             model.autoencoder, model.discriminator)
+    assert float(angle_model.loss_terms(y, x)["quat"]) == pytest.approx(np.radians(10.0), rel=1e-3)
+    assert float(model.loss_terms(y, x)["quat"]) == pytest.approx(np.sin(half), rel=1e-3)
+    bad = GrainModel(model.config.replace(quat_loss="nope"), model.skeleton, model.stats,
+                     model.autoencoder, model.discriminator)
+    with pytest.raises(CorpusError, match="unknown quat_loss"):
+        bad.loss_terms(y, x)
+
+
+def _model_with(model: GrainModel, **changes) -> GrainModel:
+    """The same networks and statistics under a changed config (encode settings)."""
+    return GrainModel(model.config.replace(**changes), model.skeleton, model.stats, model.autoencoder,
+                      model.discriminator)
+
+
+def _angle_error(model: GrainModel, g, z) -> float:
+    from corpus.evaluate import angle_error_deg
+
+    return angle_error_deg(g.rotations, model.decode(z).rotations, model.config.joint_indices)
+
+
+def test_refinement_lowers_the_error_deterministically(take, fitted):
+    """Refined encodings reconstruct a real take better than the encoder's; bytes are repeatable,
+    a grain's latent does not depend on the other grains of the batch, the decoder is untouched."""
+    model, _ = fitted
+    _, f = take
+    g = cut_grains(f, 8, 3)  # other grains than the fitted model was built from
+    before = {k: v.clone() for k, v in model.autoencoder.state_dict().items()}
+    z0 = model.encode(g)
+    refined = _model_with(model, refine_steps=15)
+    z = refined.encode(g)
+    assert _angle_error(model, g, z) < 0.99 * _angle_error(model, g, z0)  # PCA-like: 8.93 -> 8.76 deg
+    assert not np.array_equal(z, z0)
+    np.testing.assert_array_equal(refined.encode(g), z)
+    with torch.no_grad():  # callers' no_grad does not switch refinement off
+        np.testing.assert_array_equal(refined.encode(g), z)
+    ids = np.arange(5, len(g), 7)
+    sub = refined.encode(cut_grains(f, 8, 3, g.starts[ids]), batch_size=16)
+    np.testing.assert_allclose(sub, z[ids], atol=1e-5)
+    np.testing.assert_array_equal(refined.encode(g, refine_steps=0), z0)
+    for k, v in model.autoencoder.state_dict().items():
+        assert torch.equal(v, before[k]), k
+    assert all(p.requires_grad for p in model.autoencoder.parameters())
+    assert GrainModel.from_bytes(refined.to_bytes()).config.refine_steps == 15
+
+
+def test_refinement_helps_the_default_model_on_a_real_take():
+    """The shipped short-scale model on 150 grains of take 61_06 (held out by the seed-0
+    split): refinement with the model's settings (20 steps when it has none) lowers the angle
+    error by more than 5 % (measured: 10 % on the session-1 model, whole held-out takes)."""
+    path = DEFAULT_MODELS["8"]
+    if not path.exists():
+        pytest.skip("no default model")
+    model = load_model(path)
+    f = motion_features(prepare_take(read_bvh(DATA / "61_06_scaled.bvh", fps=60), 50))
+    g = cut_grains(f, 8, 8, np.arange(0, 150 * 8, 8))
+    steps = model.config.refine_steps or 20
+    plain = _angle_error(model, g, model.encode(g, refine_steps=0))
+    refined = _angle_error(model, g, model.encode(g, refine_steps=steps))
+    assert refined < 0.95 * plain, (refined, plain)

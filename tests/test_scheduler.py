@@ -3,7 +3,13 @@
 import numpy as np
 import pytest
 
-from engine.scheduler import apply_jitter, onsets_from_density
+from engine.scheduler import (
+    SchedulerState,
+    apply_jitter,
+    jitter_delays,
+    onsets_from_density,
+    onsets_in_block,
+)
 
 
 def test_constant_density_gives_evenly_spaced_onsets_from_frame_0():
@@ -51,14 +57,47 @@ def test_zero_density_gives_no_events_and_bad_density_is_refused():
         onsets_from_density(np.array([-1.0]), 50)
 
 
-def test_jitter_moves_onsets_within_half_the_interval_and_is_seeded():
+def test_jitter_delays_onsets_by_up_to_the_interval_and_is_seeded():
     ons = onsets_from_density(np.full(500, 10.0), 50)
     a = apply_jitter(ons, np.full(len(ons), 1.0), 50, 500, np.random.default_rng(1))
     b = apply_jitter(ons, np.full(len(ons), 1.0), 50, 500, np.random.default_rng(1))
     c = apply_jitter(ons, np.full(len(ons), 1.0), 50, 500, np.random.default_rng(2))
     assert np.array_equal(a.frames, b.frames) and not np.array_equal(a.frames, c.frames)
-    moved = np.sort(a.frames) - ons.frames
-    assert np.abs(moved).max() <= 3  # half of 5 frames, rounded
+    delays = ons.frames[:len(a)] + jitter_delays(ons, np.full(len(ons), 1.0), 50, np.random.default_rng(1))[:len(a)]
+    assert np.array_equal(np.sort(delays[delays < 500]), a.frames)
+    moved = jitter_delays(ons, np.full(len(ons), 1.0), 50, np.random.default_rng(1))
+    assert moved.min() >= 0 and moved.max() <= 5 and moved.max() >= 4  # never earlier; up to one interval
+    assert len(np.unique(moved)) >= 5
     assert np.all(np.diff(a.frames) >= 0)
     same = apply_jitter(ons, np.zeros(len(ons)), 50, 500, np.random.default_rng(1))
     assert same is ons
+
+
+def test_onsets_in_blocks_equal_one_call_for_any_partition():
+    rng = np.random.default_rng(5)
+    d = np.abs(rng.normal(12, 8, 2000))
+    d[300:400] = 0.0
+    whole = onsets_from_density(d, 60)
+    for sizes in ([1], [7], list(rng.integers(1, 90, 200))):
+        st = SchedulerState()
+        frames, iv, a, i = [], [], 0, 0
+        while a < d.size:
+            n = int(sizes[min(i, len(sizes) - 1)])
+            ons = onsets_in_block(d[a:a + n], 60, a, st)
+            frames.append(ons.frames)
+            iv.append(ons.interval)
+            a += n
+            i += 1
+        assert np.array_equal(np.concatenate(frames), whole.frames)
+        assert np.array_equal(np.concatenate(iv), whole.interval)
+
+
+def test_jitter_draws_nothing_for_events_without_jitter():
+    ons = onsets_from_density(np.full(100, 10.0), 50)
+    j = np.zeros(len(ons))
+    j[3] = 1.0
+    g = np.random.default_rng(1)
+    jitter_delays(ons, j, 50, g)
+    h = np.random.default_rng(1)
+    h.random(1)
+    assert g.random() == h.random()  # exactly one draw was made

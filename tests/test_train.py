@@ -152,3 +152,34 @@ def test_torchrun_two_processes(tmp_path):
     ck = load_checkpoint(Path(str(out) + ".ckpt"))
     assert ck["world"] == 2 and ck["global_step"] == 3
     load_model(out)
+
+
+def test_all_takes_trains_on_every_take_and_keeps_the_last_weights():
+    two = load_takes([DATA / "61_10_scaled.bvh", DATA / "61_05_scaled.bvh"], 50, 60)
+    cfg = TINY.replace(patience=1, lr=5e-2)  # a large step: validation gets worse, patience would stop
+    tr = build_trainer(two, cfg, seed=0, all_takes=True)
+    assert tr.info["val_takes"] == [] and sorted(tr.info["train_takes"]) == sorted(t.name for t in two)
+    assert len(tr.train_x) == sum(len(cut_grains(t.features, 8, TINY.train_hop)) for t in two)
+    tr.run(epochs=3, progress=False)
+    assert tr.epoch == 3 and not tr.done  # no early stopping
+    last = _weights(tr)
+    model = tr.best_model()
+    assert model.info["best_epoch"] == 3 and model.info["all_takes"]
+    for k, v in tr.weights().items():
+        assert torch.equal(v, last[k]), k
+    split = build_trainer(two, cfg, seed=0)
+    assert len(split.info["val_takes"]) == 1
+
+
+def test_cli_all_takes_needs_epochs_and_resumes_only_as_all_takes(tmp_path, capsys):
+    out = tmp_path / "m.safetensors"
+    args = ["train", str(TAKE), str(DATA / "61_05_scaled.bvh"), "--preset", "8", "--source-fps", "60",
+            "-o", str(out), "--no-progress", "--threads", "1", "--max-steps", "2"]
+    assert main(args + ["--all-takes"]) == 1
+    assert "--all-takes needs --epochs" in capsys.readouterr().err
+    assert main(args + ["--all-takes", "--epochs", "1", "--refine-steps", "3"]) == 0
+    model = load_model(out)
+    assert model.info["all_takes"] and model.info["val_takes"] == [] and model.config.refine_steps == 3
+    ck = str(out) + ".ckpt"
+    assert main(args + ["--resume", ck, "--refine-steps", "3"]) == 1
+    assert "--all-takes" in capsys.readouterr().err

@@ -1,0 +1,487 @@
+"""The block renderer: a score rendered in consecutive blocks of frames, every stage's state carried.
+
+:class:`StreamRender` advances the timeline block by block (:meth:`StreamRender.advance`).
+Rendering a score in one block, or in any partition into blocks -- one frame at a time, seven
+at a time, random sizes, with controller changes arriving between blocks -- gives bit-identical
+frames. :func:`engine.render.render_program` renders in one block; a live
+:class:`engine.performance.Performance` renders a few frames ahead of the frame it plays and,
+when a controller changes, goes back to the last block state (:meth:`StreamRender.snapshot`)
+at or before the change and renders again from there.
+
+What is carried from block to block, stage by stage (``_VoiceState``, ``_DancerState``):
+
+* scheduling: each voice's phase accumulator and the number of its next event
+  (:class:`engine.scheduler.SchedulerState`), and the onsets that jitter delayed past the
+  block's end (they are emitted in the block they land in);
+* random numbers: one ``numpy.random.Generator`` per voice and purpose
+  (:class:`engine.render.VoiceRandom`), created once and carried; numpy's PCG64 draws in
+  pieces equal one long draw for every distribution the signals use (``random``,
+  ``uniform``, ``standard_normal``, ``integers``; tested);
+* signals: one ``state`` dict per voice and purpose (:mod:`engine.signals`: per-event step
+  counts, per-span draws, drunk-walk positions, the generator of each random node);
+* latent sources: distance travelled along each followed take, each random walk's position,
+  velocity and acceleration (:func:`engine.navigate.random_walk_chunk`), and each voice's
+  latest event (what a voice that follows or interpolates it reads);
+* match: the voice's previous grain and its frame (join cost) and its recent events' frames
+  and choices (taboo), trimmed to the longest taboo the score allows
+  (:func:`engine.resolve.match_events`);
+* mixing: each dancer's grains still sounding, the hemisphere chain's last event and sign,
+  the last frame's sign flips (:class:`engine.mix.MixStream`), the root's heading and
+  position sums (:class:`engine.mix.RootStream`);
+* resampling to the score's frame rate: the timeline frames the next output frame still needs.
+
+What keeps a block's arithmetic independent of the block's size: cumulative sums continue
+from their carried totals (``np.cumsum`` adds sequentially); per-event values are elementwise
+or row-wise; index search re-ranks every candidate with exact float64 distances computed per
+row and sorts by (distance, id), so an event's neighbours do not depend on which other events
+share its batch (BLAS or SIMD candidate search only proposes candidates, with a margin);
+decoding always runs at least :data:`engine.render.DECODE_MIN_ROWS` rows, where the decoder's
+rows are bit-identical whatever their position and the other rows (measured; tested); the
+mixer sums each frame's contributions in one canonical order.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+import engine.render  # noqa: F401  (the module; ``engine.render`` the attribute is the API function)
+from corpus.errors import GdanceError
+from corpus.quat import slerp
+from corpus.store import Corpus
+from engine.latent import LatentContext, VoiceTrajectory, evaluate_source, signal_values
+from engine.mix import BasePose, GrainBatch, MixStream, RootStream
+from engine.resolve import match_events
+from engine.scheduler import SchedulerState, jitter_delays, onsets_in_block
+from engine.score import program as P
+from engine.signals import assign_generators
+
+__all__ = ["BlockFrames", "StreamRender"]
+
+import sys as _sys
+
+R = _sys.modules["engine.render"]
+
+#: Frames per dancer of one block: ``{dancer: (root_positions (n, 3), rotations (n, J, 4))}`` float32.
+BlockFrames = dict
+
+
+@dataclass
+class _VoiceState:
+    gens: dict = field(default_factory=dict)       # purpose -> Generator
+    signals: dict = field(default_factory=dict)    # purpose -> signal state dict
+    sched: SchedulerState = field(default_factory=SchedulerState)
+    pending: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # delayed onsets' frames
+    carry: dict = field(default_factory=dict)      # latent source carries by path
+    last: tuple | None = None                      # (time, z (D,)) latest event
+    match: dict = field(default_factory=dict)
+
+
+@dataclass
+class _DancerState:
+    mixer: MixStream | None = None
+    root: RootStream | None = None
+    base: BasePose | None = None
+    lift: float = 0.0
+    tail: tuple | None = None   # resampling: (first frame index, positions (n, 3), rotations (n, J, 4))
+
+
+@dataclass
+class _State:
+    frame: int = 0           # next timeline frame to render
+    out: int = 0             # next output frame
+    voices: dict = field(default_factory=dict)
+    dancers: dict = field(default_factory=dict)
+    stats: R.RenderStats = field(default_factory=R.RenderStats)
+
+
+#: Decodes of up to this many latents (a small block's) run on one torch thread.
+SMALL_DECODE = 64
+
+
+def _copy_state(obj, memo: dict):
+    """A copy of the render state for a snapshot: containers and objects are copied, random
+    generators get a copy of their state, and numpy arrays are shared -- the renderer never
+    writes into a carried array (it replaces them), so sharing them is safe and keeps a
+    snapshot cheap (tens of microseconds, where ``copy.deepcopy`` took milliseconds)."""
+    if obj is None or isinstance(obj, (int, float, str, bool, bytes, np.ndarray, np.generic, BasePose)):
+        return obj
+    key = id(obj)
+    if key in memo:
+        return memo[key]
+    if isinstance(obj, dict):
+        out = memo[key] = {}
+        for k, v in obj.items():
+            out[k] = _copy_state(v, memo)
+        return out
+    if isinstance(obj, list):
+        out = memo[key] = []
+        out.extend(_copy_state(v, memo) for v in obj)
+        return out
+    if isinstance(obj, tuple):
+        out = memo[key] = tuple(_copy_state(v, memo) for v in obj)
+        return out
+    if isinstance(obj, np.random.Generator):
+        bg = type(obj.bit_generator)()
+        bg.state = obj.bit_generator.state
+        out = memo[key] = np.random.Generator(bg)
+        return out
+    out = object.__new__(type(obj))
+    memo[key] = out
+    out.__dict__.update({k: _copy_state(v, memo) for k, v in obj.__dict__.items()})
+    return out
+
+
+def _decode_one_thread(model, z: np.ndarray):
+    """Decode a block's few latents on one torch thread: torch's threading splits every small
+    op of the recurrence and waits for all threads at each, 10x slower and more when another
+    process holds a core. The bits do not depend on the thread count (tested)."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return R._decode(model, z)
+    finally:
+        torch.set_num_threads(threads)
+
+
+class StreamRender:
+    """A score rendered block by block (module docstring).
+
+    Parameters
+    ----------
+    program, corpus, seed, duration : as :func:`engine.render.render_program` (resolved).
+    controllers : ``None``, a mapping, or a :class:`engine.midi.ControllerTimeline`. A timeline
+        may grow while rendering (a live performance appends to it): a block only reads the
+        controllers at its own frames' times.
+    decode_cache : keep decoded grains by latent (what a performance re-rendering after a
+        controller change decodes again); 0 for none.
+    keep_events : collect every resolved event in :attr:`events` (one :class:`RenderResult`'s
+        ``voices``; the offline render keeps them).
+
+    Attributes
+    ----------
+    num_frames : timeline frames (corpus fps). out_frames : output frames (score fps).
+    frame / out : next timeline / output frame.
+    """
+
+    def __init__(self, program: P.ScoreProgram, corpus: Corpus, seed: int, duration: float, controllers=None,
+                 decode_cache: int = 0, keep_events: bool = False):
+        self.program = program
+        self.corpus = corpus
+        self.seed = int(seed)
+        self.duration = float(duration)
+        self.controllers = controllers
+        self.fps = float(corpus.fps)
+        self.out_fps = float(program.fps)
+        self.num_frames = int(np.ceil(self.duration * self.fps - 1e-9))
+        self.resampled = program.fps != corpus.fps
+        if self.resampled:
+            self.num_frames += 1  # one more frame so resampling covers the last output frame
+            n = int(np.floor((self.num_frames - 1) * self.out_fps / self.fps + 1e-9)) + 1
+        else:
+            n = self.num_frames
+        self.out_frames = min(n, round(self.duration * self.out_fps))
+        self._traj_cache: dict = {}
+        self._cache: OrderedDict | None = OrderedDict() if decode_cache else None
+        self._cache_size = int(decode_cache)
+        self.keep_events = keep_events
+        self.events: dict[str, list[R.VoiceEvents]] = {}
+        self._weights: dict[str, P.Signal | None] = {}
+        self._dancer_of: dict[str, P.DancerProgram] = {}
+        for d in program.dancers:
+            entries = {m.voice: m.weight for m in d.mix}
+            for v in d.voices:
+                self._weights[v.qualname] = entries.get(v.name)
+                self._dancer_of[v.qualname] = d
+        self._taboo_keep: dict[str, int | None] = {}
+        for qn in program.voice_order:
+            v = program.voice(qn)
+            keep = None
+            if isinstance(v.resolve, P.MatchSpec):
+                hi = v.resolve.taboo.bounds()[1]
+                keep = int(np.ceil(hi * self.fps)) + 1 if np.isfinite(hi) else None
+            self._taboo_keep[qn] = keep
+        self._still = np.setdiff1d(np.arange(corpus.skeleton.num_joints), corpus.animated_joints)
+        self.state = _State()
+        self.state.stats.fps = program.fps
+        self.state.stats.dancers = len(program.dancers)
+        for qn in program.voice_order:
+            self.state.voices[qn] = _VoiceState()
+        for d in program.dancers:
+            self.state.dancers[d.name] = _DancerState()
+
+    # --- state ------------------------------------------------------------------------------
+    @property
+    def frame(self) -> int:
+        return self.state.frame
+
+    @property
+    def out(self) -> int:
+        return self.state.out
+
+    @property
+    def done(self) -> bool:
+        return self.state.frame >= self.num_frames
+
+    @property
+    def stats(self) -> R.RenderStats:
+        return self.state.stats
+
+    def snapshot(self) -> _State:
+        """A copy of everything the next block depends on (restore it with :meth:`restore`)."""
+        return _copy_state(self.state, {})
+
+    def restore(self, snap: _State) -> None:
+        """Go back to a :meth:`snapshot`: the next block renders from its frame again."""
+        self.state = _copy_state(snap, {})
+
+    # --- corpus access for latent sources -------------------------------------------------
+    def take_rows(self, take: str, scale: str):
+        key = (take, scale)
+        if key not in self._traj_cache:
+            s = self.corpus.scale(scale)
+            t = self.corpus.take_index(take)
+            rows = np.nonzero(s.take == t)[0]
+            if rows.size == 0:
+                raise GdanceError(f"take {take!r} is shorter than one grain of scale {scale!r}")
+            rows = rows[np.argsort(s.start[rows], kind="stable")]
+            self._traj_cache[key] = (rows, s.start[rows] / self.fps, s.latents[rows].astype(np.float64))
+        return self._traj_cache[key]
+
+    def _take_trajectory(self, take: str, scale: str):
+        _, starts, lat = self.take_rows(take, scale)
+        return starts, lat
+
+    def _point(self, take: str, t: float, scale: str) -> np.ndarray:
+        return self.corpus.latents(scale)[self.corpus.grain_at(scale, take, t)].astype(np.float64)
+
+    # --- random streams and signal states ----------------------------------------------------
+    def _rng(self, vs: _VoiceState, qn: str, purpose: str) -> np.random.Generator:
+        g = vs.gens.get(purpose)
+        if g is None:
+            g = vs.gens[purpose] = R.VoiceRandom(self.seed, qn)(purpose)
+        return g
+
+    def _sigstate(self, vs: _VoiceState, qn: str, purpose: str, sig) -> dict:
+        st = vs.signals.get(purpose)
+        if st is None:
+            st = vs.signals[purpose] = assign_generators(sig, self._rng(vs, qn, purpose), {}) \
+                if sig.is_random else {}
+        return st
+
+    def _ev(self, vs, qn, purpose, sig, times) -> np.ndarray:
+        return signal_values(sig, times, self._rng(vs, qn, purpose), self.controllers,
+                             self._sigstate(vs, qn, purpose, sig))
+
+    # --- one block --------------------------------------------------------------------------
+    def advance(self, n: int) -> tuple[int, BlockFrames]:
+        """Render the next ``n`` timeline frames (fewer at the end).
+
+        Returns ``(first output frame, {dancer: (root_positions (m, 3), rotations (m, J, 4))})``:
+        the output frames (score fps) this block completes, ``m >= 0``.
+        """
+        st = self.state
+        a = st.frame
+        b = min(self.num_frames, a + max(int(n), 1))
+        if b <= a:
+            return st.out, {d.name: self._empty() for d in self.program.dancers}
+        trajectories: dict[str, VoiceTrajectory] = {}
+        events: dict[str, R.VoiceEvents] = {}
+        for qn in self.program.voice_order:
+            ev = self._schedule(qn, a, b, trajectories)
+            events[qn] = ev
+        self._resolve(events)
+        out0 = st.out
+        frames: BlockFrames = {}
+        for d in self.program.dancers:
+            frames[d.name] = self._mix(d, [events[v.qualname] for v in d.voices], a, b)
+        st.frame = b
+        m = next(iter(frames.values()))[0].shape[0] if frames else 0
+        st.out = out0 + m
+        st.stats.frames = st.out
+        return out0, frames
+
+    def _empty(self):
+        j = self.corpus.skeleton.num_joints
+        return np.zeros((0, 3), np.float32), np.zeros((0, j, 4), np.float32)
+
+    def _schedule(self, qn: str, a: int, b: int, trajectories: dict) -> R.VoiceEvents:
+        voice = self.program.voice(qn)
+        vs = self.state.voices[qn]
+        fps = self.fps
+        grid = np.arange(a, b) / fps
+        density = self._ev(vs, qn, "density", voice.density, grid)
+        ons = onsets_in_block(np.maximum(density, 0.0), fps, a, vs.sched)
+        landing = ons.frames
+        if len(ons):
+            jitter = self._ev(vs, qn, "jitter", voice.jitter, ons.times)
+            landing = ons.frames + jitter_delays(ons, jitter, fps, self._rng(vs, qn, "onsets"))
+        landing = np.concatenate([vs.pending, landing]) if vs.pending.size else landing
+        landing = landing[landing < self.num_frames]  # delayed past the end: dropped
+        now = landing < b
+        vs.pending = landing[~now]
+        frames = np.sort(landing[now], kind="stable")
+        t = frames / fps
+        scale = self.corpus.scale(voice.scale)
+        gains = self._ev(vs, qn, "gain", voice.gain, t)
+        weight = self._weights[qn]
+        gains = gains * self._ev(vs, qn, "mix", weight, t) if weight is not None else np.zeros_like(gains)
+        ctx = LatentContext(self._take_trajectory, self._point, trajectories,
+                            lambda p: self._rng(vs, qn, p), self.controllers, fps, self.num_frames,
+                            states=lambda p, sig: self._sigstate(vs, qn, p, sig), carry=vs.carry, block=(a, b))
+        z, follow = evaluate_source(voice.source, t, scale.name, ctx, scale.latent_dim)
+        z = np.asarray(z, dtype=np.float64).reshape(t.size, scale.latent_dim)
+        win = R._windows(voice.window, scale.length, t,
+                         lambda p, sig, times: self._ev(vs, qn, p, sig, times))
+        exact = np.full(t.size, -1, np.int64)
+        if follow is not None and t.size:
+            take, tt = follow
+            rows, starts, _ = self.take_rows(take, scale.name)
+            idx = np.rint(np.interp(tt, starts, np.arange(len(starts)))).astype(np.int64)
+            exact = rows[np.clip(idx, 0, len(rows) - 1)]
+        # What a voice following this one reads in this block: its latest earlier event, then these.
+        if vs.last is not None:
+            tr = VoiceTrajectory(np.concatenate([[vs.last[0]], t]), np.concatenate([vs.last[1][None], z]))
+        else:
+            tr = VoiceTrajectory(t, z)
+        trajectories[qn] = tr
+        if t.size:
+            vs.last = (float(t[-1]), z[-1].copy())
+        return R.VoiceEvents(voice, frames, t, gains, np.asarray(win, np.float32), z, exact)
+
+    def _resolve(self, events: dict[str, R.VoiceEvents]) -> None:
+        stats = self.state.stats
+        decode_jobs: dict[str, list[str]] = {}
+        for qn, ev in events.items():
+            R._keep(ev, ev.gains > 0)  # only events that are heard need frames
+            if isinstance(ev.voice.resolve, P.MatchSpec):
+                vs = self.state.voices[qn]
+                req = R.match_request(self.corpus, ev, lambda p, sig, times, vs=vs, qn=qn: self._ev(vs, qn, p, sig, times))
+                vs.match["keep_frames"] = self._taboo_keep[qn]
+                ids = match_events(self.corpus, ev.voice.scale, req, vs.match)
+                found = ids >= 0
+                stats.dropped += int(np.count_nonzero(~found))
+                R._keep(ev, found)
+                ev.grains = ids[found]
+                stats.lookups += int(found.sum())
+            else:
+                decode_jobs.setdefault(ev.voice.scale, []).append(qn)
+                stats.decodes += len(ev.frames)
+        for scale, qns in decode_jobs.items():
+            sizes = [events[qn].z.shape[0] for qn in qns]
+            if not any(sizes):
+                continue
+            # One model call for every voice of the scale: rows do not depend on the other rows.
+            model = self.corpus.model(scale)
+            got = self._decode(model, scale, np.concatenate([events[qn].z for qn in qns]))
+            start = 0
+            for qn, n in zip(qns, sizes):
+                events[qn].decoded = R._slice_grains(got, start, start + n) if n else None
+                start += n
+        stats.events = stats.lookups + stats.decodes
+        if self.keep_events:
+            for qn, ev in events.items():
+                self.events.setdefault(qn, []).append(ev)
+
+    def _decode(self, model, scale: str, z: np.ndarray):
+        if self._cache is None:
+            return _decode_one_thread(model, z) if z.shape[0] <= SMALL_DECODE else R._decode(model, z)
+        z32 = np.ascontiguousarray(z, dtype=np.float32)
+        keys = [(scale, row.tobytes()) for row in z32]
+        missing = [i for i, k in enumerate(keys) if k not in self._cache]
+        if missing:
+            got = _decode_one_thread(model, z32[missing])
+            for n, i in enumerate(missing):
+                self._cache[keys[i]] = R._slice_grains(got, n, n + 1)
+            while len(self._cache) > self._cache_size:
+                self._cache.popitem(last=False)
+        rows = [self._cache[k] for k in keys]
+        for k in keys:
+            self._cache.move_to_end(k)
+        from corpus.grains import Grains
+
+        cat = lambda name: np.concatenate([getattr(g, name) for g in rows])
+        return Grains(cat("rotations"), cat("root_height"), cat("root_velocity"), cat("yaw_rate"), cat("starts"),
+                      rows[0].fps)
+
+    def _mix(self, dancer: P.DancerProgram, voices: list[R.VoiceEvents], a: int, b: int):
+        ds = self.state.dancers[dancer.name]
+        sources = []
+        for ev in voices:
+            if ev.frames.size == 0:
+                continue
+            if ev.grains is not None:
+                grains = self.corpus.grain_features(ev.voice.scale, ev.grains, canonical=False)
+            elif ev.decoded is not None:
+                grains = ev.decoded
+            else:
+                continue
+            sources.append((ev, grains))
+        if ds.mixer is None:
+            # The base pose: the first grain heard at frame 0 (in voice order), else the
+            # corpus's first frame -- fixed at frame 0, so it never depends on later events.
+            base = BasePose(self.corpus.full_rotations()[0], float(self.corpus.root_height[0]))
+            for ev, g in sources:
+                if ev.frames[0] == 0:
+                    base = BasePose(g.rotations[0, 0], float(g.root_height[0, 0]))
+                    break
+            ds.base = base
+            ds.mixer = MixStream(base, self.fps)
+            t0 = np.zeros(1)
+            x, y, z = (float(signal_values(s, t0, None, self.controllers)[0]) for s in dancer.position)
+            facing = np.radians(float(signal_values(dancer.facing, t0, None, self.controllers)[0]))
+            ds.lift = y
+            ds.root = RootStream(x, z, facing, self.fps)
+        ds.mixer.add([GrainBatch.from_grains(g, ev.frames, ev.windows, ev.gains) for ev, g in sources])
+        mixed = ds.mixer.mix(a, b)
+        # Joints no take animates (fingers, eyes) hold a per-take constant; grains from different
+        # takes would make them jump. A dancer keeps the base pose's values throughout.
+        mixed.rotations[:, self._still] = ds.base.rotations[self._still]
+        if ds.lift:
+            mixed.root_height = mixed.root_height + np.float32(ds.lift)
+        pos, rot = ds.root.place(mixed)
+        return self._output(ds, a, pos, rot)
+
+    def _output(self, ds: _DancerState, a: int, pos: np.ndarray, rot: np.ndarray):
+        """Output frames (score fps) that timeline frames up to ``a + len(pos)`` complete."""
+        st = self.state
+        if not self.resampled:
+            m = max(0, min(pos.shape[0], self.out_frames - st.out))
+            return pos[:m], rot[:m]
+        if ds.tail is not None:
+            start = ds.tail[0]
+            pos = np.concatenate([ds.tail[1], pos])
+            rot = np.concatenate([ds.tail[2], rot])
+        else:
+            start = a
+        end = start + pos.shape[0]  # timeline frames start .. end - 1 are here
+        r = self.fps / self.out_fps
+        f = self.num_frames
+        k = st.out
+        ks = []
+        while k < self.out_frames:
+            s = k * r
+            i0 = min(max(int(np.floor(s)), 0), max(f - 2, 0))
+            if min(i0 + 1, f - 1) >= end:
+                break
+            ks.append(k)
+            k += 1
+        if ks:
+            s = np.arange(ks[0], ks[-1] + 1) * r
+            i0 = np.clip(np.floor(s).astype(np.int64), 0, max(f - 2, 0))
+            i1 = np.minimum(i0 + 1, f - 1)
+            frac = (s - i0).astype(np.float32)
+            out_rot = slerp(rot[i0 - start], rot[i1 - start], frac[:, None]).astype(np.float32)
+            p0, p1 = pos[i0 - start], pos[i1 - start]
+            out_pos = p0 + (p1 - p0) * frac[:, None]
+        else:
+            out_pos, out_rot = self._empty()
+        # keep what the next output frame needs
+        nxt = int(np.clip(np.floor(k * r), 0, max(f - 2, 0)))
+        keep = max(start, min(nxt, end))
+        ds.tail = (keep, pos[keep - start:].copy(), rot[keep - start:].copy())
+        return out_pos, out_rot

@@ -1,0 +1,196 @@
+"""The block renderer (engine/stream.py): any partition into blocks gives the offline render's bits.
+
+Real scores on the embedded corpus, no timing. What is checked:
+
+* every shipped score and tests/data/live.gds, rendered in one block and in several partitions
+  (1-frame blocks over a stretch, 7-frame blocks, random sizes), gives identical frames;
+* a Performance driven frame by frame with many controller changes equals the offline render
+  of its timeline, and re-renders at most one block per change;
+* the pieces block invariance rests on: chunked random draws, chunked signals with nested
+  random nodes, decoding rows independent of their batch, index search independent of the
+  other queries of a batch.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import engine
+from engine import signals as S
+from engine.api import open_corpus_for
+from engine.midi import ControllerTimeline
+from engine.render import render_program
+from engine.stream import StreamRender
+
+ROOT = Path(__file__).resolve().parents[1]
+SCORES = sorted((ROOT / "scores").glob("*.gds")) + [ROOT / "tests" / "data" / "live.gds"]
+SECONDS = 2.5
+
+
+@pytest.fixture(scope="module")
+def corpus():
+    return open_corpus_for(engine.load_score(ROOT / "tests" / "data" / "live.gds"), None)
+
+
+def live_timeline(n_frames: int = 300, every: int = 7) -> ControllerTimeline:
+    """Density (ch 1 cc 1) changes every few frames, a sweep with jumps, at frame times."""
+    tl = ControllerTimeline()
+    for i, f in enumerate(range(3, n_frames, every)):
+        tl.append(f / 50, 1, 1, (i * 37) % 128)
+    return tl
+
+
+def streamed(program, corpus, sizes, duration, controllers=None) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    s = StreamRender(program, corpus, program.seed, duration, controllers)
+    parts: dict[str, list] = {d.name: [] for d in program.dancers}
+    i = 0
+    expected_out = 0
+    while not s.done:
+        k0, frames = s.advance(int(sizes[min(i, len(sizes) - 1)]))
+        assert k0 == expected_out
+        for name, f in frames.items():
+            parts[name].append(f)
+        expected_out += next(iter(frames.values()))[0].shape[0]
+        i += 1
+    return {n: (np.concatenate([p for p, _ in v]), np.concatenate([r for _, r in v])) for n, v in parts.items()}
+
+
+@pytest.mark.parametrize("score", SCORES, ids=lambda p: p.stem)
+def test_any_partition_into_blocks_gives_the_offline_frames(score, corpus):
+    program = engine.load_score(score)
+    tl = live_timeline() if score.name == "live.gds" else None
+    offline = render_program(program, corpus, duration=SECONDS, controllers=tl).dancers
+    rng = np.random.default_rng(len(score.stem))
+    partitions = {
+        "1-frame blocks, then 7": [1] * 40 + [7],
+        "random sizes": rng.integers(1, 40, 200),
+    }
+    for what, sizes in partitions.items():
+        got = streamed(program, corpus, sizes, SECONDS, tl)
+        for name, m in offline.items():
+            pos, rot = got[name]
+            assert pos.shape == m.root_positions.shape, (what, name)
+            assert np.array_equal(pos, m.root_positions), f"{score.stem}/{name}: root differs ({what})"
+            assert np.array_equal(rot, m.rotations), f"{score.stem}/{name}: rotations differ ({what})"
+
+
+@pytest.mark.parametrize("first", [3, 5])  # 5: changes at output frames on a timeline frame (50 vs 60 fps)
+def test_a_performance_with_many_changes_equals_the_offline_render_and_rerenders_one_block_each(corpus, first):
+    program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
+    perf = engine.Performance(program, corpus, block=4)
+    changes = {f: (i * 37) % 128 for i, f in enumerate(range(first, 300, 5))}
+    while not perf.done:
+        if perf.frame in changes:
+            perf.set_controller(1, 1, changes[perf.frame])
+        perf.next_frame()
+    offline = render_program(program, corpus, controllers=perf.timeline).dancers["solo"]
+    take = perf.motions()[0]
+    assert np.array_equal(take.rotations, offline.rotations)
+    assert np.array_equal(take.root_positions, offline.root_positions)
+    n_changes = len(changes)
+    # a change re-renders only where frames at or after its time were rendered already
+    assert 1 + n_changes // 2 <= perf.renders <= 1 + n_changes
+    # Bounded: each change re-renders at most one block (the one it falls in), never the score.
+    assert perf.frames_rerendered <= n_changes * perf.block
+    assert perf.frames_rendered <= perf._stream.num_frames + perf.frames_rerendered
+    # and the changes really changed the motion
+    still = render_program(program, corpus).dancers["solo"]
+    assert not np.array_equal(still.rotations, offline.rotations)
+
+
+def test_work_renders_ahead_and_a_delayed_change_takes_effect_one_frame_later(corpus):
+    program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
+    perf = engine.Performance(program, corpus, duration=2, control_delay=1, ahead=8)
+    perf.work(deadline=float("inf"))
+    assert len(perf._ready) >= 8
+    for k in range(60):
+        if k % 5 == 2:
+            perf.set_controller(1, 1, (k * 11) % 128, time=(k + 1) / perf.fps)
+        perf.next_frame()
+        perf.work(deadline=float("inf"))
+    while not perf.done:
+        perf.next_frame()
+    offline = render_program(program, corpus, duration=2, controllers=perf.timeline).dancers["solo"]
+    assert np.array_equal(perf.motions()[0].rotations, offline.rotations)
+    assert all(t == round(t * 50) / 50 for t in perf.timeline.times)
+
+
+def test_numpy_draws_in_pieces_equal_one_long_draw():
+    draws = {
+        "random": lambda g, n: g.random(n),
+        "uniform": lambda g, n: g.uniform(-1.0, 1.0, n),
+        "standard_normal": lambda g, n: g.standard_normal(n),
+        "standard_normal 2-D": lambda g, n: g.standard_normal((n, 3)),
+        "integers": lambda g, n: g.integers(0, 5, n),
+    }
+    for name, f in draws.items():
+        whole = f(np.random.default_rng(7), 120)
+        g = np.random.default_rng(7)
+        pieces = np.concatenate([f(g, n) for n in (1, 0, 7, 2, 50, 60)])
+        assert np.array_equal(whole, pieces), name
+
+
+def test_signals_in_chunks_equal_one_call_even_with_nested_random_nodes():
+    sigs = [
+        S.Uniform(S.Uniform(S.Const(0), S.Const(1)), S.Const(2)),
+        S.BinOp("+", S.Gauss(S.Const(0), S.Const(1)), S.Seq((S.Const(1), S.Const(2), S.Const(3)), "norepeat")),
+        S.ramp(S.Uniform(S.Const(0), S.Const(1)), S.Gauss(S.Const(3), S.Const(1)), 0.0, 5.0),
+        S.Brown(0.0, 1.0, S.Uniform(S.Const(0), S.Const(0.1)), every=0.25),
+        S.Seq((S.Const(1), S.Uniform(S.Const(0), S.Const(1))), "random", every=0.5),
+    ]
+    t = np.sort(np.random.default_rng(2).uniform(0, 10, 200))
+    for sig in sigs:
+        def fresh(sig=sig):
+            g = np.random.Generator(np.random.PCG64(np.random.SeedSequence(11, spawn_key=(3,))))
+            return g, S.assign_generators(sig, g, {})
+        g, st = fresh()
+        whole = sig.evaluate(t, g, None, st)
+        g, st = fresh()
+        chunks = np.concatenate([sig.evaluate(t[a:b], g, None, st) for a, b in
+                                 [(0, 1), (1, 8), (8, 8), (8, 100), (100, 200)]])
+        assert np.array_equal(whole, chunks), sig
+
+
+def test_decoded_rows_do_not_depend_on_their_batch(corpus):
+    from engine.render import DECODE_MIN_ROWS, _decode
+
+    rng = np.random.default_rng(4)
+    for scale in ("8", "64"):
+        model = corpus.model(scale)
+        lat = corpus.latents(scale)
+        z = (lat[rng.integers(0, len(lat), 40)] + rng.normal(0, 0.3, (40, lat.shape[1]))).astype(np.float32)
+        whole = _decode(model, z)
+        for a, b in [(0, 1), (5, 7), (20, 40), (13, 14)]:
+            part = _decode(model, z[a:b])
+            assert np.array_equal(part.rotations, whole.rotations[a:b]), (scale, a, b)
+            assert np.array_equal(part.root_velocity, whole.root_velocity[a:b]), (scale, a, b)
+        assert DECODE_MIN_ROWS >= 12
+
+
+def test_index_answers_do_not_depend_on_the_other_queries(corpus):
+    index = corpus.index("8")
+    lat = corpus.latents("8")
+    rng = np.random.default_rng(9)
+    q = (lat[rng.integers(0, len(lat), 64)] + rng.normal(0, 0.2, (64, lat.shape[1]))).astype(np.float32)
+    batch = index.search(q, k=12)
+    for i in (0, 17, 63):
+        one = index.search(q[i], k=12)
+        assert np.array_equal(one.ids, batch.ids[i]) and np.array_equal(one.distances, batch.distances[i])
+    small = index.search(q[10:13], k=12)  # below FAISS's BLAS threshold and the flat-batch size
+    assert np.array_equal(small.ids, batch.ids[10:13]) and np.array_equal(small.distances, batch.distances[10:13])
+
+
+def test_approximate_index_answers_do_not_depend_on_the_other_queries(corpus):
+    from corpus.index import GrainIndex
+
+    lat = corpus.latents("8")
+    index = GrainIndex(lat, kind="ivf", nlist=64, nprobe=4, seed=1)
+    rng = np.random.default_rng(3)
+    q = (lat[rng.integers(0, len(lat), 48)] + rng.normal(0, 0.2, (48, lat.shape[1]))).astype(np.float32)
+    batch = index.search(q, k=10)  # 48 queries: FAISS would use BLAS for the coarse centroids
+    for i in (0, 21, 47):
+        one = index.search(q[i], k=10)
+        assert np.array_equal(one.ids, batch.ids[i])
