@@ -612,11 +612,12 @@ class GrainModel:
         q, root = self.split_channels(raw)
         return q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8), root
 
-    def decode(self, z: np.ndarray, batch_size: int = 1024) -> Grains:
+    def decode(self, z: np.ndarray, batch_size: int = 1024, full: bool = True) -> Grains:
         """Grains ``(N, L, J, 4)`` decoded from latent vectors ``z (N, D)`` (or ``(D,)``).
 
         All joints are filled (constant joints get their constant rotation), quaternions
-        are unit length, ``starts`` are zeros, ``fps`` is the model's.
+        are unit length, ``starts`` are zeros, ``fps`` is the model's. ``full=False`` returns
+        only the modelled joints, ``(N, L, Ja, 4)`` in ``config.joint_indices`` order.
         """
         z = np.asarray(z, dtype=np.float32)
         if z.ndim == 1:
@@ -628,10 +629,14 @@ class GrainModel:
         zt = torch.from_numpy(z)
         n, length, j = len(z), self.config.grain_length, self.skeleton.num_joints
         # Written in place by the batches: no concatenation of the (N, L, J, 4) result.
-        rot = np.empty((n, length, j, 4), np.float32)
-        rot[:] = self.stats.constant_rotations
-        root = np.empty((n, length, 5), np.float32)
         joints = np.asarray(self.config.joint_indices)
+        if full:
+            rot = np.empty((n, length, j, 4), np.float32)
+            rot[:] = self.stats.constant_rotations
+        else:
+            rot = np.empty((n, length, len(joints), 4), np.float32)
+            joints = slice(None)
+        root = np.empty((n, length, 5), np.float32)
 
         def work(i: int) -> None:
             with torch.no_grad():
@@ -639,25 +644,25 @@ class GrainModel:
             rot[i:i + batch_size, :, joints] = q.numpy()
             root[i:i + batch_size] = r.numpy()
 
+        # Batches in parallel, one torch thread each: torch's own threading splits every small
+        # op of the recurrence and waits for all threads at each one, which costs 10x and more
+        # as soon as another process holds a core. A batch's arithmetic is the same on any
+        # thread and with any thread count, so the result does not depend on the scheduling.
         starts = range(0, n, batch_size)
         workers = min(len(starts), decode_workers())
-        if workers > 1:
-            # Batches in parallel, one torch thread each: torch's own threading splits every
-            # small op of the recurrence and waits for all threads at each one, which costs
-            # 10x and more as soon as another process holds a core. Each batch's arithmetic
-            # is the same on any thread, so the result does not depend on the scheduling.
-            from concurrent.futures import ThreadPoolExecutor
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            if workers > 1:
+                from concurrent.futures import ThreadPoolExecutor
 
-            threads = torch.get_num_threads()
-            torch.set_num_threads(1)
-            try:
                 with ThreadPoolExecutor(max_workers=workers) as pool:
                     list(pool.map(work, starts))
-            finally:
-                torch.set_num_threads(threads)
-        else:
-            for i in starts:
-                work(i)
+            else:
+                for i in starts:
+                    work(i)
+        finally:
+            torch.set_num_threads(threads)
         return Grains(
             rotations=rot,
             root_height=root[..., 0],

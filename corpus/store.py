@@ -345,13 +345,15 @@ class Corpus:
         return int(rows[np.argmin(np.abs(s.start[rows] / self.fps - time))])
 
     def grain_features(self, scale: str | int | None, grain_ids: np.ndarray | Sequence[int],
-                       canonical: bool = True) -> Grains:
+                       canonical: bool = True, animated_only: bool = False) -> Grains:
         """The source frames of grains as :class:`~corpus.grains.Grains` (what was encoded).
 
         ``starts`` are each grain's first frame within its take. ``canonical=False`` skips the
         per-grain sign normalization the encoder needs (:func:`~corpus.grains.canonical_hemisphere`);
         the stored frames are already continuous within a take, and the mixer picks signs
-        itself, so rendering saves that pass over every frame.
+        itself, so rendering saves that pass over every frame. ``animated_only=True`` returns
+        rotations ``(N, L, A, 4)`` of the :attr:`animated_joints` only (the renderer mixes
+        only those).
         """
         s = self.scale(scale)
         ids = np.asarray(grain_ids, dtype=np.int64).reshape(-1)
@@ -360,7 +362,7 @@ class Corpus:
         offsets = np.array([t.frame_offset for t in self.takes], dtype=np.int64)
         first = offsets[s.take[ids]] + s.start[ids]
         idx = first[:, None] + np.arange(s.length)
-        rot = self.full_rotations()[idx]
+        rot = self.rotations[idx] if animated_only else self.full_rotations()[idx]
         return Grains(
             rotations=(canonical_hemisphere(rot) if canonical else rot).astype(np.float32, copy=False),
             root_height=self.root_height[idx],

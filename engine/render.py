@@ -168,14 +168,15 @@ DECODE_BATCH = 256
 DECODE_MIN_ROWS = 16
 
 
-def _decode(model, z: np.ndarray):
-    """Decode ``z`` ``(E, D)`` in calls of :data:`DECODE_MIN_ROWS` .. :data:`DECODE_BATCH` rows."""
+def _decode(model, z: np.ndarray, full: bool = True):
+    """Decode ``z`` ``(E, D)`` in calls of :data:`DECODE_MIN_ROWS` .. :data:`DECODE_BATCH` rows
+    (``full=False``: the model's joints only, see :meth:`corpus.model.GrainModel.decode`)."""
     e = z.shape[0]
     rest = e % DECODE_BATCH
     rows = e + (DECODE_MIN_ROWS - rest if 0 < rest < DECODE_MIN_ROWS else 0)
     padded = np.zeros((rows, z.shape[1]), np.float32)
     padded[:e] = z
-    g = model.decode(padded, batch_size=DECODE_BATCH)  # calls of DECODE_BATCH rows, the last >= DECODE_MIN_ROWS
+    g = model.decode(padded, batch_size=DECODE_BATCH, full=full)  # calls of DECODE_BATCH rows, the last >= DECODE_MIN_ROWS
     return _slice_grains(g, 0, e)
 
 

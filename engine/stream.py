@@ -97,9 +97,6 @@ class _State:
     stats: R.RenderStats = field(default_factory=R.RenderStats)
 
 
-#: Decodes of up to this many latents (a small block's) run on one torch thread.
-SMALL_DECODE = 64
-
 
 def _copy_state(obj, memo: dict):
     """A copy of the render state for a snapshot: containers and objects are copied, random
@@ -132,20 +129,6 @@ def _copy_state(obj, memo: dict):
     memo[key] = out
     out.__dict__.update({k: _copy_state(v, memo) for k, v in obj.__dict__.items()})
     return out
-
-
-def _decode_one_thread(model, z: np.ndarray):
-    """Decode a block's few latents on one torch thread: torch's threading splits every small
-    op of the recurrence and waits for all threads at each, 10x slower and more when another
-    process holds a core. The bits do not depend on the thread count (tested)."""
-    import torch
-
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        return R._decode(model, z)
-    finally:
-        torch.set_num_threads(threads)
 
 
 class StreamRender:
@@ -205,7 +188,7 @@ class StreamRender:
                 hi = v.resolve.taboo.bounds()[1]
                 keep = int(np.ceil(hi * self.fps)) + 1 if np.isfinite(hi) else None
             self._taboo_keep[qn] = keep
-        self._still = np.setdiff1d(np.arange(corpus.skeleton.num_joints), corpus.animated_joints)
+        self._anim = np.asarray(corpus.animated_joints, dtype=np.int64)
         self.state = _State()
         self.state.stats.fps = program.fps
         self.state.stats.dancers = len(program.dancers)
@@ -389,12 +372,12 @@ class StreamRender:
 
     def _decode(self, model, scale: str, z: np.ndarray):
         if self._cache is None:
-            return _decode_one_thread(model, z) if z.shape[0] <= SMALL_DECODE else R._decode(model, z)
+            return R._decode(model, z, full=self._full_decode(model))
         z32 = np.ascontiguousarray(z, dtype=np.float32)
         keys = [(scale, row.tobytes()) for row in z32]
         missing = [i for i, k in enumerate(keys) if k not in self._cache]
         if missing:
-            got = _decode_one_thread(model, z32[missing])
+            got = R._decode(model, z32[missing], full=self._full_decode(model))
             for n, i in enumerate(missing):
                 self._cache[keys[i]] = R._slice_grains(got, n, n + 1)
             while len(self._cache) > self._cache_size:
@@ -408,6 +391,28 @@ class StreamRender:
         return Grains(cat("rotations"), cat("root_height"), cat("root_velocity"), cat("yaw_rate"), cat("starts"),
                       rows[0].fps)
 
+    def _full_decode(self, model) -> bool:
+        """Whether decoded grains need every joint: not when the model's joints are the
+        corpus's animated joints (the ones mixed; the others hold the base pose)."""
+        return not np.array_equal(np.asarray(model.config.joint_indices), self._anim)
+
+    def _animated(self, grains) -> np.ndarray:
+        """``(E, L, A, 4)`` rotations of the animated joints of ``grains`` (full or animated-only)."""
+        rot = grains.rotations
+        return rot if rot.shape[2] == self._anim.size else rot[:, :, self._anim]
+
+    def _full_pose(self, ev: R.VoiceEvents, grains) -> np.ndarray:
+        """``(J, 4)`` every joint of the first frame of the first grain of ``ev``."""
+        rot = grains.rotations[0, 0]
+        if rot.shape[0] == self.corpus.skeleton.num_joints:
+            return rot
+        if ev.grains is not None:
+            return self.corpus.grain_features(ev.voice.scale, ev.grains[:1], canonical=False).rotations[0, 0]
+        model = self.corpus.model(ev.voice.scale)  # decoded: the model's constant joints
+        full = np.array(model.stats.constant_rotations, np.float32)
+        full[np.asarray(model.config.joint_indices)] = rot
+        return full
+
     def _mix(self, dancer: P.DancerProgram, voices: list[R.VoiceEvents], a: int, b: int):
         ds = self.state.dancers[dancer.name]
         sources = []
@@ -415,7 +420,7 @@ class StreamRender:
             if ev.frames.size == 0:
                 continue
             if ev.grains is not None:
-                grains = self.corpus.grain_features(ev.voice.scale, ev.grains, canonical=False)
+                grains = self.corpus.grain_features(ev.voice.scale, ev.grains, canonical=False, animated_only=True)
             elif ev.decoded is not None:
                 grains = ev.decoded
             else:
@@ -427,20 +432,25 @@ class StreamRender:
             base = BasePose(self.corpus.full_rotations()[0], float(self.corpus.root_height[0]))
             for ev, g in sources:
                 if ev.frames[0] == 0:
-                    base = BasePose(g.rotations[0, 0], float(g.root_height[0, 0]))
+                    base = BasePose(self._full_pose(ev, g), float(g.root_height[0, 0]))
                     break
             ds.base = base
-            ds.mixer = MixStream(base, self.fps)
+            # Only the animated joints are mixed: the others hold the base pose (below).
+            ds.mixer = MixStream(BasePose(base.rotations[self._anim], base.height), self.fps)
             t0 = np.zeros(1)
             x, y, z = (float(signal_values(s, t0, None, self.controllers)[0]) for s in dancer.position)
             facing = np.radians(float(signal_values(dancer.facing, t0, None, self.controllers)[0]))
             ds.lift = y
             ds.root = RootStream(x, z, facing, self.fps)
-        ds.mixer.add([GrainBatch.from_grains(g, ev.frames, ev.windows, ev.gains) for ev, g in sources])
+        ds.mixer.add([GrainBatch(np.asarray(ev.frames), self._animated(g), g.root_height, g.root_velocity,
+                                 g.yaw_rate, np.asarray(ev.windows), ev.gains) for ev, g in sources])
         mixed = ds.mixer.mix(a, b)
         # Joints no take animates (fingers, eyes) hold a per-take constant; grains from different
         # takes would make them jump. A dancer keeps the base pose's values throughout.
-        mixed.rotations[:, self._still] = ds.base.rotations[self._still]
+        full = np.empty((mixed.rotations.shape[0],) + ds.base.rotations.shape, np.float32)
+        full[:] = ds.base.rotations
+        full[:, self._anim] = mixed.rotations
+        mixed.rotations = full
         if ds.lift:
             mixed.root_height = mixed.root_height + np.float32(ds.lift)
         pos, rot = ds.root.place(mixed)
