@@ -17,33 +17,54 @@ How it works, and what it costs
 -------------------------------
 The score is rendered by a block renderer (:class:`engine.stream.StreamRender`) that carries
 every stage's state from block to block, so rendering block by block gives the same bits as
-one offline render. The performance renders :attr:`Performance.block` timeline frames at a
-time, just ahead of the frame it plays, and keeps a snapshot of the renderer's state at the
-start of every block not yet played. Every controller change is appended to a
-:class:`~engine.midi.ControllerTimeline` at the score time of the next frame (``frame / fps``),
-exactly as the live loop records it. A change at time ``t`` makes the performance go back to
-the last snapshot at or before ``t`` and render again from there -- at most one block plus
-the frames rendered ahead, whatever the score's length or the time played. So:
+one offline render. The performance renders blocks of timeline frames ahead of the frame it
+plays and keeps a snapshot of the renderer's state at the start of every block not yet
+played. Every controller change is appended to a :class:`~engine.midi.ControllerTimeline` at
+the score time it takes effect (``frame / fps``), exactly as the live loop records it. A change
+at time ``t`` drops the rendered frames from ``t`` on and makes the renderer go back to the
+last snapshot at or before ``t`` and render again from there -- a few frames plus what was
+rendered ahead, whatever the score's length or the time played. So:
 
 * frame ``k`` is, bit for bit, frame ``k`` of an offline render of the score with the
   controller timeline as it stood when frame ``k`` was pulled, and -- the render being causal
   -- of the offline render of the final timeline (``gdance render --midi-file`` of the
   recording gives the same frames);
-* a frame costs one block's render every :attr:`block` frames (a block of a few frames costs
-  about as much as one frame: most of the work is per event); a change costs re-rendering at
-  most one block (plus grains decoded again: decoded grains are kept by latent, so only new
-  events decode). Setting a controller to the value it already has, or one nothing binds,
-  costs nothing. :attr:`blocks`, :attr:`frames_rendered` and :attr:`frames_rerendered` count it.
+* a change costs re-rendering from the block it falls in (decoded grains are kept by latent,
+  so only the events a change made new decode again). Setting a controller to the value it
+  already has, or one nothing binds, costs nothing. :attr:`blocks`, :attr:`frames_rendered`
+  and :attr:`frames_rerendered` count it.
 
 Frames already pulled are never changed: re-rendering from a snapshot before the next frame
-renders some pulled frames again, and the performance checks that they come out the same.
+renders some pulled frames again, and the performance checks that they come out the same
+(an ``AssertionError`` otherwise).
 
+Two ways to run
+---------------
+*Stepped* (the default, what a Python loop gets): :meth:`next_frame` renders what it needs
+when it needs it, on the caller's thread; :meth:`work` renders ahead in a caller's idle time.
+
+*In the background* (:meth:`start` ... :meth:`stop`; :func:`engine.live.run_live` does it for
+a real-time run): a render thread keeps up to :attr:`live_ahead` frames ready ahead of the
+next frame and :meth:`next_frame` only takes a ready frame, so the frame loop never waits for
+a block -- a block holding a decoded 64-frame grain costs 10-40 ms on one core, one to two
+frame periods. torch and numpy release the GIL while they compute, so the decoder runs on the
+second core; the interpreter's switch interval is lowered to :data:`SWITCH_INTERVAL_S` while
+the thread runs, so its Python work delays the loop thread by well under a millisecond. After
+a change, the renderer first renders the block from its snapshot up to the first frame the
+change altered (small: due within :attr:`control_delay` frame periods), then a few more small
+blocks, then blocks of :attr:`block` frames further ahead. The shared state -- ready frames,
+changes not yet rendered, the frame counter -- is guarded by one condition variable; the
+renderer's own state is touched by the render thread only. An exception in the render thread
+is raised again by the next :meth:`next_frame` (and by :meth:`stop`), never a hang.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import sys
+import threading
+import time as _time
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -57,14 +78,29 @@ if TYPE_CHECKING:
     from corpus.store import Corpus
     from engine.signals import Midi
 
-__all__ = ["Performance"]
+__all__ = ["Performance", "LIVE_CONTROL_DELAY"]
 
-#: Timeline frames a performance renders at a time (corpus fps): a change re-renders at most
-#: this many frames (plus what was rendered ahead of the next frame).
+#: Timeline frames a performance renders at a time (corpus fps) when nothing presses.
 BLOCK = 4
-#: Output frames :meth:`Performance.work` renders ahead of the next frame: little, because a
-#: change discards what was rendered ahead of it (the next frame's block is always rendered).
+#: Output frames :meth:`Performance.work` renders ahead of the next frame (stepped mode):
+#: little, because a change discards what was rendered ahead of it.
 AHEAD = 4
+#: Output frames the render thread keeps ready ahead of the next frame (background mode):
+#: enough to ride out a few blocks that hold decodes (each one to two frame periods), few
+#: enough that re-rendering them after every change stays cheap.
+LIVE_AHEAD = 12
+#: Background mode: while fewer than this many output frames are ready ahead of the next frame
+#: the renderer renders blocks of :data:`URGENT_BLOCK` timeline frames, so the next frame is
+#: ready as soon as possible (a block costs per event, and a small block holds fewer events).
+URGENT = 4
+URGENT_BLOCK = 1
+#: Frames between a change's arrival and the frame it takes effect from, for ``gdance live``
+#: (engine.render.make_live_source): the render thread then has this many frame periods to
+#: finish the block it is in and render the one the change alters (docs/live.md, "Timing").
+LIVE_CONTROL_DELAY = 3
+#: The interpreter's switch interval while the render thread runs (seconds; Python's default
+#: is 0.005): how long the loop thread may wait for the GIL while the renderer runs Python code.
+SWITCH_INTERVAL_S = 0.0005
 #: Decoded grains a performance keeps by latent, so that re-rendering after a change decodes
 #: only the events the change made new.
 DECODE_CACHE = 2048
@@ -84,14 +120,13 @@ class Performance:
     seed : overrides the score's seed.
     duration : overrides the score's duration (seconds); the performance ends after
         ``round(duration * fps)`` frames.
-
     block : timeline frames rendered at a time (default :data:`BLOCK`).
     control_delay : frames between the frame a controller change arrives at and the frame it
         takes effect from, in a live loop (``run_live`` applies a change that arrives before
-        frame ``k`` at frame ``k + control_delay``). 1 (what ``gdance live`` uses) leaves one
-        frame period for re-rendering after a change in the loop's idle time (:meth:`work`);
-        0 applies it at once, re-rendering within that frame.
-    ahead : output frames :meth:`work` renders ahead of the next frame.
+        frame ``k`` at frame ``k + control_delay``): the time the renderer has to re-render
+        what the change alters. 0 applies it at once (stepped: re-rendering within that frame).
+    ahead : output frames :meth:`work` renders ahead of the next frame (stepped mode).
+    live_ahead : output frames the render thread keeps ready (background mode, :meth:`start`).
 
     Attributes
     ----------
@@ -102,11 +137,12 @@ class Performance:
         made the performance go back to a snapshot.
     blocks : blocks rendered; frames_rendered : timeline frames rendered (corpus fps), of which
         frames_rerendered were rendered again after a controller change.
+    waits : frames :meth:`next_frame` had to wait for in background mode (not ready when asked).
     """
 
     def __init__(self, program: ScoreProgram | str | os.PathLike, corpus: str | Corpus | None = None,
                  seed: int | None = None, duration: float | None = None, block: int | None = None,
-                 control_delay: int = 0, ahead: int = AHEAD):
+                 control_delay: int = 0, ahead: int = AHEAD, live_ahead: int = LIVE_AHEAD):
         import engine
         from engine.api import open_corpus_for
 
@@ -121,14 +157,18 @@ class Performance:
         self.block: int = BLOCK if block is None else max(1, int(block))
         self.control_delay: int = max(0, int(control_delay))
         self.ahead: int = max(1, int(ahead))
+        self.live_ahead: int = max(1, int(live_ahead))
         self._block_cost = 0.0  # seconds, a running estimate of one block's render time
         self.renders: int = 0
         self.blocks: int = 0
         self.frames_rendered: int = 0
         self.frames_rerendered: int = 0
+        self.waits: int = 0
         self._signals: dict[Binding, Midi] = {
             (b.channel, b.cc): b.signals[0] for b in self.program.midi_bindings() if b.signals}
-        self._timeline = ControllerTimeline()
+        self._timeline = ControllerTimeline()       # every change, as set (the loop's thread)
+        self._render_timeline = ControllerTimeline()  # what the renderer reads (the render thread)
+        self._inbox: list[tuple[float, int, int, int]] = []  # changes the renderer has not read yet
         self._values: dict[Binding, int] = {}
         self._frame = 0
         self._stream = None
@@ -139,6 +179,14 @@ class Performance:
         self._names = [d.name for d in self.program.dancers]
         self._roots: list[list[np.ndarray]] = [[] for _ in self._names]
         self._rots: list[list[np.ndarray]] = [[] for _ in self._names]
+        # Background mode: the condition guards _inbox, _pending, _ready, _frame, _roots, _rots,
+        # _error and _stop; the renderer's state (_stream, _snaps, _render_timeline) belongs to
+        # whoever renders -- the render thread while it runs, else the caller.
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._stop = False
+        self._switch_interval: float | None = None
 
     # --- state ------------------------------------------------------------------------------
     @property
@@ -157,11 +205,17 @@ class Performance:
         return self._frame >= self.num_frames
 
     @property
+    def running(self) -> bool:
+        """True while the render thread runs (:meth:`start`)."""
+        return self._thread is not None
+
+    @property
     def timeline(self) -> ControllerTimeline:
         """The controller changes applied so far (a copy): render it offline with
         ``engine.render(score, controllers=perf.timeline)`` or save it with
         :func:`engine.midi.write_midi_file`."""
-        return ControllerTimeline(list(self._timeline), duration=self.time)
+        with self._cond:
+            return ControllerTimeline(list(self._timeline), duration=self.time)
 
     # --- the LiveSource protocol -------------------------------------------------------------
     def dancers(self) -> list[tuple[str, Skeleton]]:
@@ -185,32 +239,46 @@ class Performance:
         key, v = (int(channel), int(cc)), int(value)
         if not 0 <= v <= 127:
             raise GdanceError(f"controller value must be 0..127, got {value}")
-        try:
-            self._timeline.append(t, key[0], key[1], v)
-        except ValueError as e:
-            raise GdanceError(str(e)) from None
-        if self._values.get(key) != v and key in self._signals:
-            self._invalidate(t)
-        self._values[key] = v
+        with self._cond:
+            try:
+                self._timeline.append(t, key[0], key[1], v)
+            except ValueError as e:
+                raise GdanceError(str(e)) from None
+            self._inbox.append((t, key[0], key[1], v))
+            if self._values.get(key) != v and key in self._signals:
+                self._invalidate(t)
+                self._cond.notify_all()
+            self._values[key] = v
 
     def _invalidate(self, t: float) -> None:
         """Frames rendered for times at or after ``t`` no longer hold: drop them now, and go
         back to the last block snapshot before them when rendering next (so a change costs
-        its frame nothing but this bookkeeping; :meth:`work` does the rest between frames)."""
+        its frame nothing but this bookkeeping; the renderer does the rest). Holds the lock."""
         if self._stream is None:
             return
         first = self._first_timeline_frame(t)
-        if self._stream.frame <= first:
-            return  # nothing rendered there yet
+        # Always marked pending, even if the renderer has not reached `first`: a block in
+        # flight on the render thread may be rendering it from the timeline before the change.
         self._pending = first if self._pending is None else min(self._pending, first)
         # Output frames made only of timeline frames before `first` stay (the render is causal).
         for k in [k for k in self._ready if self._last_timeline_frame(k) >= first]:
             del self._ready[k]
 
-    def _go_back(self) -> None:
-        """Apply a pending :meth:`_invalidate`: restore the last snapshot at or before it."""
+    def _take_changes(self) -> int | None:
+        """Renderer side, holding the lock: read the changes set since the last block into the
+        renderer's timeline; returns the first timeline frame to render again (or None)."""
+        for ev in self._inbox:
+            self._render_timeline.append(*ev)
+        self._inbox.clear()
         first, self._pending = self._pending, None
+        return first
+
+    def _go_back(self, first: int) -> None:
+        """Restore the last snapshot at or before timeline frame ``first`` (if frames from
+        there were rendered)."""
         st = self._stream
+        if st.frame <= first:
+            return  # nothing rendered there yet
         usable = [n for n, (f, _, _) in enumerate(self._snaps) if f <= first]
         if not usable:  # cannot happen: the snapshot before the next frame's time is kept
             raise AssertionError(f"no block snapshot at or before timeline frame {first}")
@@ -237,27 +305,34 @@ class Performance:
             return k
         return min(int(np.floor(k * (st.fps / st.out_fps))) + 1, st.num_frames - 1)
 
+    def _timeline_frames_until(self, k: int) -> int:
+        """Timeline frames to render from the renderer's position so output frame ``k`` is done."""
+        return max(1, self._last_timeline_frame(k) + 1 - self._stream.frame)
+
     def prepare(self) -> None:
         """Render now what the next frames need (a live loop calls this before its clock starts,
         so the first render is not a missed deadline)."""
         if self._stream is None:
             from engine.stream import StreamRender
 
-            controllers = self._timeline
-            self._stream = StreamRender(self.program, self.corpus, self.seed, self.duration, controllers,
+            self._stream = StreamRender(self.program, self.corpus, self.seed, self.duration, self._render_timeline,
                                         decode_cache=DECODE_CACHE)
             self.renders = 1
+        if self._thread is not None:
+            return
         while self._frame not in self._ready and not self.done:
-            self._render_block()
+            self._render_block(self.block)
 
     def work(self, deadline: float, now=None) -> int:
         """Render blocks ahead of the next frame while there is time: until :attr:`ahead` frames
         are ready or the estimated cost of another block would pass ``deadline`` (a
         ``time.monotonic()`` value: the live loop passes the next frame's deadline). Returns the
-        blocks rendered. A live loop calls this in the time it would otherwise sleep."""
-        import time as _t
-
-        now = now or _t.monotonic
+        blocks rendered. A loop calls this in the time it would otherwise sleep. In background
+        mode the render thread does this: returns 0 at once."""
+        if self._thread is not None:
+            self._raise_error()
+            return 0
+        now = now or _time.monotonic
         if self._stream is None:
             self.prepare()
         n = 0
@@ -266,78 +341,185 @@ class Performance:
             needed = self._frame not in self._ready and not self.done
             if not needed and now() + self._block_cost * 1.2 >= deadline:
                 break
-            self._render_block()
+            self._render_block(self.block)
             n += 1
         return n
 
-    def _render_block(self) -> None:
-        import time as _t
-
-        started = _t.perf_counter()
-        if self._pending is not None:
-            self._go_back()
+    def _render_block(self, size: int | None = None) -> None:
+        """Render one block (``size`` timeline frames, or up to the next needed frame in
+        background mode) and file its frames. Runs on the rendering thread."""
+        started = _time.perf_counter()
+        with self._cond:
+            first = self._take_changes()
+        if first is not None:
+            self._go_back(first)
         st = self._stream
         if st.done:
             raise AssertionError(f"frame {self._frame} is not rendered and the score is")
+        if size is None:  # background: how much is ready decides the size
+            with self._cond:
+                need = self._frame + self.control_delay  # the first frame a new change can alter
+            if st.out <= self._frame + URGENT:
+                # The next frames wait for this block: render up to the first one not ready
+                # (or that a change arriving now would reach), in one small block.
+                size = max(URGENT_BLOCK, self._timeline_frames_until(max(st.out, min(need, st.out + URGENT))) if
+                           st.out < need else URGENT_BLOCK)
+                size = min(size, self.block)
+            else:
+                size = self.block
         a = st.frame
         self._snaps.append((a, st.out, st.snapshot()))
-        k0, frames = st.advance(self.block)
+        k0, frames = st.advance(size)
         n = st.frame - a
         self.blocks += 1
         self.frames_rendered += n
         self.frames_rerendered += max(0, min(st.frame, self._rerender_until) - a)
         per = [frames[name] for name in self._names]
         m = per[0][0].shape[0] if per else 0
-        for i in range(m):
-            k = k0 + i
-            pose = [(p[0][i], p[1][i]) for p in per]
-            if k < self._frame:  # pulled already: the render is causal, so it must be the same
-                for d, (root, rot) in enumerate(pose):
-                    if not (np.array_equal(root, self._roots[d][k]) and np.array_equal(rot, self._rots[d][k])):
-                        raise AssertionError(f"re-rendering changed frame {k}, which was already played")
-                continue
-            kept = self._ready.get(k)
-            if kept is not None:  # rendered before the change and kept: it must come out the same
-                for (root, rot), (r0, q0) in zip(pose, kept):
-                    if not (np.array_equal(root, r0) and np.array_equal(rot, q0)):
-                        raise AssertionError(f"re-rendering changed frame {k}, which a change at a later time kept")
-            self._ready[k] = pose
-        # A change comes at the next frame's time or later: the snapshots before the last one
-        # at or before that time are never needed again.
-        limit = self._first_timeline_frame(self._frame / self.fps)
+        with self._cond:
+            # A change set while this block rendered reads from `_pending` on: the block's frames
+            # from there were rendered without it and are dropped (rendered again next block).
+            stale = self._pending
+            for i in range(m):
+                k = k0 + i
+                pose = [(p[0][i], p[1][i]) for p in per]
+                if k < self._frame:  # pulled already: the render is causal, so it must be the same
+                    for d, (root, rot) in enumerate(pose):
+                        if not (np.array_equal(root, self._roots[d][k]) and np.array_equal(rot, self._rots[d][k])):
+                            raise AssertionError(f"re-rendering changed frame {k}, which was already played")
+                    continue
+                if stale is not None and self._last_timeline_frame(k) >= stale:
+                    continue
+                kept = self._ready.get(k)
+                if kept is not None:  # rendered before the change and kept: it must come out the same
+                    for (root, rot), (r0, q0) in zip(pose, kept):
+                        if not (np.array_equal(root, r0) and np.array_equal(rot, q0)):
+                            raise AssertionError(f"re-rendering changed frame {k}, which a change at a later time kept")
+                self._ready[k] = pose
+            # A change comes at the next frame's time or later: the snapshots before the last
+            # one at or before that time are never needed again.
+            limit = self._first_timeline_frame(self._frame / self.fps)
+            self._cond.notify_all()
         keep = 0
         for n_, (f, _, _) in enumerate(self._snaps):
             if f <= limit:
                 keep = n_
         del self._snaps[:keep]
-        cost = _t.perf_counter() - started
+        cost = _time.perf_counter() - started
         self._block_cost = cost if self._block_cost == 0 else 0.8 * self._block_cost + 0.2 * cost
+
+    # --- background mode ---------------------------------------------------------------------
+    def start(self, wait: bool = True) -> None:
+        """Render on a background thread from now on (module docstring); with ``wait``, return
+        once :attr:`live_ahead` frames (or all there are) are ready. Idempotent."""
+        if self._thread is not None:
+            return
+        self.prepare()
+        self._stop = False
+        self._error = None
+        self._switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
+        self._thread = threading.Thread(target=self._run, name="gdance-render", daemon=True)
+        self._thread.start()
+        if wait:
+            with self._cond:
+                while (self._error is None and not self._stream.done
+                       and self._stream.out - self._frame < self.live_ahead):
+                    self._cond.wait(0.1)
+            self._raise_error()
+
+    def stop(self) -> None:
+        """Stop the render thread (after the block it is in) and go back to stepped mode;
+        raises the render thread's error, if it had one. Idempotent."""
+        thread = self._thread
+        if thread is None:
+            return
+        with self._cond:
+            self._stop = True
+            self._cond.notify_all()
+        thread.join()
+        self._thread = None
+        if self._switch_interval is not None:
+            sys.setswitchinterval(self._switch_interval)
+            self._switch_interval = None
+        self._raise_error()
+
+    def _wanted(self) -> bool:
+        """Holding the lock: is there rendering to do?"""
+        if self._pending is not None:
+            return True
+        st = self._stream
+        return not st.done and st.out - self._frame < self.live_ahead
+
+    def _run(self) -> None:
+        try:
+            while True:
+                with self._cond:
+                    while not self._stop and not self._wanted():
+                        self._cond.wait()
+                    if self._stop:
+                        return
+                if self._stream.done:  # only a change to a finished render: take it, render nothing
+                    with self._cond:
+                        first = self._take_changes()
+                    if first is not None:
+                        self._go_back(first)
+                    if self._stream.done:
+                        continue
+                self._render_block(None)
+        except BaseException as e:  # noqa: BLE001 -- handed to the loop thread
+            with self._cond:
+                self._error = e
+                self._cond.notify_all()
+
+    def _raise_error(self) -> None:
+        e = self._error
+        if e is None:
+            return
+        if isinstance(e, GdanceError):
+            raise e
+        raise RuntimeError(f"the render thread failed: {type(e).__name__}: {e}") from e
 
     def next_frame(self) -> list[Pose]:
         """The next frame: per dancer ``(root_position (3,) float32, local rotations (J, 4) float32)``.
 
         Root positions in the corpus's file units (Y up), rotations unit quaternions (w, x, y, z).
-        Raises :class:`GdanceError` after the last frame.
+        Raises :class:`GdanceError` after the last frame. In background mode it waits for the
+        render thread when the frame is not ready yet (counted in :attr:`waits`).
         """
         if self.done:
             raise GdanceError(f"the performance is over ({self.num_frames} frames, {self.duration:g} s)")
-        self.prepare()
-        k = self._frame
-        poses: list[Pose] = []
-        for i, (root, rot) in enumerate(self._ready.pop(k)):
-            pose = (root.copy(), rot.copy())
-            self._roots[i].append(pose[0])
-            self._rots[i].append(pose[1])
-            poses.append(pose)
-        self._frame += 1
+        if self._thread is None:
+            self.prepare()
+        with self._cond:
+            k = self._frame
+            if k not in self._ready and self._thread is not None:
+                self.waits += 1
+                while k not in self._ready:
+                    if self._error is not None or not self._thread.is_alive():
+                        break
+                    self._cond.wait(0.5)
+            if k not in self._ready:
+                self._raise_error()
+                raise AssertionError(f"frame {k} was not rendered")
+            poses: list[Pose] = []
+            for i, (root, rot) in enumerate(self._ready.pop(k)):
+                pose = (root.copy(), rot.copy())
+                self._roots[i].append(pose[0])
+                self._rots[i].append(pose[1])
+                poses.append(pose)
+            self._frame += 1
+            if self._thread is not None:
+                self._cond.notify_all()
         return poses
 
     def motions(self) -> list[Motion]:
         """Every frame pulled so far, one :class:`Motion` per dancer (score order) at ``fps``."""
         j = self.corpus.skeleton.num_joints
-        return [Motion(self.corpus.skeleton, self.fps, np.array(r, np.float32).reshape(-1, 3),
-                       np.array(q, np.float32).reshape(-1, j, 4), name=n)
-                for n, r, q in zip(self._names, self._roots, self._rots)]
+        with self._cond:
+            return [Motion(self.corpus.skeleton, self.fps, np.array(r, np.float32).reshape(-1, 3),
+                           np.array(q, np.float32).reshape(-1, j, 4), name=n)
+                    for n, r, q in zip(self._names, self._roots, self._rots)]
 
     def bound_parameters(self) -> dict[str, float]:
         """Value of every bound parameter now, in the binding's units, by ``"ch C cc N"``.
@@ -345,7 +527,8 @@ class Performance:
         Where several bindings share a controller, the first one (in score order) is shown.
         """
         t = np.array([self.time])
-        return {f"ch {ch} cc {cc}": float(sig.evaluate(t, None, self._values)[0])
+        values = dict(self._values)
+        return {f"ch {ch} cc {cc}": float(sig.evaluate(t, None, values)[0])
                 for (ch, cc), sig in self._signals.items()}
 
     # --- convenience -------------------------------------------------------------------------
@@ -373,7 +556,12 @@ class Performance:
         while self._frame < end:
             yield self.next_frame()
 
+    def __enter__(self) -> "Performance":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
     def __repr__(self) -> str:
         return (f"Performance({self.program.path or '<text>'}, frame {self._frame}/{self.num_frames} at "
                 f"{self.fps:g} fps, {len(self._timeline)} controller changes, {self.renders} renders)")
-

@@ -57,23 +57,30 @@ class MatchRequest:
     exact: np.ndarray
 
 
-_POSE_CACHE: dict[int, np.ndarray] = {}
-
-
 def pose_positions(corpus: Corpus) -> np.ndarray:
     """``(F, J, 3)`` float32 heading-free joint positions of every corpus frame, in figure heights.
 
     The root sits at (0, height, 0) facing +Z, so positions compare poses, not places. Computed
-    once per corpus object (about 10 MB for the default corpus)."""
-    key = id(corpus)
-    if key not in _POSE_CACHE:
+    once per corpus object and kept on it (about 10 MB for the default corpus)."""
+    cached = getattr(corpus, "_pose_positions", None)
+    if cached is None:
         sk = corpus.skeleton
         root = np.zeros((corpus.num_frames, 3), np.float32)
         root[:, 1] = corpus.root_height
         pos, _ = fk.forward_kinematics(sk.parents, corpus.full_rotations(), sk.offsets, root)
-        _POSE_CACHE.clear()
-        _POSE_CACHE[key] = (pos / fk.figure_height(sk)).astype(np.float32)
-    return _POSE_CACHE[key]
+        cached = (pos / fk.figure_height(sk)).astype(np.float32)
+        corpus._pose_positions = cached
+    return cached
+
+
+def _animated_pose_positions(corpus: Corpus) -> np.ndarray:
+    """:func:`pose_positions` of the animated joints only ``(F, A, 3)``, contiguous (kept on the
+    corpus: the join cost reads it for every block of a live performance)."""
+    cached = getattr(corpus, "_animated_pose_positions", None)
+    if cached is None:
+        cached = np.ascontiguousarray(pose_positions(corpus)[:, corpus.animated_joints])
+        corpus._animated_pose_positions = cached
+    return cached
 
 
 def match_events(corpus: Corpus, scale: str, req: MatchRequest, state: dict | None = None) -> np.ndarray:
@@ -175,7 +182,7 @@ def _sequential_choice(corpus: Corpus, s, ids: np.ndarray, cost: np.ndarray, req
     e = ids.shape[0]
     pose = None
     if np.any(req.join > 0):
-        pose = pose_positions(corpus)[:, corpus.animated_joints]
+        pose = _animated_pose_positions(corpus)
     offsets = np.array([t.frame_offset for t in corpus.takes], dtype=np.int64)
     first_frame = offsets[s.take] + s.start  # corpus frame of each grain's frame 0
     h = history.size
