@@ -110,6 +110,11 @@ def main() -> None:
                     help="with --score: bind every `density 4/s` of the score to ch 1 cc 1 (2..8/s), so the "
                          "sweep's cc 1 messages really change what is rendered")
     ap.add_argument("--rt", action="store_true", help="real-time scheduling, as `gdance live --rt`")
+    ap.add_argument("--control-delay", type=int, default=None,
+                    help="with --score: frames between a change's arrival and its effect (default: the live source's)")
+    ap.add_argument("--stepped", action="store_true",
+                    help="with --score: render between frames on the loop's thread (Performance.work) instead of "
+                         "on the render thread")
     args = ap.parse_args()
     if args.rt:
         from engine.clock import request_realtime_priority
@@ -131,6 +136,10 @@ def main() -> None:
             tmp.write_text(text)
             score = str(tmp)
         source = _score_source(score, None, None)
+        if args.control_delay is not None:
+            source.control_delay = args.control_delay
+        if args.stepped:
+            source.start = None  # run_live then renders with source.work between frames
         what = args.score + (" (density bound to ch 1 cc 1)" if args.bind_density else "")
     else:
         takes = [read_bvh(DATA / f"{TAKES[i % len(TAKES)]}_scaled.bvh", fps=60) for i in range(args.dancers)]
@@ -154,8 +163,11 @@ def main() -> None:
         feeder = threading.Thread(target=feed_queue, args=(inp, msgs, stop), daemon=True)
     feeder.start()
     try:
+        from engine.clock import FrameClock
+
+        clock = FrameClock(source.fps)
         res = live.run_live(source, duration=args.seconds, midi_in=inp, osc_out=("127.0.0.1", server.server_address[1]),
-                            status=False)
+                            status=False, clock=clock)
     finally:
         stop.set()
         inp.close()
@@ -169,7 +181,10 @@ def main() -> None:
     print(f"  drift             {c.drift_frames:+.3f} frames at the end "
           f"(elapsed {c.elapsed_s:.4f} s for {(c.frames - 1) / res.fps:.4f} s of deadlines)")
     print(f"  latest frame      {c.lateness_max_ms:.2f} ms after its deadline ({c.lateness_max_ms * res.fps / 1e3:.2f} frames)")
-    print(f"  missed deadlines  {c.missed}")
+    missed = np.array(clock.missed_frames, np.int64)
+    first_s = int(np.count_nonzero(missed < res.fps))
+    print(f"  missed deadlines  {c.missed} ({first_s} in the first second, {c.missed - first_s} after)"
+          + (f"; frames {missed[:8].tolist()}{' ...' if missed.size > 8 else ''}" if missed.size else ""))
     print(f"  compute per frame p50 {c.compute_p50_ms:.3f} ms  p99 {c.compute_p99_ms:.3f} ms  max {c.compute_max_ms:.3f} ms"
           " (wall)")
     print(f"  CPU per frame     p50 {c.cpu_p50_ms:.3f} ms  p99 {c.cpu_p99_ms:.3f} ms (the loop thread's own work)")
@@ -177,11 +192,16 @@ def main() -> None:
     print(f"  OSC               {res.osc_sent} sent, {res.osc_errors} failed, {received[0]} received")
     if hasattr(source, "frames_rerendered"):
         changes = max(1, source.renders - 1)
-        print(f"  renderer          {source.blocks} blocks of {source.block} frames, {source.frames_rendered} timeline "
-              f"frames rendered, {source.frames_rerendered} again after {source.renders - 1} changes "
-              f"({source.frames_rerendered / changes:.1f} per change)")
-    ok = abs(c.drift_frames) <= 1 and c.compute_p99_ms <= 5.0
-    print("  targets           " + ("met" if ok else "NOT met") + " (drift <= 1 frame, p99 <= 5 ms)")
+        mode = "stepped (loop thread)" if args.stepped else "render thread"
+        print(f"  renderer          {mode}, control delay {source.control_delay} frames "
+              f"({source.control_delay / res.fps * 1e3:.0f} ms); {source.blocks} blocks (up to {source.block} frames), "
+              f"{source.frames_rendered} timeline frames rendered, {source.frames_rerendered} again after "
+              f"{source.renders - 1} changes that re-rendered ({source.frames_rerendered / changes:.1f} per change); "
+              f"next_frame waited {getattr(source, 'waits', 0)} times, the renderer paused for the loop "
+              f"{getattr(source, 'pauses', 0)} times")
+    ok = abs(c.drift_frames) <= 1 and c.compute_p99_ms <= 5.0 and c.missed - first_s == 0
+    print("  targets           " + ("met" if ok else "NOT met")
+          + " (drift <= 1 frame, p99 <= 5 ms, no missed deadline after the first second)")
 
 
 if __name__ == "__main__":

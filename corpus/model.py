@@ -571,26 +571,25 @@ class GrainModel:
         ``refine_steps`` (default ``config.refine_steps``): Adam steps of encode-time
         refinement through the fixed decoder (:mod:`corpus.refine`); 0 = the encoder's output.
         Each grain is refined on its own, so a grain's latent does not depend on the others;
-        with refinement grains go through in chunks of ``corpus.refine.REFINE_CHUNK``
+        with refinement grains go through in chunks of ``corpus.refine.refine_chunk(L)``
         whatever ``batch_size`` says (see there). Not usable under ``torch.inference_mode``
         when refining (it needs autograd); ``torch.no_grad`` is fine.
         """
-        from .refine import refine_latents
-
-        from .refine import REFINE_CHUNK
+        from .refine import refine_chunk, refine_latents
 
         steps = self.config.refine_steps if refine_steps is None else int(refine_steps)
         cfg = self.config
         x = self.grain_tensor(grains)
         n = len(x)
-        if steps > 0 and n % REFINE_CHUNK:
+        chunk = refine_chunk(cfg.grain_length)
+        if steps > 0 and n % chunk:
             # Fixed-size chunks: float rounding in the batched products depends on the batch
             # shape, and refinement amplifies it, so every grain is refined in a chunk of the
             # same size (padded with copies of the last grain) and gets the same latent
             # whichever other grains it is encoded with.
-            x = torch.cat([x, x[-1:].expand((REFINE_CHUNK - n % REFINE_CHUNK,) + x.shape[1:])])
+            x = torch.cat([x, x[-1:].expand((chunk - n % chunk,) + x.shape[1:])])
         if steps > 0:
-            batch_size = REFINE_CHUNK
+            batch_size = chunk
         self.autoencoder.eval()
         out = []
         for i in range(0, len(x), batch_size):

@@ -27,13 +27,21 @@ from contextlib import contextmanager
 
 import torch
 
-__all__ = ["REFINE_CHUNK", "grain_reconstruction_loss", "refine_latents"]
+__all__ = ["REFINE_CHUNK_FRAMES", "grain_reconstruction_loss", "refine_chunk", "refine_latents"]
 
-#: Grains refined together by :meth:`corpus.model.GrainModel.encode` (fixed, so that a grain's
-#: latent does not depend on which other grains it is encoded with).
-REFINE_CHUNK = 128
+#: Frames refined together by :meth:`corpus.model.GrainModel.encode`: chunks of
+#: ``refine_chunk(L)`` grains, fixed per model so that a grain's latent does not depend on
+#: which other grains it is encoded with.
+REFINE_CHUNK_FRAMES = 1024
+
+
+def refine_chunk(grain_length: int) -> int:
+    """Grains per refinement chunk for grains of ``grain_length`` frames (128 for 8, 16 for 64)."""
+    return max(16, REFINE_CHUNK_FRAMES // max(int(grain_length), 1))
+
+
 #: Adam's epsilon. Larger than torch's 1e-8 so that a coordinate whose gradient is ~0 (a
-#: converged grain) is not moved by float rounding amplified to a full step.
+#: converged grain) takes small steps instead of full-size ones driven by rounding noise.
 ADAM_EPS = 1e-6
 
 

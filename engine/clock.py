@@ -94,6 +94,7 @@ class FrameClock:
         self._cpu = cpu
         self.t0: float | None = None
         self.missed = 0
+        self.missed_frames: list[int] = []  # index of every frame that missed its deadline
         self._frames = 0
         self._last_lateness = 0.0
         self._max_lateness = 0.0
@@ -127,8 +128,9 @@ class FrameClock:
             return 0.0
         due = self.deadline(frame)
         t = self.now()
-        if t > due:
+        if t > due and self._frames > 1:  # the first frame waited for has no frame before it to run over
             self.missed += 1
+            self.missed_frames.append(int(frame))
         else:
             while True:
                 left = due - t

@@ -3,6 +3,7 @@
 :func:`run_live` drives any :class:`LiveSource` -- the score renderer (``engine.render``'s
 ``make_live_source``) or the :class:`ReplaySource` the tests use -- at its frame rate::
 
+    source.start()                                 if the source has it (real time only): render on its thread
     for frame k = 0, 1, ...:                      (until --duration, the source's end, or Ctrl-C)
         wait until start + k / fps                 engine.clock.FrameClock (absolute deadlines)
         t = k / fps                                the frame's score time
@@ -13,11 +14,12 @@
         poses = source.next_frame()                one (root_position, rotations) per dancer
         send poses over OSC                        engine.osc (one bundle per frame)
         source.work(next deadline - margin)        if the source has it: render ahead while waiting
+    source.stop()                                  joins the render thread (its error, if any, is raised)
     write the take (-o, atomically) and the recorded controllers (--record, a .mid)
 
 A message therefore takes effect at the score time of the ``d``-th frame after the first frame
-computed after it arrived (``d`` = 0: that frame; the score renderer uses ``d`` = 1, so that
-re-rendering after a change happens in the idle time before the frame it changes), and it is
+computed after it arrived (``d`` = 0: that frame; the score renderer uses ``d`` = 2, so that
+its render thread re-renders after a change while the frames before it play), and it is
 recorded with exactly that time. Offline, a :class:`~engine.midi.ControllerTimeline` read from the ``.mid``
 gives the same values at the same score times, so the take replays to the same frames: a
 source only has to evaluate its controllers *as of score time* ``t`` -- from the values set by
@@ -389,6 +391,11 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
     bound = set(source.bindings())
     delay = int(getattr(source, "control_delay", 0))
     work = getattr(source, "work", None)
+    # A source that can render on a thread of its own (Performance.start) does so in real
+    # time: the loop then only takes ready frames and never waits for a render.
+    background = (getattr(source, "start", None), getattr(source, "stop", None)) if realtime else (None, None)
+    if background[0] is None or background[1] is None:
+        background = (None, None)
     clock = clock or FrameClock(fps, realtime=realtime)
     timeline = ControllerTimeline()
     counts = MessageCounts()
@@ -397,6 +404,8 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
     error: BaseException | None = None
     try:
         with _StopFlag() as stop:
+            if background[0] is not None:
+                background[0]()  # returns once the first frames are ready: before the clock starts
             clock.start()
             while not stop.stopped:
                 if n_frames is not None and k >= n_frames:
@@ -432,6 +441,12 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
     except BaseException as e:  # still save the take, then re-raise
         error = e
     finally:
+        if background[1] is not None:
+            try:
+                background[1]()  # joins the render thread; raises its error, if it had one
+            except BaseException as e:
+                if error is None:
+                    error = e
         status.finish()
         if own_sender:
             osc_out.close()

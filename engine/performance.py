@@ -48,8 +48,12 @@ a real-time run): a render thread keeps up to :attr:`live_ahead` frames ready ah
 next frame and :meth:`next_frame` only takes a ready frame, so the frame loop never waits for
 a block -- a block holding a decoded 64-frame grain costs 10-40 ms on one core, one to two
 frame periods. torch and numpy release the GIL while they compute, so the decoder runs on the
-second core; the interpreter's switch interval is lowered to :data:`SWITCH_INTERVAL_S` while
-the thread runs, so its Python work delays the loop thread by well under a millisecond. After
+second core. While the loop computes a frame the renderer stays out of its way: from
+:data:`QUIET_LEAD_S` before a frame is due until the loop's next :meth:`work` call it waits
+between the stages of a block (:attr:`engine.stream.StreamRender.pause`), the interpreter's
+switch interval is :data:`SWITCH_INTERVAL_S` while the thread runs (the loop gets the GIL soon
+after it wakes), and :meth:`start` freezes the objects alive then (``gc.freeze``) so that no
+full garbage collection stops both threads for tens of milliseconds during the run. After
 a change, the renderer first renders the block from its snapshot up to the first frame the
 change altered (small: due within :attr:`control_delay` frame periods), then a few more small
 blocks, then blocks of :attr:`block` frames further ahead. The shared state -- ready frames,
@@ -60,6 +64,7 @@ is raised again by the next :meth:`next_frame` (and by :meth:`stop`), never a ha
 
 from __future__ import annotations
 
+import gc
 import math
 import os
 import sys
@@ -97,10 +102,13 @@ URGENT_BLOCK = 1
 #: Frames between a change's arrival and the frame it takes effect from, for ``gdance live``
 #: (engine.render.make_live_source): the render thread then has this many frame periods to
 #: finish the block it is in and render the one the change alters (docs/live.md, "Timing").
-LIVE_CONTROL_DELAY = 3
+LIVE_CONTROL_DELAY = 2
 #: The interpreter's switch interval while the render thread runs (seconds; Python's default
 #: is 0.005): how long the loop thread may wait for the GIL while the renderer runs Python code.
-SWITCH_INTERVAL_S = 0.0005
+SWITCH_INTERVAL_S = 0.0001
+#: Background mode in a live loop: the renderer pauses between the stages of a block from this
+#: many seconds before a frame is due until the loop has computed it (:meth:`Performance._pause`).
+QUIET_LEAD_S = 0.003
 #: Decoded grains a performance keeps by latent, so that re-rendering after a change decodes
 #: only the events the change made new.
 DECODE_CACHE = 2048
@@ -185,8 +193,13 @@ class Performance:
         self._cond = threading.Condition()
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
+        self._error_raised = False
         self._stop = False
         self._switch_interval: float | None = None
+        self._frozen = False
+        self._quiet_from: float | None = None  # monotonic time from which the renderer pauses
+        self._loop_gen = 0                     # work() calls: a pause lasts until the next one
+        self.pauses = 0
 
     # --- state ------------------------------------------------------------------------------
     @property
@@ -330,6 +343,14 @@ class Performance:
         blocks rendered. A loop calls this in the time it would otherwise sleep. In background
         mode the render thread does this: returns 0 at once."""
         if self._thread is not None:
+            # The loop is idle until `deadline` (+ its margin): the renderer pauses from a
+            # moment before the next frame is due until the loop calls this again (_pause).
+            from engine.live import WORK_MARGIN_S
+
+            with self._cond:
+                self._quiet_from = deadline + WORK_MARGIN_S - QUIET_LEAD_S
+                self._loop_gen += 1
+                self._cond.notify_all()
             self._raise_error()
             return 0
         now = now or _time.monotonic
@@ -358,15 +379,13 @@ class Performance:
             raise AssertionError(f"frame {self._frame} is not rendered and the score is")
         if size is None:  # background: how much is ready decides the size
             with self._cond:
-                need = self._frame + self.control_delay  # the first frame a new change can alter
-            if st.out <= self._frame + URGENT:
-                # The next frames wait for this block: render up to the first one not ready
-                # (or that a change arriving now would reach), in one small block.
-                size = max(URGENT_BLOCK, self._timeline_frames_until(max(st.out, min(need, st.out + URGENT))) if
-                           st.out < need else URGENT_BLOCK)
-                size = min(size, self.block)
-            else:
-                size = self.block
+                k = max(st.out, self._frame)
+                while k in self._ready:
+                    k += 1
+                urgent = k < self._frame + URGENT
+            # Few frames ready: the loop will soon wait for frame k, so render up to it and no
+            # further, in one block (a small block holds few events, so it is ready soonest).
+            size = max(URGENT_BLOCK, self._timeline_frames_until(k)) if urgent else self.block
         a = st.frame
         self._snaps.append((a, st.out, st.snapshot()))
         k0, frames = st.advance(size)
@@ -417,8 +436,11 @@ class Performance:
         self.prepare()
         self._stop = False
         self._error = None
+        self._error_raised = False
         self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
+        self._quiet_from = None
+        self._stream.pause = self._pause
         self._thread = threading.Thread(target=self._run, name="gdance-render", daemon=True)
         self._thread.start()
         if wait:
@@ -427,6 +449,13 @@ class Performance:
                        and self._stream.out - self._frame < self.live_ahead):
                     self._cond.wait(0.1)
             self._raise_error()
+        # A full garbage collection stops every thread while it scans the heap -- 30-70 ms with
+        # torch, the corpus and the decode cache loaded, three frame periods. Everything alive
+        # now lives as long as the performance: freeze it, so that the collections during the
+        # run only scan what was allocated since (well under a millisecond).
+        gc.collect()
+        gc.freeze()
+        self._frozen = True
 
     def stop(self) -> None:
         """Stop the render thread (after the block it is in) and go back to stepped mode;
@@ -439,10 +468,31 @@ class Performance:
             self._cond.notify_all()
         thread.join()
         self._thread = None
+        self._stream.pause = None
+        self._quiet_from = None
+        if self._frozen:
+            gc.unfreeze()
+            self._frozen = False
         if self._switch_interval is not None:
             sys.setswitchinterval(self._switch_interval)
             self._switch_interval = None
         self._raise_error()
+
+    def _pause(self) -> None:
+        """Render thread, between the stages of a block: from :data:`QUIET_LEAD_S` before a
+        frame is due until the loop has computed it (its next :meth:`work` call), wait -- so
+        the loop thread has the GIL and a core to itself while it computes the frame. Only when
+        a live loop calls :meth:`work`; never while the loop waits for a frame."""
+        q = self._quiet_from
+        if q is None or _time.monotonic() < q:
+            return
+        with self._cond:
+            gen = self._loop_gen
+            if self._quiet_from is None or self._stop:
+                return
+            self.pauses += 1
+            self._cond.wait_for(lambda: self._loop_gen != gen or self._quiet_from is None or self._stop,
+                                timeout=2.0 / self.fps)
 
     def _wanted(self) -> bool:
         """Holding the lock: is there rendering to do?"""
@@ -453,6 +503,11 @@ class Performance:
 
     def _run(self) -> None:
         try:
+            # A thread inherits its creator's scheduling: under `gdance live --rt` the loop is
+            # SCHED_FIFO, and a real-time thread that renders without pause would take a core
+            # from everything else. The renderer runs at normal priority.
+            if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
             while True:
                 with self._cond:
                     while not self._stop and not self._wanted():
@@ -473,9 +528,11 @@ class Performance:
                 self._cond.notify_all()
 
     def _raise_error(self) -> None:
+        """Raise the render thread's error in the caller's thread (once: later calls do not)."""
         e = self._error
-        if e is None:
+        if e is None or self._error_raised:
             return
+        self._error_raised = True
         if isinstance(e, GdanceError):
             raise e
         raise RuntimeError(f"the render thread failed: {type(e).__name__}: {e}") from e
@@ -495,13 +552,17 @@ class Performance:
             k = self._frame
             if k not in self._ready and self._thread is not None:
                 self.waits += 1
+                self._quiet_from = None  # the renderer must not pause for this frame: it waits for it
+                self._cond.notify_all()
                 while k not in self._ready:
                     if self._error is not None or not self._thread.is_alive():
                         break
                     self._cond.wait(0.5)
             if k not in self._ready:
+                if self._error is not None:
+                    self._error_raised = False  # raised here, whatever was raised before
                 self._raise_error()
-                raise AssertionError(f"frame {k} was not rendered")
+                raise RuntimeError(f"the render thread stopped before frame {k} was rendered")
             poses: list[Pose] = []
             for i, (root, rot) in enumerate(self._ready.pop(k)):
                 pose = (root.copy(), rot.copy())

@@ -281,12 +281,13 @@ def make_live_source(score, corpus=None, seed: int | None = None):
     """The source ``gdance live`` plays: an :class:`engine.performance.Performance` of ``score``.
 
     Frames equal an offline render of the controller changes so far (the render is causal).
-    It renders block by block, ahead of the frame it plays in the loop's idle time, and a
-    controller change takes effect one frame after it arrives (``control_delay=1``), so the
-    frames it changes are re-rendered in the idle time too.
+    In a real-time run it renders block by block on its own thread, a few frames ahead of the
+    frame the loop plays, and a controller change takes effect
+    :data:`~engine.performance.LIVE_CONTROL_DELAY` frames after it arrives (2 frames, 40 ms at
+    50 fps), which leaves the renderer time to re-render the frames the change reaches.
     """
-    from engine.performance import Performance
+    from engine.performance import LIVE_CONTROL_DELAY, Performance
 
-    performance = Performance(score, corpus, seed, control_delay=1)
+    performance = Performance(score, corpus, seed, control_delay=LIVE_CONTROL_DELAY)
     performance.prepare()  # the first render happens before the live clock starts
     return performance

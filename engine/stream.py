@@ -43,6 +43,7 @@ mixer sums each frame's contributions in one canonical order.
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -189,6 +190,11 @@ class StreamRender:
                 keep = int(np.ceil(hi * self.fps)) + 1 if np.isfinite(hi) else None
             self._taboo_keep[qn] = keep
         self._anim = np.asarray(corpus.animated_joints, dtype=np.int64)
+        #: Called between the stages of a block when set (before each voice is scheduled, after
+        #: each match and the decode, around each dancer's mixing): a live performance's render
+        #: thread waits there while the frame loop computes a frame, so that the two do not
+        #: share the GIL and the CPU then. Never changes the frames.
+        self.pause: Callable[[], None] | None = None
         self.state = _State()
         self.state.stats.fps = program.fps
         self.state.stats.dancers = len(program.dancers)
@@ -274,13 +280,20 @@ class StreamRender:
             return st.out, {d.name: self._empty() for d in self.program.dancers}
         trajectories: dict[str, VoiceTrajectory] = {}
         events: dict[str, R.VoiceEvents] = {}
+        pause = self.pause
         for qn in self.program.voice_order:
+            if pause is not None:
+                pause()
             ev = self._schedule(qn, a, b, trajectories)
             events[qn] = ev
+        if pause is not None:
+            pause()
         self._resolve(events)
         out0 = st.out
         frames: BlockFrames = {}
         for d in self.program.dancers:
+            if pause is not None:
+                pause()
             frames[d.name] = self._mix(d, [events[v.qualname] for v in d.voices], a, b)
         st.frame = b
         m = next(iter(frames.values()))[0].shape[0] if frames else 0
@@ -346,6 +359,8 @@ class StreamRender:
                 req = R.match_request(self.corpus, ev, lambda p, sig, times, vs=vs, qn=qn: self._ev(vs, qn, p, sig, times))
                 vs.match["keep_frames"] = self._taboo_keep[qn]
                 ids = match_events(self.corpus, ev.voice.scale, req, vs.match)
+                if self.pause is not None:
+                    self.pause()
                 found = ids >= 0
                 stats.dropped += int(np.count_nonzero(~found))
                 R._keep(ev, found)
@@ -361,6 +376,8 @@ class StreamRender:
             # One model call for every voice of the scale: rows do not depend on the other rows.
             model = self.corpus.model(scale)
             got = self._decode(model, scale, np.concatenate([events[qn].z for qn in qns]))
+            if self.pause is not None:
+                self.pause()
             start = 0
             for qn, n in zip(qns, sizes):
                 events[qn].decoded = R._slice_grains(got, start, start + n) if n else None
@@ -444,7 +461,11 @@ class StreamRender:
             ds.root = RootStream(x, z, facing, self.fps)
         ds.mixer.add([GrainBatch(np.asarray(ev.frames), self._animated(g), g.root_height, g.root_velocity,
                                  g.yaw_rate, np.asarray(ev.windows), ev.gains) for ev, g in sources])
+        if self.pause is not None:
+            self.pause()
         mixed = ds.mixer.mix(a, b)
+        if self.pause is not None:
+            self.pause()
         # Joints no take animates (fingers, eyes) hold a per-take constant; grains from different
         # takes would make them jump. A dancer keeps the base pose's values throughout.
         full = np.empty((mixed.rotations.shape[0],) + ds.base.rotations.shape, np.float32)

@@ -61,7 +61,9 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
 
     perf = engine.Performance(SCORE.format(seconds=f"{args.seconds:g}"))
-    every = max(1, round(perf.fps / 5))  # control rate 5 Hz: each change re-renders the score
+    # control rate 5 Hz: each change re-renders only from the block it falls in (a few frames,
+    # plus what was rendered ahead), never the whole score
+    every = max(1, round(perf.fps / 5))
     started = time.perf_counter()
     with OscFrameSender("127.0.0.1", args.port, [sk for _, sk in perf.dancers()]) as osc:
         while not perf.done:

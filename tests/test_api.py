@@ -14,6 +14,7 @@ import pytest
 
 import corpus
 import engine
+from engine.midi import ControllerTimeline
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -209,6 +210,28 @@ def test_a_performance_plays_in_the_live_loop(tmp_path: Path):
     back = engine.read_dancers_bvh(tmp_path / "take.bvh")["d"]
     assert back.num_frames == 50
     assert np.array_equal(played.motions()[0].rotations, first.motions()[0].rotations)
+
+
+def test_a_real_time_loop_renders_on_the_performances_thread_and_the_take_replays(tmp_path: Path):
+    """run_live in real time renders on the performance's own thread (started before the clock,
+    stopped after the loop), and the take is still the offline render of what was applied."""
+    import threading
+
+    from engine.live import TimelinePlayer, run_live
+
+    score = CAUSAL_SCORE.replace("duration 3s", "duration 1s")
+    sweep = ControllerTimeline([(j / 50, 1, 1, (j * 29) % 128) for j in range(3, 50, 4)])
+    played = engine.Performance(score, control_delay=2)
+    result = run_live(played, midi_in=TimelinePlayer(sweep), realtime=True, status=False,
+                      take_path=tmp_path / "take.bvh")
+    assert result.frames == 50 and not played.running
+    assert not [t for t in threading.enumerate() if t.name == "gdance-render"]
+    assert list(result.timeline) == list(sweep)  # applied at the times they were recorded with
+    assert played.blocks > 0 and played.renders > 1
+    offline = engine.render(score, controllers=result.timeline)["d"]
+    take = engine.read_dancers_bvh(tmp_path / "take.bvh")["d"]
+    assert np.array_equal(played.motions()[0].rotations, offline.rotations)
+    assert take.num_frames == 50
 
 
 def test_a_controller_first_set_after_the_start_keeps_its_default_before():

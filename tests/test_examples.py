@@ -43,7 +43,9 @@ def test_01_build_corpus(tmp_path: Path):
     from corpus import open as open_corpus
     from corpus import read_catalog
 
-    run_example("01_build_corpus.py", str(tmp_path))
+    # The default models refine every encoding (corpus/refine.py): a build of two takes takes
+    # about a minute on 2 cores, more while other tests share them.
+    run_example("01_build_corpus.py", str(tmp_path), timeout=600)
     cat = read_catalog(tmp_path / "my_corpus.h5")
     assert sorted(cat.takes) == ["61_01", "61_02"] and sorted(cat.scales, key=int) == ["8", "64"]
     assert cat.fps == 50

@@ -206,6 +206,15 @@ def test_live_take_with_controller_sweep_records_and_replays_exactly(tmp_path: P
     assert r.returncode == 0, r.stderr
     assert replay.read_bytes() == take.read_bytes()
 
+    # Played again in real time from the recording (the render thread re-rendering after each
+    # change while the loop plays): the same bytes again.
+    again = tmp_path / "again.bvh"
+    r = subprocess.run([*gdance_cmd, "live", *live_source_args(), "--midi-file", str(mid), "--duration", "3", "-o", str(again),
+                        "--no-status"], env=jack_env, capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "stopped by" in r.stdout and f"{len(sweep)} applied" in r.stdout
+    assert again.read_bytes() == take.read_bytes()
+
 
 def test_missing_port_is_a_clear_error_listing_the_ports(tmp_path: Path, gdance_cmd, jack_env, monkeypatch):
     import mido

@@ -148,10 +148,12 @@ def test_random_latents_decode_to_plausible_motion(take, fitted):
     """N(0, I) latents give unit quaternions moving no faster than the corpus ever does.
 
     Uses the embedded default models when they exist (limit: the fastest each joint moves in
-    any of the 12 takes), else the small fitted model (limit: its training take). Measured on
-    4096 draws the shipped models' worst grain reaches 0.92 (scale 8) and 0.93 (scale 64) of
-    the limit; a hidden-256 scale-64 candidate exceeded it in 0.15 % of far-out draws, which
-    is why this checks every grain rather than a percentile.
+    any of the 12 takes), else the small fitted model (limit: its training take). Measured
+    on these 1024 draws, the session-2 all-takes models' worst grain reaches 0.94 (scale 8)
+    and 0.90 (scale 64) of the limit (session 1: 0.92 / 0.93 over 4096 draws); trained past
+    4 epochs they exceed it (scale 8: 1.16 after 5 epochs; scale 64: 1.03 after 13), and a
+    hidden-256 scale-64 candidate exceeded it in 0.15 % of far-out draws, which is why this
+    checks every grain rather than a percentile.
     """
     models = [load_model(p) for p in DEFAULT_MODELS.values() if p.exists()]
     if models:
@@ -232,9 +234,10 @@ def test_refinement_lowers_the_error_deterministically(take, fitted):
 
 
 def test_refinement_helps_the_default_model_on_a_real_take():
-    """The shipped short-scale model on 150 grains of take 61_06 (held out by the seed-0
-    split): refinement with the model's settings (20 steps when it has none) lowers the angle
-    error by more than 5 % (measured: 10 % on the session-1 model, whole held-out takes)."""
+    """The shipped short-scale model on 150 grains of take 61_06: refinement with the model's
+    settings (20 steps when it has none) lowers the angle error by more than 3 % (measured:
+    8.2 % for the session-1 model, for which 61_06 is unseen; 5.2 % for the all-takes model,
+    which trained on it and whose plain encoder is already better there)."""
     path = DEFAULT_MODELS["8"]
     if not path.exists():
         pytest.skip("no default model")
@@ -244,4 +247,4 @@ def test_refinement_helps_the_default_model_on_a_real_take():
     steps = model.config.refine_steps or 20
     plain = _angle_error(model, g, model.encode(g, refine_steps=0))
     refined = _angle_error(model, g, model.encode(g, refine_steps=steps))
-    assert refined < 0.95 * plain, (refined, plain)
+    assert refined < 0.97 * plain, (refined, plain)

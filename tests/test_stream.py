@@ -194,3 +194,87 @@ def test_approximate_index_answers_do_not_depend_on_the_other_queries(corpus):
     for i in (0, 21, 47):
         one = index.search(q[i], k=10)
         assert np.array_equal(one.ids, batch.ids[i])
+
+
+# ---- background mode: the render thread ----------------------------------------------------------
+
+def test_a_performance_rendering_on_its_thread_equals_the_offline_render_of_its_changes(corpus):
+    """The render thread races the caller: changes arrive while blocks render, frames are
+    pulled as soon as they are ready (no pacing); the take is still the offline render's."""
+    import time
+
+    program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
+    perf = engine.Performance(program, corpus, duration=3, control_delay=2, live_ahead=6)
+    perf.start()
+    assert perf.running and perf.work(float("inf")) == 0  # the thread renders, not work()
+    ready_at_start = len(perf._ready)
+    changes = 0
+    try:
+        while not perf.done:
+            k = perf.frame
+            if k % 8 == 1:  # let the thread get ahead first, so the change has frames to drop
+                end = time.monotonic() + 30
+                while perf._stream.out < min(perf.num_frames, k + 4) and time.monotonic() < end:
+                    time.sleep(0.001)
+            if k % 4 == 1:  # and the other changes come while it renders
+                perf.set_controller(1, 1, (37 * changes + 5) % 128, time=(k + perf.control_delay) / perf.fps)
+                changes += 1
+            perf.next_frame()
+    finally:
+        perf.stop()
+    assert not perf.running and ready_at_start >= 6
+    offline = render_program(program, corpus, duration=3, controllers=perf.timeline).dancers["solo"]
+    take = perf.motions()[0]
+    assert np.array_equal(take.rotations, offline.rotations)
+    assert np.array_equal(take.root_positions, offline.root_positions)
+    assert perf.renders > changes // 2  # changes really sent the renderer back
+    still = render_program(program, corpus, duration=3).dancers["solo"]
+    assert not np.array_equal(still.rotations, offline.rotations)
+
+
+def test_stopping_the_thread_mid_run_goes_back_to_stepped_rendering(corpus):
+    program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
+    perf = engine.Performance(program, corpus, duration=1.5, control_delay=1)
+    with perf:
+        perf.start()
+        for k in range(30):
+            if k % 6 == 0:
+                perf.set_controller(1, 1, 20 + 3 * k, time=(k + 1) / perf.fps)
+            perf.next_frame()
+    assert not perf.running  # leaving the with block stopped it
+    perf.set_controller(1, 1, 99, time=perf.time)
+    rest = len(list(perf.frames()))
+    assert rest == perf.num_frames - 30
+    offline = render_program(program, corpus, duration=1.5, controllers=perf.timeline).dancers["solo"]
+    assert np.array_equal(perf.motions()[0].rotations, offline.rotations)
+
+
+def test_an_error_in_the_render_thread_is_raised_by_next_frame_never_a_hang(corpus):
+    program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
+    perf = engine.Performance(program, corpus, duration=2, live_ahead=4)
+    perf.start()
+    calls = []
+
+    def broken(n):
+        calls.append(n)
+        raise ValueError("decoder exploded")
+
+    perf._stream.advance = broken
+    with pytest.raises(RuntimeError, match="render thread failed: ValueError: decoder exploded"):
+        for _ in range(perf.num_frames):
+            perf.next_frame()
+    assert calls and 4 <= perf.frame <= 12  # the frames rendered before the error were played
+    with pytest.raises(RuntimeError, match="decoder exploded"):
+        perf.next_frame()  # every later frame says so too
+    perf.stop()  # already raised: stopping is quiet
+    assert not perf.running
+
+
+def test_a_rerender_that_changes_a_played_frame_is_caught(corpus):
+    program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
+    perf = engine.Performance(program, corpus, duration=1, block=4)  # stepped
+    list(perf.frames(10))  # blocks 0-3, 4-7, 8-11 rendered; frame 10 is next
+    perf._roots[0][9] = perf._roots[0][9] + 1.0  # pretend frame 9 had gone out differently
+    perf.set_controller(1, 1, 77)  # at frame 10's time: back to the snapshot at 8, frames 8, 9 again
+    with pytest.raises(AssertionError, match="changed frame 9, which was already played"):
+        perf.next_frame()

@@ -136,8 +136,13 @@ def test_a_corpus_take_encoded_again_has_novelty_zero(corpus):
     s = corpus.scale("64")
     stored = s.latents[s.take == corpus.take_index("61_01")]
     assert z.shape == stored.shape
-    assert np.abs(z - stored).max() < 1e-4
-    assert rp.nearest_distances(z, index=corpus.index("64")).max() < 1e-3
+    # The default models refine encodings (corpus/refine.py): the take read back through a
+    # Motion differs from the stored frames in the last bits, and refinement moves a code by
+    # up to a few hundredths along directions that barely change the decoded grain -- under
+    # 3 % of the median distance between consecutive grains of a take (6.1 at this scale).
+    hop = np.median(np.linalg.norm(np.diff(stored, axis=0), axis=1))
+    assert np.abs(z - stored).max() < 0.03 * hop
+    assert rp.nearest_distances(z, index=corpus.index("64")).max() < 0.03 * hop
     assert np.allclose(times, s.start[s.take == 0] / corpus.fps)
 
 
@@ -146,9 +151,10 @@ def test_reconstruction_render_has_novelty_near_zero_and_a_duet_does_not(corpus,
     duet = rp.build_report(renders["duet"], corpus, "8")
     (d,) = rec.dancers
     assert d.novelty.size > 50
-    # After the score's fade-in the replayed grains are the corpus's own.
-    assert np.median(d.novelty) < 1e-3
-    assert np.mean(d.novelty < 0.01 * rec.novelty_reference) > 0.9
+    # After the score's fade-in the replayed grains are the corpus's own: re-encoded (with the
+    # default models' refinement, see above) they land within a few % of a hop of themselves.
+    assert np.median(d.novelty) < 0.05 * rec.novelty_reference
+    assert np.mean(d.novelty < 0.15 * rec.novelty_reference) > 0.9
     for dd in duet.dancers:
         assert np.median(dd.novelty) > 0.3 * duet.novelty_reference  # decoded, offset: new movement
     # Seams: the replay moves like the recording.
