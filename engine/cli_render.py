@@ -28,7 +28,6 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     check_output_path(args.output, args.split)
     program = load_score(args.score, corpus=args.corpus)
-    _preload_torch(program)
     corpus = open_corpus_for(program, args.corpus)
     controllers = None
     duration = args.duration
@@ -47,23 +46,3 @@ def cmd_render(args: argparse.Namespace) -> int:
     print(result.stats.summary())
     return 0
 
-
-def _preload_torch(program) -> None:
-    """Import torch on another thread while scheduling and matching run, if the score decodes.
-
-    Importing torch takes about a second; a score with decode voices needs it only once its
-    events are scheduled and matched, which is work the main thread can do meanwhile. A
-    failed import is reported later, where the model is loaded.
-    """
-    import threading
-
-    from engine.score.program import DecodeSpec
-
-    if any(isinstance(v.resolve, DecodeSpec) for d in program.dancers for v in d.voices):
-        def target() -> None:
-            try:
-                import corpus.model  # noqa: F401
-            except Exception:  # noqa: BLE001 -- re-raised where the model is needed
-                pass
-
-        threading.Thread(target=target, name="import-torch", daemon=True).start()
