@@ -108,7 +108,7 @@ LIVE_CONTROL_DELAY = 2
 SWITCH_INTERVAL_S = 0.0001
 #: Background mode in a live loop: the renderer pauses between the stages of a block from this
 #: many seconds before a frame is due until the loop has computed it (:meth:`Performance._pause`).
-QUIET_LEAD_S = 0.003
+QUIET_LEAD_S = 0.006
 #: Decoded grains a performance keeps by latent, so that re-rendering after a change decodes
 #: only the events the change made new.
 DECODE_CACHE = 2048
