@@ -148,50 +148,8 @@ def _limited_walk(s: np.ndarray, noise: np.ndarray, mode: str, smoothing: float,
     limits = np.broadcast_to(np.asarray(limits, dtype=np.float64), (n,))
     out = np.empty((n + 1, s.size))
     out[0] = s
-    x = s.copy()
-    v = np.zeros_like(s)
-    a = np.zeros_like(s)
-    sm = smoothing
-    for t in range(n):
-        limit = float(limits[t])
-        lim2 = limit * limit
-        if mode == "position":
-            move = noise[t]
-        elif mode == "velocity":
-            v = sm * v + noise[t]
-            move = v
-        else:
-            a = sm * a + noise[t]
-            v = sm * v + a
-            move = v
-        p = x + move
-        dp = p - s
-        if dp @ dp > lim2:
-            r = x - s
-            rn = math.sqrt(r @ r)
-            if rn > 0:
-                rhat = r / rn
-            else:  # at the start: any direction is radial; use the move's own
-                mn = math.sqrt(move @ move)
-                rhat = move / mn if mn > 0 else move
-            c = move @ rhat
-            if c > 0:  # mirror the outward radial part of the move (and of the walk's momentum)
-                move = move - 2.0 * c * rhat
-                if mode != "position":
-                    v = move
-                    if mode == "acceleration":
-                        ca = a @ rhat
-                        if ca > 0:
-                            a = a - 2.0 * ca * rhat
-            p = x + move
-            dp = p - s
-            dn2 = dp @ dp
-            if dn2 > lim2:  # still outside (nearly tangential step): onto the limit sphere
-                p = s + dp * (limit / math.sqrt(dn2))
-                if mode != "position":
-                    v = p - x
-        x = p
-        out[t + 1] = x
+    zero = np.zeros_like(s)
+    out[1:], _ = _limited_steps(s, s, zero, zero, noise, mode, smoothing, limits)
     return out
 
 
@@ -253,8 +211,11 @@ def random_walk_chunk(state: dict, steps: int, step, rng: np.random.Generator, d
 
 
 def _limited_steps(s, x, v, a, noise, mode, sm, limits):
-    """The reflected walk's loop (as in :func:`_limited_walk`) from position ``x``, velocity
-    ``v`` and acceleration ``a``; returns the rows and the final ``(x, v, a)``."""
+    """The reflected walk around ``s`` from position ``x``, velocity ``v`` and acceleration
+    ``a``: a move that would leave the sphere of radius ``limits[t]`` has its outward radial
+    part (and the momentum's) mirrored, then is put onto the sphere if still outside. One step
+    depends on the last, so this loops over steps (events), never over frames. Returns the
+    ``(n, dim)`` rows and the final ``(x, v, a)``."""
     n = noise.shape[0]
     out = np.empty((n, s.size))
     x, v, a = x.copy(), v.copy(), a.copy()
