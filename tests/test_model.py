@@ -238,9 +238,7 @@ def test_refinement_helps_the_default_model_on_a_real_take():
     settings (20 steps when it has none) lowers the angle error by more than 3 % (measured:
     8.2 % for the session-1 model, for which 61_06 is unseen; 5.2 % for the all-takes model,
     which trained on it and whose plain encoder is already better there)."""
-    path = DEFAULT_MODELS["8"]
-    if not path.exists():
-        pytest.skip("no default model")
+    path = DEFAULT_MODELS["8"]  # committed: a missing file fails here, it is not skipped
     model = load_model(path)
     f = motion_features(prepare_take(read_bvh(DATA / "61_06_scaled.bvh", fps=60), 50))
     g = cut_grains(f, 8, 8, np.arange(0, 150 * 8, 8))
