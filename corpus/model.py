@@ -98,6 +98,12 @@ class ModelConfig:
     (geodesic angle + ``refine_w_pos`` x FK position + ``refine_w_root`` x root channels +
     ``refine_prior`` x mean ``z**2``), starting from the encoder's output; see
     :mod:`corpus.refine`. 0 = the encoder's output as is.
+    Plausible random latents: ``w_speed`` > 0 also decodes a batch of ``N(0, I)`` samples
+    every step (drawn with std ``speed_draw_std`` > 1, so that the tails of ``N(0, I)`` are
+    covered) and penalizes, per animated joint, the squared excess of its angular speed
+    over ``speed_margin`` times the fastest that joint turns in the training grains (a
+    hinge: motion within that bound costs nothing). Without it, training for more than a
+    few epochs lets some random latents decode to legs turning faster than any recording.
     """
 
     name: str = "8"
@@ -119,6 +125,9 @@ class ModelConfig:
     w_pos: float = 0.1
     w_root: float = 0.1
     w_prior: float = 0.1
+    w_speed: float = 0.0
+    speed_margin: float = 0.8
+    speed_draw_std: float = 1.25
     quat_loss: str = "sin_half"
     # encoding (corpus.refine)
     refine_steps: int = 0
@@ -176,6 +185,10 @@ class ModelConfig:
 # held-out angle error 6.43 -> 6.09 deg (scale 8), 9.01 -> 8.79 (scale 64). Encode-time
 # refinement (refine_steps) is off in the presets and set per trained model
 # (`gdance train --refine-steps 20`): it makes every encode ~20 decoder passes dearer.
+# w_speed 300: N(0, I) draws (std 1.25) are decoded every step and joints turning faster
+# than 0.8 of the training grains' fastest are penalized; without it some random latents
+# decoded to shin turns up to 1.8x faster than any recording after a few epochs, and the
+# session-2 models had to stop training at epoch 4 for that (w_speed 10 was too weak).
 # See docs/models.md for the measurements behind each choice.
 PRESETS: dict[str, ModelConfig] = {
     "model8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=512, dense=512,
@@ -187,11 +200,11 @@ PRESETS: dict[str, ModelConfig] = {
     "8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=128, dense=128,
                      pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                      w_root=0.1, w_prior=0.01, train_hop=1, batch_size=64, lr=3e-4, lr_disc=5e-4,
-                     weight_decay=1e-4, epochs=60, patience=8, mirror=False, quat_loss="angle"),
+                     weight_decay=1e-4, epochs=60, patience=8, mirror=False, quat_loss="angle", w_speed=300.0),
     "64": ModelConfig(name="64", grain_length=64, hop=16, latent_dim=32, hidden=128, dense=256,
                       pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                       w_root=0.1, w_prior=0.01, train_hop=4, batch_size=32, lr=3e-4, lr_disc=5e-4,
-                      weight_decay=1e-4, epochs=50, patience=6, mirror=False, quat_loss="angle"),
+                      weight_decay=1e-4, epochs=50, patience=6, mirror=False, quat_loss="angle", w_speed=300.0),
 }
 
 
@@ -410,10 +423,18 @@ class Autoencoder(nn.Module):
         self.encoder = Encoder(cfg)
         self.decoder = Decoder(cfg)
 
-    def forward(self, x: torch.Tensor, latent_noise: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
-        """Encodings and reconstructions; ``latent_noise`` > 0 decodes ``z`` plus Gaussian noise."""
+    def forward(self, x: torch.Tensor, latent_noise: float = 0.0,
+                z_extra: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Encodings and reconstructions; ``latent_noise`` > 0 decodes ``z`` plus Gaussian noise.
+
+        ``z_extra`` ``(M, D)``: more latents decoded in the same decoder pass; their grains
+        are appended to the reconstructions (``(N + M, L, C)``). One pass keeps
+        DistributedDataParallel's one-forward-one-backward contract.
+        """
         z = self.encoder(x)
         zd = z + latent_noise * torch.randn_like(z) if latent_noise > 0 else z
+        if z_extra is not None:
+            zd = torch.cat([zd, z_extra])
         return z, self.decoder(zd)
 
 
@@ -575,35 +596,54 @@ class GrainModel:
         whatever ``batch_size`` says (see there). Not usable under ``torch.inference_mode``
         when refining (it needs autograd); ``torch.no_grad`` is fine.
         """
-        from .refine import refine_chunk, refine_latents
+        from .refine import frozen_decoder, refine_chunk, refine_with
 
         steps = self.config.refine_steps if refine_steps is None else int(refine_steps)
         cfg = self.config
         x = self.grain_tensor(grains)
         n = len(x)
+        if n == 0:
+            return np.zeros((0, cfg.latent_dim), np.float32)
+        self.autoencoder.eval()
+        if steps <= 0:
+            with torch.no_grad():
+                z = torch.cat([self.autoencoder.encoder(x[i:i + batch_size]) for i in range(0, n, batch_size)])
+            return z.numpy().astype(np.float32)
         chunk = refine_chunk(cfg.grain_length)
-        if steps > 0 and n % chunk:
+        if n % chunk:
             # Fixed-size chunks: float rounding in the batched products depends on the batch
             # shape, and refinement amplifies it, so every grain is refined in a chunk of the
             # same size (padded with copies of the last grain) and gets the same latent
             # whichever other grains it is encoded with.
             x = torch.cat([x, x[-1:].expand((chunk - n % chunk,) + x.shape[1:])])
-        if steps > 0:
-            batch_size = chunk
-        self.autoencoder.eval()
-        out = []
-        for i in range(0, len(x), batch_size):
-            xb = x[i:i + batch_size]
+        out = torch.empty(len(x), cfg.latent_dim)
+
+        def work(decoder, i: int) -> None:
+            xb = x[i:i + chunk]
             with torch.no_grad():
-                z = self.autoencoder.encoder(xb)
-            if steps > 0:
-                z = refine_latents(self, xb, z, steps, cfg.refine_lr, cfg.refine_prior, cfg.refine_w_pos,
-                                   cfg.refine_w_root)
-            out.append(z)
-        out = [torch.cat(out)[:n]] if out else out
-        if not out:
-            return np.zeros((0, self.config.latent_dim), np.float32)
-        return torch.cat(out).numpy().astype(np.float32)
+                z0 = self.autoencoder.encoder(xb)
+            out[i:i + chunk] = refine_with(self, decoder, xb, z0, steps, cfg.refine_lr, cfg.refine_prior,
+                                           cfg.refine_w_pos, cfg.refine_w_root)
+
+        # Chunks in parallel, one torch thread each, as in decode: the result of a chunk is
+        # the same on any thread, so latents do not depend on the machine's core count.
+        starts = range(0, len(x), chunk)
+        workers = min(len(starts), decode_workers())
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            with frozen_decoder(self) as decoder:
+                if workers > 1:
+                    from concurrent.futures import ThreadPoolExecutor
+
+                    with ThreadPoolExecutor(max_workers=workers) as pool:
+                        list(pool.map(lambda i: work(decoder, i), starts))
+                else:
+                    for i in starts:
+                        work(decoder, i)
+        finally:
+            torch.set_num_threads(threads)
+        return out[:n].numpy().astype(np.float32)
 
     def decode_tensor(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Latent ``(N, D)`` -> unit animated-joint quaternions ``(N, L, Ja, 4)``, raw root ``(N, L, 5)``."""
@@ -707,6 +747,14 @@ class GrainModel:
             "pos": (p - pt).norm(dim=-1).mean(),
             "root": ((y[..., height_ch:] - target[..., height_ch:]) ** 2).mean(),
         }
+
+    def joint_speeds(self, y: torch.Tensor) -> torch.Tensor:
+        """Angular speeds (rad/s) ``(N, L - 1, Ja)`` of the animated joints of normalized grains ``y`` ``(N, L, C)``."""
+        q, _ = self.split_channels(self.denormalize(y))
+        q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+        d = (q[:, 1:] * q[:, :-1]).sum(-1).abs()
+        s = torch.sqrt((1.0 - d * d).clamp_min(0.0) + 1e-12)
+        return 2.0 * torch.atan2(s, d) * self.config.fps
 
     def _quat_term(self, d: torch.Tensor) -> torch.Tensor:
         """The ``quat`` loss from the dot products ``d`` of unit quaternions (``config.quat_loss``)."""

@@ -27,7 +27,7 @@ from contextlib import contextmanager
 
 import torch
 
-__all__ = ["REFINE_CHUNK_FRAMES", "grain_reconstruction_loss", "refine_chunk", "refine_latents"]
+__all__ = ["REFINE_CHUNK_FRAMES", "ReconstructionTarget", "frozen_decoder", "grain_reconstruction_loss", "refine_with", "refine_chunk", "refine_latents"]
 
 #: Frames refined together by :meth:`corpus.model.GrainModel.encode`: chunks of
 #: ``refine_chunk(L)`` grains, fixed per model so that a grain's latent does not depend on
@@ -45,42 +45,69 @@ def refine_chunk(grain_length: int) -> int:
 ADAM_EPS = 1e-6
 
 
-def grain_reconstruction_loss(model, y: torch.Tensor, target: torch.Tensor, w_pos: float,
-                              w_root: float) -> torch.Tensor:
+class ReconstructionTarget:
+    """The parts of a target batch that :func:`grain_reconstruction_loss` needs, computed once.
+
+    Refinement compares many decoder outputs with the same target; its unit quaternions and
+    FK positions (half of the loss's forward kinematics) do not change between steps.
+    """
+
+    def __init__(self, model, target: torch.Tensor, with_positions: bool = True):
+        self.target = target
+        qt, _ = model.split_channels(model.denormalize(target))
+        self.qt = qt
+        hc = 4 * len(model.config.joint_indices)
+        self.positions = None
+        if with_positions:
+            ht = target[..., hc] * model._std[hc] + model._mean[hc]
+            self.positions = model.positions(model.full_rotations(qt), ht)
+
+
+def grain_reconstruction_loss(model, y: torch.Tensor, target: "torch.Tensor | ReconstructionTarget",
+                              w_pos: float, w_root: float) -> torch.Tensor:
     """Per-grain reconstruction error ``(N,)`` of decoder output ``y`` vs ``target``.
 
     ``y``, ``target``: normalized ``(N, L, C)`` grains of ``model`` (a
-    :class:`corpus.model.GrainModel`). Terms as in the module docstring (without the prior).
+    :class:`corpus.model.GrainModel`); ``target`` may be a :class:`ReconstructionTarget`
+    of them (same result, less work when one target is compared many times). Terms as in
+    the module docstring (without the prior).
     """
+    if not isinstance(target, ReconstructionTarget):
+        target = ReconstructionTarget(model, target, with_positions=bool(w_pos))
     q, _ = model.split_channels(model.denormalize(y))
-    qt, _ = model.split_channels(model.denormalize(target))
     qn = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8)
-    d = (qn * qt).sum(-1).abs()
+    d = (qn * target.qt).sum(-1).abs()
     # theta = 2 atan2(|sin(theta/2)|, |cos(theta/2)|); the 1e-8 keeps the gradient finite at 0.
     angle = 2.0 * torch.atan2(torch.sqrt((1.0 - d * d).clamp_min(0.0) + 1e-8), d)
     loss = angle.mean(dim=(1, 2))
     hc = 4 * len(model.config.joint_indices)
     if w_pos:
         h = y[..., hc] * model._std[hc] + model._mean[hc]
-        ht = target[..., hc] * model._std[hc] + model._mean[hc]
         p = model.positions(model.full_rotations(qn), h)
-        pt = model.positions(model.full_rotations(qt), ht)
-        loss = loss + w_pos * (p - pt).norm(dim=-1).mean(dim=(1, 2))
+        loss = loss + w_pos * (p - target.positions).norm(dim=-1).mean(dim=(1, 2))
     if w_root:
-        loss = loss + w_root * ((y[..., hc:] - target[..., hc:]) ** 2).mean(dim=(1, 2))
+        loss = loss + w_root * ((y[..., hc:] - target.target[..., hc:]) ** 2).mean(dim=(1, 2))
     return loss
 
 
 @contextmanager
-def _differentiable_decoder(decoder: torch.nn.Module):
-    """The decoder's reference (autograd-safe) forward path with dropout off.
+def frozen_decoder(model):
+    """The decoder ready for refinement: weights frozen, reference (autograd-safe) path, no dropout.
 
-    In eval mode :class:`corpus.model.Decoder` may take a fast inference path that works in
-    place and cannot be differentiated; with the module flagged as training it takes the
-    reference path, and its dropout layers (and the LSTM's inter-layer dropout) are kept in
-    eval mode, so the function is exactly the eval-mode decoder.
+    Yields the decoder. In eval mode :class:`corpus.model.Decoder` may take a fast
+    inference path that works in place and cannot be differentiated; with the module
+    flagged as training it takes the reference path, and its dropout layers (and the LSTM's
+    inter-layer dropout) are kept in eval mode, so the function is exactly the eval-mode
+    decoder. The autoencoder's ``requires_grad`` flags are cleared, so backward passes only
+    reach the latents. Flags and modes are restored on exit. These are shared module
+    states: enter it once around all the refinement of an encode, not per thread.
     """
+    ae = model.autoencoder
+    decoder = ae.decoder
+    flags = [p.requires_grad for p in ae.parameters()]
     was = decoder.training
+    for p in ae.parameters():
+        p.requires_grad_(False)
     decoder.train()
     for m in decoder.modules():
         if m is not decoder:
@@ -89,6 +116,29 @@ def _differentiable_decoder(decoder: torch.nn.Module):
         yield decoder
     finally:
         decoder.train(was)
+        for p, f in zip(ae.parameters(), flags):
+            p.requires_grad_(f)
+
+
+def refine_with(model, decoder, x: torch.Tensor, z0: torch.Tensor, steps: int, lr: float = 0.1,
+                prior: float = 1e-3, w_pos: float = 1.0, w_root: float = 0.1) -> torch.Tensor:
+    """:func:`refine_latents` inside :func:`frozen_decoder` (``decoder`` is what it yields).
+
+    Touches no shared state, so several threads may refine different chunks at once.
+    """
+    if steps <= 0 or len(z0) == 0:
+        return z0.detach()
+    z = z0.detach().clone().requires_grad_(True)
+    opt = torch.optim.Adam([z], lr=lr, eps=ADAM_EPS)
+    with torch.no_grad():
+        target = ReconstructionTarget(model, x, with_positions=bool(w_pos))
+    with torch.enable_grad():
+        for _ in range(steps):
+            loss = grain_reconstruction_loss(model, decoder(z), target, w_pos, w_root) + prior * (z * z).mean(-1)
+            opt.zero_grad(set_to_none=True)
+            loss.sum().backward()  # a sum: each grain's gradient is its own loss's
+            opt.step()
+    return z.detach()
 
 
 def refine_latents(model, x: torch.Tensor, z0: torch.Tensor, steps: int, lr: float = 0.1,
@@ -101,20 +151,5 @@ def refine_latents(model, x: torch.Tensor, z0: torch.Tensor, steps: int, lr: flo
     """
     if steps <= 0 or len(z0) == 0:
         return z0.detach()
-    ae = model.autoencoder
-    flags = [p.requires_grad for p in ae.parameters()]
-    for p in ae.parameters():
-        p.requires_grad_(False)
-    z = z0.detach().clone().requires_grad_(True)
-    opt = torch.optim.Adam([z], lr=lr, eps=ADAM_EPS)
-    try:
-        with torch.enable_grad(), _differentiable_decoder(ae.decoder) as dec:
-            for _ in range(steps):
-                loss = grain_reconstruction_loss(model, dec(z), x, w_pos, w_root) + prior * (z * z).mean(-1)
-                opt.zero_grad(set_to_none=True)
-                loss.sum().backward()  # a sum: each grain's gradient is its own loss's
-                opt.step()
-    finally:
-        for p, f in zip(ae.parameters(), flags):
-            p.requires_grad_(f)
-    return z.detach()
+    with frozen_decoder(model) as decoder:
+        return refine_with(model, decoder, x, z0, steps, lr, prior, w_pos, w_root)

@@ -213,11 +213,20 @@ class Trainer:
         self.bad_epochs = 0
         self.best_state: dict[str, torch.Tensor] | None = None
         self.history: list[dict] = []
+        #: per animated joint, the fastest it turns in the training grains (rad/s): the
+        #: bound of the ``w_speed`` term (computed from the data, so a resumed run agrees)
+        self.speed_limit = self._training_speed_limit() if self.cfg.w_speed > 0 else None
         self.elapsed = 0.0
         self.done = False
         #: exponential moving average of the autoencoder's weights (``config.ema > 0``)
         self.ema_state: dict[str, torch.Tensor] | None = (
             {k: v.detach().clone() for k, v in ae.state_dict().items()} if self.cfg.ema > 0 else None)
+
+    def _training_speed_limit(self, chunk: int = 1024) -> torch.Tensor:
+        with torch.no_grad():
+            per = [self.model.joint_speeds(self.train_x[i:i + chunk]).amax(dim=(0, 1))
+                   for i in range(0, len(self.train_x), chunk)]
+        return torch.stack(per).amax(0).clamp_min(1e-3)
 
     # --- data order -------------------------------------------------------------------------
     @property
@@ -252,11 +261,18 @@ class Trainer:
             self.opt_disc.zero_grad(set_to_none=True)
             loss_d.backward()
             self.opt_disc.step()
-        # Autoencoder.
-        z, y = self.ae(x_in, cfg.latent_noise)
+        # Autoencoder (and, with w_speed, N(0, I) samples decoded in the same pass).
+        z_p = cfg.speed_draw_std * torch.randn(len(x), cfg.latent_dim) if cfg.w_speed > 0 else None
+        z, y = self.ae(x_in, cfg.latent_noise, z_p)
+        if z_p is not None:
+            y, y_p = y[:len(x)], y[len(x):]
         terms = model.loss_terms(y, x)
         total = cfg.w_norm * terms["norm"] + cfg.w_quat * terms["quat"] + cfg.w_pos * terms["pos"] \
             + cfg.w_root * terms["root"]
+        if z_p is not None:
+            excess = F.relu(model.joint_speeds(y_p) / self.speed_limit - cfg.speed_margin)
+            terms["speed"] = (excess ** 2).mean()
+            total = total + cfg.w_speed * terms["speed"]
         if use_prior:
             for p in model.discriminator.parameters():
                 p.requires_grad_(False)

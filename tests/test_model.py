@@ -233,6 +233,25 @@ def test_refinement_lowers_the_error_deterministically(take, fitted):
     assert GrainModel.from_bytes(refined.to_bytes()).config.refine_steps == 15
 
 
+def test_refined_encode_does_not_depend_on_threads(take, fitted, monkeypatch):
+    """Chunks refined on 1 thread or spread over 3 give the same bytes; thread count restored."""
+    import corpus.model as cm
+
+    model, _ = fitted
+    _, f = take
+    refined = _model_with(model, refine_steps=5)
+    g = cut_grains(f, 8, 2)  # several chunks of 128 grains
+    assert len(g) > 3 * 128
+    threads = torch.get_num_threads()
+    monkeypatch.setattr(cm, "decode_workers", lambda: 1)
+    one = refined.encode(g)
+    monkeypatch.setattr(cm, "decode_workers", lambda: 3)
+    three = refined.encode(g)
+    np.testing.assert_array_equal(one, three)
+    assert torch.get_num_threads() == threads
+    assert all(p.requires_grad for p in model.autoencoder.parameters())
+
+
 def test_refinement_helps_the_default_model_on_a_real_take():
     """The shipped short-scale model on 150 grains of take 61_06: refinement with the model's
     settings (20 steps when it has none) lowers the angle error by more than 3 % (measured:

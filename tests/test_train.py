@@ -92,7 +92,8 @@ def _weights(tr: Trainer) -> dict:
     return {k: v.clone() for k, v in tr.weights().items()}
 
 
-@pytest.mark.parametrize("cfg", [TINY, TINY.replace(ema=0.9, speeds=[1.2])], ids=["plain", "ema+speed"])
+@pytest.mark.parametrize("cfg", [TINY, TINY.replace(ema=0.9, speeds=[1.2]), TINY.replace(w_speed=10.0)],
+                         ids=["plain", "ema+speed", "w_speed"])
 def test_resume_is_bit_identical(takes, tmp_path, cfg):
     straight = build_trainer(takes, cfg, seed=2)
     straight.run(epochs=2, progress=False)
@@ -183,3 +184,41 @@ def test_cli_all_takes_needs_epochs_and_resumes_only_as_all_takes(tmp_path, caps
     ck = str(out) + ".ckpt"
     assert main(args + ["--resume", ck, "--refine-steps", "3"]) == 1
     assert "--all-takes" in capsys.readouterr().err
+
+
+def test_joint_speeds_of_a_constant_turn(takes):
+    """A joint turning at a constant 3 rad/s about one axis has speed 3 in every frame pair."""
+    tr = build_trainer(takes, TINY, seed=0)
+    model = tr.model
+    raw = model.denormalize(tr.train_x[:2]).clone()          # (2, L, C) real grains
+    ja, L, fps = len(model.config.joint_indices), model.config.grain_length, model.config.fps
+    t = torch.arange(L, dtype=torch.float32) / fps
+    q = raw[..., :4 * ja].unflatten(-1, (ja, 4))
+    q[:, :, 3] = torch.stack([torch.cos(1.5 * t), torch.sin(1.5 * t), torch.zeros(L), torch.zeros(L)], -1)
+    speeds = model.joint_speeds(model.normalize(torch.cat([q.flatten(-2), raw[..., 4 * ja:]], -1)))
+    assert speeds.shape == (2, L - 1, ja)
+    np.testing.assert_allclose(speeds[:, :, 3].numpy(), 3.0, rtol=1e-3)
+    # the training limit is the fastest turn of the training grains, per joint
+    tr2 = build_trainer(takes, TINY.replace(w_speed=1.0), seed=0)
+    assert torch.allclose(tr2.speed_limit, model.joint_speeds(tr.train_x).amax(dim=(0, 1)))
+
+
+def test_speed_term_slows_random_latents(takes):
+    """With a bound below the data's speeds, the term makes the fastest N(0, I) draws slower."""
+    def prior_speed(tr: Trainer) -> float:  # 99th percentile of speed / limit over draws
+        ae = tr.model.autoencoder
+        ae.eval()
+        with torch.no_grad():
+            z = torch.randn(256, TINY.latent_dim, generator=torch.Generator().manual_seed(3))
+            ratio = tr.model.joint_speeds(ae.decoder(z)) / tr2_limit
+            return float(torch.quantile(ratio.amax(dim=(1, 2)), 0.99))
+
+    tr2_limit = build_trainer(takes, TINY.replace(w_speed=1.0), seed=4).speed_limit
+
+    runs = {}
+    for w in (0.0, 100.0):
+        tr = build_trainer(takes, TINY.replace(w_speed=w, speed_margin=0.2), seed=4)
+        tr.run(epochs=3, progress=False)
+        runs[w] = (prior_speed(tr), tr.history)
+    assert runs[100.0][1][-1]["train_speed"] > 0
+    assert runs[100.0][0] < 0.85 * runs[0.0][0]  # 0.79 measured; 1.0 without the term
