@@ -149,11 +149,11 @@ def test_random_latents_decode_to_plausible_motion(take, fitted):
 
     Uses the embedded default models when they exist (limit: the fastest each joint moves in
     any of the 12 takes), else the small fitted model (limit: its training take). Measured
-    on these 1024 draws, the session-2 all-takes models' worst grain reaches 0.94 (scale 8)
-    and 0.90 (scale 64) of the limit (session 1: 0.92 / 0.93 over 4096 draws); trained past
-    4 epochs they exceed it (scale 8: 1.16 after 5 epochs; scale 64: 1.03 after 13), and a
-    hidden-256 scale-64 candidate exceeded it in 0.15 % of far-out draws, which is why this
-    checks every grain rather than a percentile.
+    on these 1024 draws, the session-3 models' worst grain reaches 0.79 (scale 8) and 0.89
+    (scale 64) of the limit, medians 0.39 / 0.49. Without the training's speed term the
+    session-2 models exceeded it when trained past 4 epochs (scale 8: 1.16 after 5 epochs;
+    scale 64: 1.03 after 13), and a hidden-256 scale-64 candidate exceeded it in 0.15 % of
+    far-out draws, which is why this checks every grain rather than a percentile.
     """
     models = [load_model(p) for p in DEFAULT_MODELS.values() if p.exists()]
     if models:
@@ -255,8 +255,8 @@ def test_refined_encode_does_not_depend_on_threads(take, fitted, monkeypatch):
 def test_refinement_helps_the_default_model_on_a_real_take():
     """The shipped short-scale model on 150 grains of take 61_06: refinement with the model's
     settings (20 steps when it has none) lowers the angle error by more than 3 % (measured:
-    8.2 % for the session-1 model, for which 61_06 is unseen; 5.2 % for the all-takes model,
-    which trained on it and whose plain encoder is already better there)."""
+    8.2 % for the session-1 model, for which 61_06 is unseen; 5.2 % and 8.4 % for the
+    session-2 and session-3 all-takes models, which trained on it)."""
     path = DEFAULT_MODELS["8"]  # committed: a missing file fails here, it is not skipped
     model = load_model(path)
     f = motion_features(prepare_take(read_bvh(DATA / "61_06_scaled.bvh", fps=60), 50))
