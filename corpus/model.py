@@ -30,7 +30,7 @@ import os
 import struct
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -98,9 +98,9 @@ class ModelConfig:
     (geodesic angle + ``refine_w_pos`` x FK position + ``refine_w_root`` x root channels +
     ``refine_prior`` x mean ``z**2``), starting from the encoder's output; see
     :mod:`corpus.refine`. 0 = the encoder's output as is.
-    Plausible random latents: ``w_speed`` > 0 also decodes a batch of ``N(0, I)`` samples
-    every step (drawn with std ``speed_draw_std`` > 1, so that the tails of ``N(0, I)`` are
-    covered) and penalizes, per animated joint, the squared excess of its angular speed
+    Plausible random latents: ``w_speed`` > 0 also decodes a batch of random latents every
+    step, drawn from ``N(0, speed_draw_std**2 I)`` (a little wider than the prior, so that
+    its tails are covered), and penalizes, per animated joint, the squared excess of its angular speed
     over ``speed_margin`` times the fastest that joint turns in the training grains (a
     hinge: motion within that bound costs nothing). Without it, training for more than a
     few epochs lets some random latents decode to legs turning faster than any recording.
@@ -185,7 +185,7 @@ class ModelConfig:
 # held-out angle error 6.43 -> 6.09 deg (scale 8), 9.01 -> 8.79 (scale 64). Encode-time
 # refinement (refine_steps) is off in the presets and set per trained model
 # (`gdance train --refine-steps 20`): it makes every encode ~20 decoder passes dearer.
-# w_speed 300: N(0, I) draws (std 1.25) are decoded every step and joints turning faster
+# w_speed 300: random latents (std 1.25) are decoded every step and joints turning faster
 # than 0.8 of the training grains' fastest are penalized; without it some random latents
 # decoded to shin turns up to 1.8x faster than any recording after a few epochs, and the
 # session-2 models had to stop training at epoch 4 for that (w_speed 10 was too weak).
@@ -627,22 +627,8 @@ class GrainModel:
 
         # Chunks in parallel, one torch thread each, as in decode: the result of a chunk is
         # the same on any thread, so latents do not depend on the machine's core count.
-        starts = range(0, len(x), chunk)
-        workers = min(len(starts), decode_workers())
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
-            with frozen_decoder(self) as decoder:
-                if workers > 1:
-                    from concurrent.futures import ThreadPoolExecutor
-
-                    with ThreadPoolExecutor(max_workers=workers) as pool:
-                        list(pool.map(lambda i: work(decoder, i), starts))
-                else:
-                    for i in starts:
-                        work(decoder, i)
-        finally:
-            torch.set_num_threads(threads)
+        with frozen_decoder(self) as decoder:
+            _on_worker_threads(lambda i: work(decoder, i), range(0, len(x), chunk))
         return out[:n].numpy().astype(np.float32)
 
     def decode_tensor(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -683,25 +669,7 @@ class GrainModel:
             rot[i:i + batch_size, :, joints] = q.numpy()
             root[i:i + batch_size] = r.numpy()
 
-        # Batches in parallel, one torch thread each: torch's own threading splits every small
-        # op of the recurrence and waits for all threads at each one, which costs 10x and more
-        # as soon as another process holds a core. A batch's arithmetic is the same on any
-        # thread and with any thread count, so the result does not depend on the scheduling.
-        starts = range(0, n, batch_size)
-        workers = min(len(starts), decode_workers())
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
-            if workers > 1:
-                from concurrent.futures import ThreadPoolExecutor
-
-                with ThreadPoolExecutor(max_workers=workers) as pool:
-                    list(pool.map(work, starts))
-            else:
-                for i in starts:
-                    work(i)
-        finally:
-            torch.set_num_threads(threads)
+        _on_worker_threads(work, range(0, n, batch_size))
         return Grains(
             rotations=rot,
             root_height=root[..., 0],
@@ -869,6 +837,31 @@ def read_safetensors_metadata(data: bytes, source: str = "<bytes>") -> dict[str,
 def save_model(model: GrainModel, path: str | Path, half: bool = False) -> None:
     """Write ``model`` to ``path`` atomically (safetensors)."""
     atomic_write_bytes(path, model.to_bytes(half=half))
+
+
+def _on_worker_threads(work: Callable[[int], None], starts: range) -> None:
+    """``work(i)`` for every ``i`` in ``starts``, spread over :func:`decode_workers` threads
+    with one torch thread each (restored afterwards).
+
+    torch's own threading splits every small op of a recurrence and waits for all threads
+    at each one, which costs 10x and more as soon as another process holds a core. A batch's
+    arithmetic is the same on any thread and with any thread count, so results do not
+    depend on the scheduling.
+    """
+    workers = min(len(starts), decode_workers())
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        if workers > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                list(pool.map(work, starts))
+        else:
+            for i in starts:
+                work(i)
+    finally:
+        torch.set_num_threads(threads)
 
 
 def decode_workers() -> int:
