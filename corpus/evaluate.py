@@ -12,6 +12,10 @@ largest ``|mean|`` and the smallest/largest std (an ``N(0, I)`` fit has 0, 1, 1)
 error per frame) and ``yaw_rate_rmse`` (rad/s) show how well a grain's travel is kept.
 The ``pca_*`` numbers are the same metrics for the model's stored linear baseline (PCA of
 the normalized training grains with as many components as the latent has dimensions).
+``random_speed_ratio_*``: how fast random latents move. ``N(0, I)`` draws are decoded and
+each grain's fastest joint turn is divided by the fastest that joint turns in reference
+recordings; the largest and the median over draws are reported (``<= 1``: no random grain
+moves any joint faster than the recordings ever do).
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ __all__ = [
     "grain_positions",
     "reconstruction_metrics",
     "evaluate_model",
+    "joint_speeds",
+    "random_latent_speeds",
 ]
 
 
@@ -126,3 +132,25 @@ def evaluate_model(model, grains: Grains, refine_steps: int | None = None) -> di
     out["num_grains"] = int(len(grains))
     out["num_frames"] = int(len(grains) * grains.length)
     return out
+
+
+def joint_speeds(rotations: np.ndarray, fps: float) -> np.ndarray:
+    """Angular speeds (rad/s) ``(..., T - 1, J)`` between consecutive frames of ``(..., T, J, 4)`` rotations."""
+    r = quat.normalize(np.asarray(rotations, np.float64))
+    return quat.angle_between(r[..., :-1, :, :], r[..., 1:, :, :]) * float(fps)
+
+
+def random_latent_speeds(model, limit: np.ndarray, draws: int = 1024, seed: int = 11) -> dict[str, float]:
+    """``random_speed_ratio_max`` / ``_median`` of ``draws`` ``N(0, I)`` latents decoded by ``model``.
+
+    ``limit``: ``(J,)`` fastest turn of every joint in reference recordings, rad/s (e.g. the
+    ``max`` over frames of :func:`joint_speeds` of each take). A grain's ratio is its
+    largest ``speed / limit`` over frames and the model's animated joints; the draws come
+    from ``numpy.random.default_rng(seed)``, so the numbers are repeatable.
+    """
+    z = np.random.default_rng(seed).standard_normal((int(draws), model.config.latent_dim)).astype(np.float32)
+    out = model.decode(z)
+    joints = np.asarray(model.config.joint_indices)
+    lim = np.maximum(np.asarray(limit, np.float64)[joints], 1e-9)
+    ratio = (joint_speeds(out.rotations[..., joints, :], out.fps) / lim).max(axis=(1, 2))
+    return {"random_speed_ratio_max": float(ratio.max()), "random_speed_ratio_median": float(np.median(ratio))}

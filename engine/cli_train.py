@@ -130,8 +130,15 @@ def load_models(spec: str) -> dict:
 
 def evaluate_takes(models: dict, inputs: list[str], source_fps: float | None,
                    refine_steps: int | None = None) -> dict:
-    """``{"scales": {name: metrics}}`` for every model on every grain of ``inputs``."""
-    from corpus.evaluate import evaluate_model
+    """``{"scales": {name: metrics}}`` for every model on every grain of ``inputs``.
+
+    Besides :func:`corpus.evaluate.evaluate_model`'s metrics, each scale reports how fast
+    1024 random latents move against the fastest turns of ``inputs``
+    (:func:`corpus.evaluate.random_latent_speeds`).
+    """
+    import numpy as np
+
+    from corpus.evaluate import evaluate_model, joint_speeds, random_latent_speeds
     from corpus.train import load_takes, take_grains
 
     out = {}
@@ -148,6 +155,8 @@ def evaluate_takes(models: dict, inputs: list[str], source_fps: float | None,
                               path=inputs[0])
         grains = take_grains(takes, model.config.grain_length, model.config.hop)
         out[name] = evaluate_model(model, grains, refine_steps)
+        limit = np.max([joint_speeds(t.features.rotations, t.features.fps).max(axis=0) for t in takes], axis=0)
+        out[name].update(random_latent_speeds(model, limit))
     return {"scales": out}
 
 
@@ -173,4 +182,6 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
               f"yaw rate {m['yaw_rate_rmse']:.4f} rad/s (PCA {m['pca_yaw_rate_rmse']:.4f})")
         print(f"  latent        |mean| <= {m['latent_mean_abs_max']:.3f}, std {m['latent_std_min']:.3f}"
               f"..{m['latent_std_max']:.3f}")
+        print(f"  random latents fastest joint {m['random_speed_ratio_max']:.2f}x the recordings' fastest "
+              f"(median grain {m['random_speed_ratio_median']:.2f}x, 1024 draws)")
     return 0

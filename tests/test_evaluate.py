@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from corpus import quat, read_bvh
-from corpus.evaluate import angle_error_deg, evaluate_model, latent_stats, mpjpe_rel, reconstruction_metrics
+from corpus.evaluate import (angle_error_deg, evaluate_model, joint_speeds, latent_stats, mpjpe_rel,
+                             random_latent_speeds, reconstruction_metrics)
 from corpus.fk import figure_height
 from corpus.grains import Grains, cut_grains, motion_features, prepare_take
 from corpus.model import GrainModel, ModelConfig, save_model
@@ -110,9 +111,13 @@ def test_cli_evaluate_json(real, tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     s = out["scales"]["t8"]
     for k in ("angle_error_deg", "mpjpe_rel", "pca_angle_error_deg", "pca_mpjpe_rel", "latent_mean_abs_max",
-              "latent_std_min", "latent_std_max"):
+              "latent_std_min", "latent_std_max", "random_speed_ratio_max", "random_speed_ratio_median"):
         assert np.isfinite(s[k])
     assert s["angle_error_deg"] == pytest.approx(s["pca_angle_error_deg"], rel=1e-3)
+    # the same number as computing it by hand against the take's fastest turns
+    f = motion_features(m)
+    assert s["random_speed_ratio_max"] == pytest.approx(
+        random_latent_speeds(model, joint_speeds(f.rotations, f.fps).max(axis=0))["random_speed_ratio_max"])
 
 
 def test_cli_evaluate_bad_model_is_one_line_error(tmp_path, capsys):
@@ -143,3 +148,27 @@ def test_cli_evaluate_refine_steps(real, tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["scales"]["t8"]["refine_steps"] == 1
     assert main(["evaluate", "--corpus", str(path), take, "--refine-steps", "-1"]) == 1
     assert "--refine-steps must be 0 or more" in capsys.readouterr().err
+
+
+def test_joint_speeds_of_a_constant_turn():
+    """A joint turning 2 rad/s about y at 50 fps, the other still: speeds 2 and 0 in every frame pair."""
+    t = np.arange(10) / 50.0
+    turning = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), 2.0 * t)
+    still = np.broadcast_to(np.array([1.0, 0.0, 0.0, 0.0]), turning.shape)
+    sp = joint_speeds(np.stack([turning, still], axis=1), 50.0)
+    assert sp.shape == (9, 2)
+    np.testing.assert_allclose(sp[:, 0], 2.0, rtol=1e-9)
+    np.testing.assert_allclose(sp[:, 1], 0.0, atol=1e-6)
+
+
+def test_random_latent_speeds_against_their_own_maximum(real):
+    """With the draws' own fastest turn per joint as the limit, the worst draw is exactly 1."""
+    m, g = real
+    model = GrainModel.from_training_grains(TINY, m.skeleton, g, seed=0)
+    z = np.random.default_rng(11).standard_normal((64, TINY.latent_dim)).astype(np.float32)
+    own = joint_speeds(model.decode(z).rotations, model.config.fps).max(axis=(0, 1))
+    r = random_latent_speeds(model, own, draws=64, seed=11)
+    assert r["random_speed_ratio_max"] == pytest.approx(1.0, abs=1e-9)
+    assert 0 < r["random_speed_ratio_median"] < 1
+    half = random_latent_speeds(model, own / 2, draws=64, seed=11)
+    assert half["random_speed_ratio_max"] == pytest.approx(2.0, abs=1e-9)

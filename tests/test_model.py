@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from corpus import quat, read_bvh
+from corpus import read_bvh
 from corpus.errors import CorpusError
+from corpus.evaluate import joint_speeds, random_latent_speeds
 from corpus.fk import forward_kinematics
 from corpus.grains import cut_grains, motion_features, prepare_take
 from corpus.model import (DEFAULT_MODELS, GrainModel, ModelConfig, detect_animated_joints, load_model,
@@ -139,11 +140,6 @@ def test_create_without_stats_and_config_json():
         ModelConfig.from_dict({"bogus": 1})
 
 
-def _angular_speeds(rotations: np.ndarray, fps: float) -> np.ndarray:
-    """Angular speeds (rad/s) ``(..., L - 1, J)`` of ``(..., L, J, 4)`` sequences."""
-    return quat.angle_between(rotations[..., :-1, :, :], rotations[..., 1:, :, :]) * fps
-
-
 def test_random_latents_decode_to_plausible_motion(take, fitted):
     """N(0, I) latents give unit quaternions moving no faster than the corpus ever does.
 
@@ -158,20 +154,17 @@ def test_random_latents_decode_to_plausible_motion(take, fitted):
     models = [load_model(p) for p in DEFAULT_MODELS.values() if p.exists()]
     if models:
         feats = [motion_features(prepare_take(read_bvh(p, fps=60), 50)) for p in sorted(DATA.glob("*.bvh"))]
-        limit_all = np.max([_angular_speeds(f.rotations, f.fps).max(axis=0) for f in feats], axis=0)
+        limit_all = np.max([joint_speeds(f.rotations, f.fps).max(axis=0) for f in feats], axis=0)
     else:
         models = [fitted[0]]
         _, f = take
-        limit_all = _angular_speeds(f.rotations, f.fps).max(axis=0)
+        limit_all = joint_speeds(f.rotations, f.fps).max(axis=0)
     for model in models:
-        rng = np.random.default_rng(11)
-        z = rng.standard_normal((1024, model.config.latent_dim)).astype(np.float32)
-        out = model.decode(z)
-        np.testing.assert_allclose(np.linalg.norm(out.rotations, axis=-1), 1, atol=1e-5)
-        joints = model.config.joint_indices
-        ratio = (_angular_speeds(out.rotations, out.fps)[..., joints] / limit_all[joints]).max(axis=(1, 2))
-        assert ratio.max() <= 1.0, (model.config.name, ratio.max())
-        assert np.median(ratio) < 0.6, (model.config.name, np.median(ratio))
+        z = np.random.default_rng(11).standard_normal((1024, model.config.latent_dim)).astype(np.float32)
+        np.testing.assert_allclose(np.linalg.norm(model.decode(z).rotations, axis=-1), 1, atol=1e-5)
+        r = random_latent_speeds(model, limit_all, draws=1024, seed=11)  # the same 1024 draws
+        assert r["random_speed_ratio_max"] <= 1.0, (model.config.name, r)
+        assert r["random_speed_ratio_median"] < 0.6, (model.config.name, r)
 
 
 
