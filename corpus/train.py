@@ -12,6 +12,10 @@
   dropout, prior samples) comes from ``torch.manual_seed`` of (seed, epoch, step, rank), and
   each epoch's order from ``numpy.random.default_rng([seed, epoch])``: a run resumed from a
   checkpoint at any step continues bit-identically.
+* With ``config.w_speed`` > 0 each step also decodes random latents and penalizes joints
+  turning faster than ``speed_margin`` times the training grains' fastest (see
+  :class:`corpus.model.ModelConfig`), so that ``N(0, I)`` draws stay plausible however
+  long training runs.
 * Early stopping keeps the weights with the lowest validation angle error.
 * ``all_takes=True`` (``gdance train --all-takes``) trains on every take with no held-out
   take: it runs the given number of epochs (choose it from a held-out run of the same
@@ -261,7 +265,8 @@ class Trainer:
             self.opt_disc.zero_grad(set_to_none=True)
             loss_d.backward()
             self.opt_disc.step()
-        # Autoencoder (and, with w_speed, N(0, I) samples decoded in the same pass).
+        # Autoencoder (and, with w_speed, random latents of std speed_draw_std decoded in the
+        # same pass: one forward, so DistributedDataParallel sees nothing unusual).
         z_p = cfg.speed_draw_std * torch.randn(len(x), cfg.latent_dim) if cfg.w_speed > 0 else None
         z, y = self.ae(x_in, cfg.latent_noise, z_p)
         if z_p is not None:
