@@ -2,7 +2,7 @@
 
 The encoder of :class:`corpus.model.GrainModel` is *amortized*: one forward pass guesses
 the latent of any grain. Its guess is good but not the best latent the decoder can turn
-into that grain. :func:`refine_latents` starts from the guess and takes a fixed number of
+into that grain. :func:`refine_with` starts from the guess and takes a fixed number of
 Adam steps on the grain's own reconstruction error, through the decoder with its weights
 frozen:
 
@@ -27,7 +27,7 @@ from contextlib import contextmanager
 
 import torch
 
-__all__ = ["REFINE_CHUNK_FRAMES", "ReconstructionTarget", "frozen_decoder", "grain_reconstruction_loss", "refine_with", "refine_chunk", "refine_latents"]
+__all__ = ["REFINE_CHUNK_FRAMES", "ReconstructionTarget", "frozen_decoder", "grain_reconstruction_loss", "refine_with", "refine_chunk"]
 
 #: Frames refined together by :meth:`corpus.model.GrainModel.encode`: chunks of
 #: ``refine_chunk(L)`` grains, fixed per model so that a grain's latent does not depend on
@@ -122,9 +122,12 @@ def frozen_decoder(model):
 
 def refine_with(model, decoder, x: torch.Tensor, z0: torch.Tensor, steps: int, lr: float = 0.1,
                 prior: float = 1e-3, w_pos: float = 1.0, w_root: float = 0.1) -> torch.Tensor:
-    """:func:`refine_latents` inside :func:`frozen_decoder` (``decoder`` is what it yields).
+    """Latents ``(N, D)`` refined from ``z0`` by ``steps`` Adam steps (see module doc).
 
-    Touches no shared state, so several threads may refine different chunks at once.
+    ``x``: the normalized grains ``(N, L, C)`` the latents should reproduce; ``decoder``: what
+    :func:`frozen_decoder` yields (call inside it). Touches no shared state, so several
+    threads may refine different chunks at once. Returns a detached tensor; ``steps <= 0``
+    returns ``z0`` unchanged.
     """
     if steps <= 0 or len(z0) == 0:
         return z0.detach()
@@ -139,17 +142,3 @@ def refine_with(model, decoder, x: torch.Tensor, z0: torch.Tensor, steps: int, l
             loss.sum().backward()  # a sum: each grain's gradient is its own loss's
             opt.step()
     return z.detach()
-
-
-def refine_latents(model, x: torch.Tensor, z0: torch.Tensor, steps: int, lr: float = 0.1,
-                   prior: float = 1e-3, w_pos: float = 1.0, w_root: float = 0.1) -> torch.Tensor:
-    """Latents ``(N, D)`` refined from ``z0`` by ``steps`` Adam steps (see module doc).
-
-    ``x``: the normalized grains ``(N, L, C)`` the latents should reproduce. The decoder's
-    weights are not changed (nor their ``requires_grad`` flags). Returns a detached tensor;
-    ``steps <= 0`` returns ``z0`` unchanged.
-    """
-    if steps <= 0 or len(z0) == 0:
-        return z0.detach()
-    with frozen_decoder(model) as decoder:
-        return refine_with(model, decoder, x, z0, steps, lr, prior, w_pos, w_root)
