@@ -53,6 +53,8 @@ __all__ = [
     "DEFAULT_MODELS_DIR",
     "DEFAULT_MODELS",
     "detect_animated_joints",
+    "limb_parts",
+    "PartsDecoder",
     "grain_channels",
     "fit_stats",
     "save_model",
@@ -90,7 +92,11 @@ class ModelConfig:
     left/right mirrored takes); ``speeds`` (also train on every take played at these speed
     factors, e.g. ``[0.9, 1.1]``); ``ema`` (validate and keep an exponential moving average
     of the autoencoder weights with this decay per step; 0 = off). ``pca_skip`` adds the
-    linear paths that start the model at PCA. ``quat_loss``: ``"sin_half"`` (the ``quat``
+    linear paths that start the model at PCA. ``decoder``: ``"body"`` (one LSTM over the
+    whole body, fed the dense code and the linear path's frame) or ``"parts"`` (one LSTM of
+    width ``part_hidden`` per body part, each fed only its own part's channels of the linear
+    path, see :class:`PartsDecoder`); ``parts`` is the part of every animated joint (filled
+    from the skeleton's left/right names by :func:`limb_parts` when empty). ``quat_loss``: ``"sin_half"`` (the ``quat``
     term is the mean ``sin(theta / 2)``, about half the angle) or ``"angle"`` (the mean
     geodesic angle ``theta`` itself, in radians: what ``angle_error_deg`` measures).
     Encoding: ``refine_steps`` > 0 refines every encoding by that many Adam steps (learning
@@ -117,6 +123,9 @@ class ModelConfig:
     joint_indices: list[int] = field(default_factory=list)
     num_joints: int = 0
     pca_skip: bool = True
+    decoder: str = "body"
+    parts: list[int] = field(default_factory=list)
+    part_hidden: int = 64
     dropout: float = 0.1
     input_noise: float = 0.05
     latent_noise: float = 0.0
@@ -165,6 +174,11 @@ class ModelConfig:
         cfg = cls(**d)
         cfg.joint_indices = [int(j) for j in cfg.joint_indices]
         cfg.speeds = [float(s) for s in cfg.speeds]
+        cfg.parts = [int(p) for p in cfg.parts]
+        if cfg.decoder not in ("body", "parts"):
+            raise CorpusError(f"unknown model config decoder {cfg.decoder!r}; use 'body' or 'parts'")
+        if cfg.decoder == "parts" and not cfg.pca_skip:
+            raise CorpusError("model config decoder 'parts' needs pca_skip (its LSTMs correct the linear path)")
         return cfg
 
     def replace(self, **changes) -> "ModelConfig":
@@ -204,7 +218,8 @@ PRESETS: dict[str, ModelConfig] = {
     "64": ModelConfig(name="64", grain_length=64, hop=16, latent_dim=32, hidden=128, dense=256,
                       pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                       w_root=0.1, w_prior=0.01, train_hop=4, batch_size=32, lr=3e-4, lr_disc=5e-4,
-                      weight_decay=1e-4, epochs=50, patience=6, mirror=False, quat_loss="angle", w_speed=300.0),
+                      weight_decay=1e-4, epochs=50, patience=6, mirror=False, quat_loss="angle", w_speed=300.0,
+                      decoder="parts", part_hidden=64),
 }
 
 
@@ -345,6 +360,12 @@ class Decoder(nn.Module):
                             dropout=cfg.dropout if cfg.layers > 1 else 0.0)
         self.out = nn.Linear(cfg.hidden, c)
 
+    def zero_corrections(self) -> None:
+        """Zero the LSTM's output layer: the decoder is then exactly its linear path (if any)."""
+        with torch.no_grad():
+            self.out.weight.zero_()
+            self.out.bias.zero_()
+
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         n = z.shape[0]
         h = self.drop(torch.tanh(self.fc2(self.drop(torch.tanh(self.fc1(z))))))
@@ -417,11 +438,86 @@ class Decoder(nn.Module):
         return lin + self.out(r2).transpose(0, 1)
 
 
+def limb_parts(skeleton: Skeleton, joint_indices: list[int]) -> list[int]:
+    """Body part of each joint in ``joint_indices``: 0 for the torso, 1, 2, ... for the limbs.
+
+    A limb is a connected chain of joints that have a left/right counterpart by name
+    (:func:`corpus.descriptors.mirror_indices`: ``lX``/``rX``, ``left*``/``right*``, ...):
+    on the CMU skeleton each collar-shoulder-forearm-hand(-fingers) and each
+    buttock-thigh-shin-foot chain. Unpaired joints (hip, spine, neck, head) are the torso.
+    Limbs are numbered in the order of their first listed joint; a skeleton without
+    left/right names is one part.
+    """
+    from .descriptors import mirror_indices
+
+    parents = np.asarray(skeleton.parents)
+    n = len(parents)
+    paired = mirror_indices(skeleton.names) != np.arange(n)
+    chain = np.full(n, -1)  # for a paired joint: the first joint of its chain
+    for j in range(n):  # BVH order lists every parent before its children
+        p = int(parents[j])
+        if paired[j]:
+            chain[j] = chain[p] if p >= 0 and paired[p] else j
+    ids: dict[int, int] = {}
+    out = []
+    for j in joint_indices:
+        if chain[j] < 0:
+            out.append(0)
+        else:
+            out.append(ids.setdefault(int(chain[j]), len(ids) + 1))
+    return out
+
+
+class PartsDecoder(nn.Module):
+    """Latent ``(N, D)`` -> normalized grain ``(N, L, C)``: the linear path plus one LSTM per body part.
+
+    ``y = lin(z) + [R_1(lin_1(z)), ..., R_P(lin_P(z))]``: the linear path (the PCA inverse
+    at the start) reconstructs the whole grain; part ``b``'s 2-layer LSTM (width
+    ``config.part_hidden``) reads only part ``b``'s channels of it, frame by frame, and
+    outputs a correction of those channels (its output layer starts at zero). The root
+    channels belong to the root joint's part. No part's correction depends on what another
+    part does, so the nonlinear corrections compose the way PCA's components do: on takes
+    it never saw, where arms and legs combine in ways no training take showed, this
+    generalizes better than one LSTM over the whole body (docs/models.md).
+    """
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        c, length, d = cfg.channels, cfg.grain_length, cfg.latent_dim
+        self.length, self.c = length, c
+        ja = list(cfg.joint_indices)
+        if len(cfg.parts) != len(ja):
+            raise CorpusError(f"model config has {len(cfg.parts)} part labels for {len(ja)} animated joints")
+        root_part = cfg.parts[ja.index(0)] if 0 in ja else 0
+        part_of = np.concatenate([np.repeat(np.asarray(cfg.parts, np.int64), 4),
+                                  np.full(c - 4 * len(ja), root_part, np.int64)])
+        groups = [np.nonzero(part_of == b)[0] for b in sorted(set(part_of.tolist()))]
+        self._index = [torch.as_tensor(g) for g in groups]
+        self._unpermute = torch.as_tensor(np.argsort(np.concatenate(groups)))
+        self.skip = nn.Linear(d, length * c)
+        self.lstms = nn.ModuleList(
+            nn.LSTM(len(g), cfg.part_hidden, cfg.layers, batch_first=True,
+                    dropout=cfg.dropout if cfg.layers > 1 else 0.0) for g in groups)
+        self.outs = nn.ModuleList(nn.Linear(cfg.part_hidden, len(g)) for g in groups)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        lin = self.skip(z).view(z.shape[0], self.length, self.c)
+        corr = [out(lstm(lin.index_select(-1, idx))[0]) for idx, lstm, out in zip(self._index, self.lstms, self.outs)]
+        return lin + torch.cat(corr, dim=-1).index_select(-1, self._unpermute)
+
+    def zero_corrections(self) -> None:
+        """Zero the output layers: the decoder is then exactly its linear path."""
+        with torch.no_grad():
+            for out in self.outs:
+                out.weight.zero_()
+                out.bias.zero_()
+
+
 class Autoencoder(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.encoder = Encoder(cfg)
-        self.decoder = Decoder(cfg)
+        self.decoder = PartsDecoder(cfg) if cfg.decoder == "parts" else Decoder(cfg)
 
     def forward(self, x: torch.Tensor, latent_noise: float = 0.0,
                 z_extra: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
@@ -515,6 +611,8 @@ class GrainModel:
         if not config.joint_indices:
             config.joint_indices = list(range(skeleton.num_joints))
         config.num_joints = skeleton.num_joints
+        if config.decoder == "parts" and not config.parts:
+            config.parts = limb_parts(skeleton, config.joint_indices)
         if stats is None:
             stats = _placeholder_stats(config, skeleton, seed)
         with torch.random.fork_rng():
@@ -551,8 +649,7 @@ class GrainModel:
             dec.skip.bias.copy_(pmean)
             enc.fc2.weight.zero_()
             enc.fc2.bias.zero_()
-            dec.out.weight.zero_()
-            dec.out.bias.zero_()
+        dec.zero_corrections()
 
     # --- array plumbing ---------------------------------------------------------------------
     def normalize(self, raw: torch.Tensor) -> torch.Tensor:

@@ -96,32 +96,17 @@ def split_takes(names: list[str], val_fraction: float, seed: int) -> tuple[list[
 def mirror_map(skeleton: Skeleton, rtol: float = 0.005) -> np.ndarray | None:
     """Left/right joint permutation for mirroring across the x = 0 plane, or None.
 
-    Joints pair by name (``l``/``r`` + capital, ``left``/``right``, ``Left``/``Right``).
-    Returns None when the rest offsets are not mirror images within ``rtol`` figure
+    Joints pair by name (:func:`corpus.descriptors.mirror_indices`: ``lX``/``rX``,
+    ``left*``/``right*``, ``*Left``/``*Right``, ...). Returns None when paired joints do not
+    have paired parents, or the rest offsets are not mirror images within ``rtol`` figure
     heights (mirroring would not be a plausible motion of the same skeleton). The CMU
     skeleton's head and eyes are off by up to 3 mm, well inside the default.
     """
+    from .descriptors import mirror_indices
     from .fk import figure_height
 
     atol = rtol * figure_height(skeleton)
-    names = list(skeleton.names)
-    idx = {n: i for i, n in enumerate(names)}
-
-    def partner(n: str) -> str:
-        for a, b in (("left", "right"), ("Left", "Right"), ("LEFT", "RIGHT")):
-            if a in n:
-                return n.replace(a, b)
-            if b in n:
-                return n.replace(b, a)
-        if len(n) > 1 and n[0] in "lr" and n[1].isupper():
-            return ("r" if n[0] == "l" else "l") + n[1:]
-        if len(n) > 1 and n[0] in "LR" and n[1] in "_.":
-            return ("R" if n[0] == "L" else "L") + n[1:]
-        return n
-
-    perm = np.array([idx.get(partner(n), i) for i, n in enumerate(names)])
-    if not np.all(perm[perm] == np.arange(len(names))):
-        return None
+    perm = mirror_indices(skeleton.names)
     if not np.all(skeleton.parents[1:] >= 0) or not np.array_equal(
             np.where(skeleton.parents[perm] >= 0, perm[np.maximum(skeleton.parents[perm], 0)], -1),
             skeleton.parents):

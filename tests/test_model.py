@@ -258,3 +258,76 @@ def test_refinement_helps_the_default_model_on_a_real_take():
     plain = _angle_error(model, g, model.encode(g, refine_steps=0))
     refined = _angle_error(model, g, model.encode(g, refine_steps=steps))
     assert refined < 0.97 * plain, (refined, plain)
+
+
+def test_limb_parts_of_the_cmu_skeleton(take):
+    from corpus.model import limb_parts
+
+    m, f = take
+    sk = m.skeleton
+    joints = detect_animated_joints(f.rotations)
+    parts = dict(zip((sk.names[j] for j in joints), limb_parts(sk, joints)))
+    assert {parts[n] for n in ("hip", "abdomen", "chest", "neck", "head")} == {0}
+    limbs = [{parts[s + n] for n in names} for s in "rl" for names in (("Shldr", "ForeArm", "Hand"), ("Thigh", "Shin", "Foot"))]
+    assert all(len(ids) == 1 for ids in limbs)  # each chain is one part
+    assert sorted(i for ids in limbs for i in ids) == [1, 2, 3, 4]  # four limbs, all different
+
+
+def test_limb_parts_without_left_right_names_is_one_part():
+    from corpus.model import limb_parts
+    from corpus.motion import Skeleton
+
+    sk = Skeleton(("a", "b", "c"), [-1, 0, 1], [[0, 0, 0], [0, 1, 0], [0, 1, 0]],
+                  (("Xrotation",), ("Xrotation",), ("Xrotation",)))
+    assert limb_parts(sk, [0, 1, 2]) == [0, 0, 0]
+
+
+@pytest.fixture(scope="module")
+def fitted_parts(take):
+    m, f = take
+    g = cut_grains(f, 8, 4)
+    return GrainModel.from_training_grains(TINY.replace(decoder="parts", part_hidden=8), m.skeleton, g, seed=3), g
+
+
+def test_parts_decoder_starts_at_pca_and_corrects_each_part_from_its_own_channels(fitted_parts):
+    model, g = fitted_parts
+    assert len(set(model.config.parts)) == 5  # torso and four limbs
+    np.testing.assert_allclose(model.decode(model.encode(g)).rotations, model.pca_reconstruct(g).rotations, atol=2e-4)
+    dec = model.autoencoder.decoder
+    with torch.no_grad():
+        for p in dec.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    # A change in the left arm's channels of the linear path moves only the left arm's output.
+    z = torch.randn(3, model.config.latent_dim)
+    dec.eval()
+    with torch.no_grad():
+        base = dec(z)
+        lin = dec.skip(z).view(3, 8, -1)
+        names = [model.skeleton.names[j] for j in model.config.joint_indices]
+        arm = names.index("lForeArm")
+        bump = torch.zeros_like(lin)
+        bump[..., 4 * arm:4 * arm + 4] = 1.0
+        w, b = dec.skip.weight.clone(), dec.skip.bias.clone()
+        dec.skip.bias.add_(bump[0].reshape(-1))
+        moved = (dec(z) - base).abs().amax(dim=(0, 1))
+        dec.skip.bias.copy_(b)
+    part = model.config.parts[arm]
+    ch_part = torch.as_tensor(np.repeat(np.asarray(model.config.parts) == part, 4).tolist() + [False] * 5)
+    assert moved[~ch_part].max() < 1e-6  # other parts (and the root channels) untouched
+    assert moved[ch_part].min() > 0      # the arm's own correction reacts
+    assert torch.equal(w, dec.skip.weight)
+
+
+def test_parts_model_round_trips_and_rejects_bad_configs(fitted_parts, tmp_path):
+    model, g = fitted_parts
+    path = tmp_path / "p.safetensors"
+    save_model(model, path)
+    back = load_model(path)
+    assert back.config == model.config and back.config.decoder == "parts"
+    np.testing.assert_array_equal(back.encode(g), model.encode(g))
+    with pytest.raises(CorpusError, match="unknown model config decoder"):
+        ModelConfig.from_dict(dict(model.config.to_dict(), decoder="conv"))
+    with pytest.raises(CorpusError, match="needs pca_skip"):
+        ModelConfig.from_dict(dict(model.config.to_dict(), pca_skip=False))
+    with pytest.raises(CorpusError, match="part labels"):
+        GrainModel.create(model.config.replace(parts=[0, 1]), model.skeleton, model.stats)

@@ -1,4 +1,4 @@
-"""The decoder's inference path (``Decoder._infer``) computes the same function as training's."""
+"""The body decoder's inference path (``Decoder._infer``) computes the same function as training's."""
 
 from __future__ import annotations
 
@@ -6,13 +6,27 @@ import numpy as np
 import pytest
 import torch
 
-from corpus.model import DEFAULT_MODELS, load_model
+from corpus.model import DEFAULT_MODELS, GrainModel, load_model
+
+
+def _body_decoder_model(scale: str) -> GrainModel:
+    """The default model of ``scale`` if its decoder is ``"body"``, else a body decoder of the
+    same sizes and statistics with random weights (its output layer too: a zero output layer
+    would hide any error of the LSTM path)."""
+    model = load_model(DEFAULT_MODELS[scale])
+    if model.config.decoder == "body":
+        return model
+    model = GrainModel.create(model.config.replace(decoder="body", parts=[]), model.skeleton, model.stats, seed=1)
+    with torch.no_grad():
+        out = model.autoencoder.decoder.out
+        out.weight.copy_(0.1 * torch.randn(out.weight.shape, generator=torch.Generator().manual_seed(2)))
+    return model
 
 
 @pytest.mark.parametrize("scale", sorted(DEFAULT_MODELS))
 def test_inference_path_equals_nn_lstm_path(scale):
     torch.set_num_threads(1)
-    model = load_model(DEFAULT_MODELS[scale])
+    model = _body_decoder_model(scale)
     dec = model.autoencoder.decoder
     z = torch.from_numpy(np.random.default_rng(5).standard_normal((37, model.config.latent_dim)).astype(np.float32))
     with torch.no_grad():
