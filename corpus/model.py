@@ -7,10 +7,15 @@ Architecture (paper section 4.1, with a linear skip path):
   path adds the *whitened PCA coefficients* of the grain, so
   ``z = P x + correction(x)``; ``P`` starts at the PCA projection and the correction's
   last layer starts at zero.
-* **Decoder**: 2 dense layers -> 2-layer LSTM -> per-frame features, added to the linear
-  inverse ``P^+ z`` (again starting at the PCA inverse, the LSTM's output layer at zero).
-  So an untrained-but-initialized model *is* PCA, and training can only move it where
-  the losses improve.
+* **Decoder** (``config.decoder``): the linear inverse ``P^+ z`` (starting at the PCA
+  inverse) plus a learned per-frame correction whose output layer starts at zero, so an
+  untrained-but-initialized model *is* PCA and training can only move it where the losses
+  improve. ``"body"`` (:class:`Decoder`, the paper's shape): 2 dense layers -> 2-layer
+  LSTM over the whole body, fed the dense code and the linear frame. ``"parts"``
+  (:class:`PartsDecoder`, the long default scale): one 2-layer LSTM per body part (torso,
+  each arm, each leg), each fed only its own part's channels of the linear path, so the
+  corrections compose across parts as PCA's components do; it generalizes better to
+  takes the model never saw (docs/models.md).
 * **Discriminator**: 3 dense layers -> one logit, trained against samples of ``N(0, I)``.
 
 What is modelled: the grain features of :mod:`corpus.grains` for the *animated* joints
@@ -203,6 +208,10 @@ class ModelConfig:
 # than 0.8 of the training grains' fastest are penalized; without it some random latents
 # decoded to shin turns up to 1.8x faster than any recording after a few epochs, and the
 # session-2 models had to stop training at epoch 4 for that (w_speed 10 was too weak).
+# decoder "parts" for 64 (session 4): one small LSTM per body part, each correcting only
+# its part of the linear path; with one LSTM over the whole body the long scale fitted its
+# training takes far better than takes it never saw (0.64 vs 0.80 of PCA), the per-part
+# corrections narrow that gap.
 # See docs/models.md for the measurements behind each choice.
 PRESETS: dict[str, ModelConfig] = {
     "model8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=512, dense=512,
