@@ -101,9 +101,10 @@ class ModelConfig:
     whole body, fed the dense code and the linear path's frame) or ``"parts"`` (one LSTM of
     width ``part_hidden`` per body part, each fed only its own part's channels of the linear
     path, see :class:`PartsDecoder`); ``parts`` is the part of every animated joint (filled
-    from the skeleton's left/right names by :func:`limb_parts` when empty). ``quat_loss``: ``"sin_half"`` (the ``quat``
-    term is the mean ``sin(theta / 2)``, about half the angle) or ``"angle"`` (the mean
-    geodesic angle ``theta`` itself, in radians: what ``angle_error_deg`` measures).
+    from the skeleton's left/right names by :func:`limb_parts` when empty). ``quat_loss``:
+    ``"sin_half"`` (the ``quat`` term is the mean ``sin(theta / 2)``, about half the angle)
+    or ``"angle"`` (the mean geodesic angle ``theta`` itself, in radians: what
+    ``angle_error_deg`` measures).
     Encoding: ``refine_steps`` > 0 refines every encoding by that many Adam steps (learning
     rate ``refine_lr``) through the fixed decoder on the grain's own reconstruction error
     (geodesic angle + ``refine_w_pos`` x FK position + ``refine_w_root`` x root channels +
