@@ -962,8 +962,13 @@ def _on_worker_threads(work: Callable[[int], None], starts: range) -> None:
         if workers > 1:
             from concurrent.futures import ThreadPoolExecutor
 
+            # The first item runs on the calling thread before the pool starts: torch sets up
+            # kernels lazily on first use, and once (session 4) a default-corpus build gave the
+            # first refinement chunk different rounding (then amplified by 20 Adam steps) when
+            # two fresh threads raced through that first use.
+            work(starts[0])
             with ThreadPoolExecutor(max_workers=workers) as pool:
-                list(pool.map(work, starts))
+                list(pool.map(work, starts[1:]))
         else:
             for i in starts:
                 work(i)
