@@ -91,6 +91,12 @@ class ModelConfig:
     Loss weights: ``w_norm`` (quaternion unit-norm deviation), ``w_quat`` (joint-orientation
     geodesic difference), ``w_pos`` (FK joint-position difference, in figure heights),
     ``w_root`` (root channels, normalized units), ``w_prior`` (adversarial).
+    ``disc_noise``: std of Gaussian "instance noise" added to every latent the
+    discriminator judges, encodings and prior samples alike (and to the encodings in the
+    adversarial term). A few thousand training encodings are few enough for the
+    discriminator to learn them one by one; blurred, it can only compare the two
+    distributions' shapes, and its push on the encoder stops fighting reconstruction
+    (docs/models.md, session 5). 0 = off (the published model).
     Regularization: ``dropout``; ``input_noise`` (std of Gaussian noise added to the
     normalized input); ``latent_noise`` (std of noise added to ``z`` before decoding);
     ``weight_decay`` (AdamW, not on the PCA skip paths); ``mirror`` (also train on
@@ -140,6 +146,7 @@ class ModelConfig:
     w_pos: float = 0.1
     w_root: float = 0.1
     w_prior: float = 0.1
+    disc_noise: float = 0.0
     w_speed: float = 0.0
     speed_margin: float = 0.8
     speed_draw_std: float = 1.25
@@ -212,7 +219,9 @@ class ModelConfig:
 # decoder "parts" for 64 (session 4): one small LSTM per body part, each correcting only
 # its part of the linear path; with one LSTM over the whole body the long scale fitted its
 # training takes far better than takes it never saw (0.64 vs 0.80 of PCA), the per-part
-# corrections narrow that gap.
+# corrections narrow that gap. disc_noise 0.5 for 64 (session 5): the discriminator had
+# learned the few thousand training encodings one by one (its loss fell to 0.35) and its
+# push on the encoder cost reconstruction; blurred inputs keep it to the distribution's shape.
 # See docs/models.md for the measurements behind each choice.
 PRESETS: dict[str, ModelConfig] = {
     "model8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=512, dense=512,
@@ -229,7 +238,7 @@ PRESETS: dict[str, ModelConfig] = {
                       pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                       w_root=0.1, w_prior=0.01, train_hop=4, batch_size=32, lr=3e-4, lr_disc=5e-4,
                       weight_decay=1e-4, epochs=50, patience=6, mirror=False, quat_loss="angle", w_speed=300.0,
-                      decoder="parts", part_hidden=64),
+                      decoder="parts", part_hidden=64, disc_noise=0.5),
 }
 
 

@@ -244,7 +244,10 @@ class Trainer:
             with torch.no_grad():
                 z_fake = model.autoencoder.encoder(x_in)
             z_real = torch.randn_like(z_fake)
-            logits = self.disc(torch.cat([z_fake, z_real]))
+            z_both = torch.cat([z_fake, z_real])
+            if cfg.disc_noise > 0:
+                z_both = z_both + cfg.disc_noise * torch.randn_like(z_both)
+            logits = self.disc(z_both)
             labels = torch.cat([torch.zeros(len(z_fake)), torch.ones(len(z_real))])
             loss_d = F.binary_cross_entropy_with_logits(logits, labels)
             self.opt_disc.zero_grad(set_to_none=True)
@@ -266,7 +269,8 @@ class Trainer:
         if use_prior:
             for p in model.discriminator.parameters():
                 p.requires_grad_(False)
-            adv = F.binary_cross_entropy_with_logits(model.discriminator(z), torch.ones(len(z)))
+            z_d = z + cfg.disc_noise * torch.randn_like(z) if cfg.disc_noise > 0 else z
+            adv = F.binary_cross_entropy_with_logits(model.discriminator(z_d), torch.ones(len(z)))
             for p in model.discriminator.parameters():
                 p.requires_grad_(True)
             total = total + cfg.w_prior * adv

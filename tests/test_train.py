@@ -92,8 +92,9 @@ def _weights(tr: Trainer) -> dict:
     return {k: v.clone() for k, v in tr.weights().items()}
 
 
-@pytest.mark.parametrize("cfg", [TINY, TINY.replace(ema=0.9, speeds=[1.2]), TINY.replace(w_speed=10.0)],
-                         ids=["plain", "ema+speed", "w_speed"])
+@pytest.mark.parametrize("cfg", [TINY, TINY.replace(ema=0.9, speeds=[1.2]), TINY.replace(w_speed=10.0),
+                                 TINY.replace(disc_noise=0.5)],
+                         ids=["plain", "ema+speed", "w_speed", "disc_noise"])
 def test_resume_is_bit_identical(takes, tmp_path, cfg):
     straight = build_trainer(takes, cfg, seed=2)
     straight.run(epochs=2, progress=False)
@@ -222,3 +223,27 @@ def test_speed_term_slows_random_latents(takes):
         runs[w] = (prior_speed(tr), tr.history)
     assert runs[100.0][1][-1]["train_speed"] > 0
     assert runs[100.0][0] < 0.85 * runs[0.0][0]  # 0.79 measured; 1.0 without the term
+
+
+@pytest.mark.parametrize("sigma", [0.0, 2.0])
+def test_disc_noise_blurs_what_the_discriminator_sees(takes, sigma):
+    """With ``disc_noise`` the discriminator judges encodings and prior samples both blurred by
+    N(0, sigma^2 I): its "real" inputs have std sqrt(1 + sigma^2), and the adversarial term
+    judges the encodings plus noise, not the encodings themselves."""
+    tr = build_trainer(takes, TINY.replace(disc_noise=sigma, batch_size=256), seed=5)
+    seen: list[torch.Tensor] = []
+    hook = tr.model.discriminator.register_forward_pre_hook(lambda m, args: seen.append(args[0].detach().clone()))
+    encoded: list[torch.Tensor] = []
+    hook2 = tr.model.autoencoder.encoder.register_forward_hook(lambda m, a, out: encoded.append(out.detach().clone()))
+    try:
+        tr.train_step()
+    finally:
+        hook.remove()
+        hook2.remove()
+    assert len(seen) == 2  # the discriminator's update, then the adversarial term
+    n = len(seen[1])
+    real = seen[0][n:]
+    assert real.std().item() == pytest.approx(np.sqrt(1 + sigma ** 2), rel=0.08)
+    z = encoded[-1]  # the autoencoder pass's encodings
+    blur = (seen[1] - z).std().item()
+    assert blur == pytest.approx(sigma, rel=0.08, abs=1e-6)
