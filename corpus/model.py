@@ -219,9 +219,10 @@ class ModelConfig:
 # decoder "parts" for 64 (session 4): one small LSTM per body part, each correcting only
 # its part of the linear path; with one LSTM over the whole body the long scale fitted its
 # training takes far better than takes it never saw (0.64 vs 0.80 of PCA), the per-part
-# corrections narrow that gap. disc_noise 0.5 for 64 (session 5): the discriminator had
-# learned the few thousand training encodings one by one (its loss fell to 0.35) and its
-# push on the encoder cost reconstruction; blurred inputs keep it to the distribution's shape.
+# corrections narrow that gap. disc_noise 0.5 for both (session 5): the long scale's
+# discriminator had most likely learned its few thousand training encodings one by one (its
+# loss fell to 0.35) and its push on the encoder cost reconstruction; blurred inputs keep it
+# to the distribution's shape (held out, both scales better on three splits of three).
 # See docs/models.md for the measurements behind each choice.
 PRESETS: dict[str, ModelConfig] = {
     "model8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=512, dense=512,
@@ -233,7 +234,8 @@ PRESETS: dict[str, ModelConfig] = {
     "8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=128, dense=128,
                      pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                      w_root=0.1, w_prior=0.01, train_hop=1, batch_size=64, lr=3e-4, lr_disc=5e-4,
-                     weight_decay=1e-4, epochs=60, patience=8, mirror=False, quat_loss="angle", w_speed=300.0),
+                     weight_decay=1e-4, epochs=60, patience=8, mirror=False, quat_loss="angle", w_speed=300.0,
+                     disc_noise=0.5),
     "64": ModelConfig(name="64", grain_length=64, hop=16, latent_dim=32, hidden=128, dense=256,
                       pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                       w_root=0.1, w_prior=0.01, train_hop=4, batch_size=32, lr=3e-4, lr_disc=5e-4,
