@@ -93,10 +93,11 @@ class ModelConfig:
     ``w_root`` (root channels, normalized units), ``w_prior`` (adversarial).
     ``disc_noise``: std of Gaussian "instance noise" added to every latent the
     discriminator judges, encodings and prior samples alike (and to the encodings in the
-    adversarial term). A few thousand training encodings are few enough for the
-    discriminator to learn them one by one; blurred, it can only compare the two
-    distributions' shapes, and its push on the encoder stops fighting reconstruction
-    (docs/models.md, session 5). 0 = off (the published model).
+    adversarial term). A few thousand training encodings are few enough for a
+    discriminator to learn them one by one (most likely what the long scale's did: its
+    loss fell to 0.35); blurred, it can only compare the two distributions' shapes, and
+    its push on the encoder stops fighting reconstruction (docs/models.md, session 5).
+    0 = off (the published model).
     Regularization: ``dropout``; ``input_noise`` (std of Gaussian noise added to the
     normalized input); ``latent_noise`` (std of noise added to ``z`` before decoding);
     ``weight_decay`` (AdamW, not on the PCA skip paths); ``mirror`` (also train on
