@@ -139,6 +139,7 @@ class ModelConfig:
     decoder: str = "body"
     parts: list[int] = field(default_factory=list)
     part_hidden: int = 64
+    part_bidirectional: bool = False
     dropout: float = 0.1
     input_noise: float = 0.05
     latent_noise: float = 0.0
@@ -191,6 +192,8 @@ class ModelConfig:
         cfg.parts = [int(p) for p in cfg.parts]
         if cfg.decoder not in ("body", "parts"):
             raise CorpusError(f"unknown model config decoder {cfg.decoder!r}; use 'body' or 'parts'")
+        if cfg.part_bidirectional and cfg.decoder != "parts":
+            raise CorpusError("model config part_bidirectional needs decoder 'parts'")
         if cfg.decoder == "parts" and not cfg.pca_skip:
             raise CorpusError("model config decoder 'parts' needs pca_skip (its LSTMs correct the linear path)")
         return cfg
@@ -517,10 +520,11 @@ class PartsDecoder(nn.Module):
         self._index = [torch.as_tensor(g) for g in groups]
         self._unpermute = torch.as_tensor(np.argsort(np.concatenate(groups)))
         self.skip = nn.Linear(d, length * c)
+        bi = cfg.part_bidirectional
         self.lstms = nn.ModuleList(
-            nn.LSTM(len(g), cfg.part_hidden, cfg.layers, batch_first=True,
+            nn.LSTM(len(g), cfg.part_hidden, cfg.layers, batch_first=True, bidirectional=bi,
                     dropout=cfg.dropout if cfg.layers > 1 else 0.0) for g in groups)
-        self.outs = nn.ModuleList(nn.Linear(cfg.part_hidden, len(g)) for g in groups)
+        self.outs = nn.ModuleList(nn.Linear(cfg.part_hidden * (2 if bi else 1), len(g)) for g in groups)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         lin = self.skip(z).view(z.shape[0], self.length, self.c)

@@ -345,7 +345,8 @@ class Corpus:
         return int(rows[np.argmin(np.abs(s.start[rows] / self.fps - time))])
 
     def grain_features(self, scale: str | int | None, grain_ids: np.ndarray | Sequence[int],
-                       canonical: bool = True, animated_only: bool = False) -> Grains:
+                       canonical: bool = True, animated_only: bool = False,
+                       shifts: np.ndarray | Sequence[int] | None = None) -> Grains:
         """The source frames of grains as :class:`~corpus.grains.Grains` (what was encoded).
 
         ``starts`` are each grain's first frame within its take. ``canonical=False`` skips the
@@ -353,14 +354,22 @@ class Corpus:
         the stored frames are already continuous within a take, and the mixer picks signs
         itself, so rendering saves that pass over every frame. ``animated_only=True`` returns
         rotations ``(N, L, A, 4)`` of the :attr:`animated_joints` only (the renderer mixes
-        only those).
+        only those). ``shifts`` ``(N,)``: read each grain's frames that many frames later in its
+        take (the renderer plays a followed take from the event's own frame); the shifted
+        grain must stay inside its take.
         """
         s = self.scale(scale)
         ids = np.asarray(grain_ids, dtype=np.int64).reshape(-1)
         if ids.size and (ids.min() < 0 or ids.max() >= len(s)):
             raise CorpusError(f"grain ids must be in 0..{len(s) - 1} for scale {s.name!r}", path=self._src)
         offsets = np.array([t.frame_offset for t in self.takes], dtype=np.int64)
-        first = offsets[s.take[ids]] + s.start[ids]
+        start = s.start[ids].astype(np.int64)
+        if shifts is not None:
+            start = start + np.asarray(shifts, dtype=np.int64).reshape(-1)
+            frames = np.array([t.frames for t in self.takes], dtype=np.int64)[s.take[ids]]
+            if start.size and (start.min() < 0 or np.any(start + s.length > frames)):
+                raise CorpusError(f"shifted grains of scale {s.name!r} leave their takes", path=self._src)
+        first = offsets[s.take[ids]] + start
         idx = first[:, None] + np.arange(s.length)
         rot = self.rotations[idx] if animated_only else self.full_rotations()[idx]
         return Grains(
@@ -368,7 +377,7 @@ class Corpus:
             root_height=self.root_height[idx],
             root_velocity=self.root_velocity[idx],
             yaw_rate=self.yaw_rate[idx],
-            starts=s.start[ids].astype(np.int64),
+            starts=start,
             fps=float(self.fps),
         )
 

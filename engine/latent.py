@@ -129,15 +129,18 @@ def take_time(src: P.FollowSource, times: np.ndarray, ctx: LatentContext, path: 
 
 def evaluate_source(src: P.SourceSpec, times: np.ndarray, scale: str, ctx: LatentContext,
                     dim: int, path: str = "source") -> tuple[np.ndarray, tuple[str, np.ndarray] | None]:
-    """Latent targets ``(E, dim)`` of ``src`` at event ``times``; plus ``(take, take times)``
-    when the source is a plain ``follow`` (used by ``match`` to find the grain passed through)."""
+    """Latent targets ``(E, dim)`` of ``src`` at event ``times``; plus ``(take, take times,
+    trajectory latents (E, dim))`` when the source follows a take, plainly or offset (used by
+    ``match``: the take's grain at that time, played from there, *is* the trajectory's point,
+    at the offset's distance from the target)."""
     t = np.asarray(times, dtype=np.float64)
     e = t.size
     if isinstance(src, P.FollowSource):
         starts, lat = ctx.take_trajectory(src.take, scale)
         tt = take_time(src, t, ctx, path)
         idx = np.interp(tt, starts, np.arange(len(starts), dtype=np.float64))
-        return navigate.sample_trajectory(lat, idx).reshape(e, dim), (src.take, tt)
+        z = navigate.sample_trajectory(lat, idx).reshape(e, dim)
+        return z, (src.take, tt, z)
     if isinstance(src, P.PointSource):
         return np.broadcast_to(ctx.point(src.take, src.time, scale), (e, dim)).astype(np.float64), None
     if isinstance(src, P.OriginSource):
@@ -151,14 +154,14 @@ def evaluate_source(src: P.SourceSpec, times: np.ndarray, scale: str, ctx: Laten
                               f"this voice's scale {scale!r} needs {dim}: follow a voice of the same scale")
         return traj.at(t), None
     if isinstance(src, P.OffsetSource):
-        base, _ = evaluate_source(src.source, t, scale, ctx, dim, path + ".source")
+        base, follow = evaluate_source(src.source, t, scale, ctx, dim, path + ".source")
         if isinstance(src.amount, tuple):
             if len(src.amount) != dim:
                 raise GdanceError(f"offset vector has {len(src.amount)} values; scale {scale!r} latents have {dim}")
             amount = np.stack([ctx.values(f"{path}.amount{i}", a, t) for i, a in enumerate(src.amount)], axis=1)
         else:
             amount = ctx.values(path + ".amount", src.amount, t)[:, None]
-        return navigate.offset_trajectory(base, np.broadcast_to(amount, base.shape)), None
+        return navigate.offset_trajectory(base, np.broadcast_to(amount, base.shape)), follow
     if isinstance(src, P.InterpolateSource):
         a, _ = evaluate_source(src.a, t, scale, ctx, dim, path + ".a")
         b, _ = evaluate_source(src.b, t, scale, ctx, dim, path + ".b")

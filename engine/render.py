@@ -78,7 +78,10 @@ class VoiceEvents:
     windows: np.ndarray         # (E, L) float32
     z: np.ndarray               # (E, D) latent targets
     exact: np.ndarray           # (E,) grain a plain follow passes through (-1: none)
+    exact_shift: np.ndarray     # (E,) frames from that grain's start to the take's frame at the event
+    exact_dist: np.ndarray      # (E,) latent distance of the followed point from the target (offsets)
     grains: np.ndarray | None = None   # (E,) chosen corpus grain ids (match) or None (decode)
+    grain_shift: np.ndarray | None = None  # (E,) frames each chosen grain is played from (match)
     decoded: object = None             # corpus.grains.Grains for decode voices
 
 
@@ -153,7 +156,8 @@ def match_request(corpus: Corpus, ev: VoiceEvents, values) -> MatchRequest:
         latent=values("match.latent", spec.latent, t), join=values("match.join", spec.join, t),
         taboo=values("match.taboo", spec.taboo, t),
         radius=np.full(e, np.inf) if spec.radius is None else values("match.radius", spec.radius, t),
-        desc_target=target, desc_weight=weight, takes=takes, exact=ev.exact,
+        desc_target=target, desc_weight=weight, takes=takes, exact=ev.exact, exact_shift=ev.exact_shift,
+        exact_dist=ev.exact_dist,
     )
 
 
@@ -181,8 +185,9 @@ def _decode(model, z: np.ndarray, full: bool = True):
 
 
 def _keep(ev: VoiceEvents, mask: np.ndarray) -> None:
-    ev.frames, ev.times, ev.gains, ev.windows, ev.z, ev.exact = (
-        ev.frames[mask], ev.times[mask], ev.gains[mask], ev.windows[mask], ev.z[mask], ev.exact[mask])
+    ev.frames, ev.times, ev.gains, ev.windows, ev.z, ev.exact, ev.exact_shift, ev.exact_dist = (
+        ev.frames[mask], ev.times[mask], ev.gains[mask], ev.windows[mask], ev.z[mask], ev.exact[mask],
+        ev.exact_shift[mask], ev.exact_dist[mask])
 
 
 def _slice_grains(g, a: int, b: int):
@@ -271,9 +276,11 @@ def _concat_events(evs: list[VoiceEvents]) -> VoiceEvents:
     if len(evs) == 1:
         return evs[0]
     out = VoiceEvents(evs[0].voice, *(np.concatenate([getattr(e, f) for e in evs])
-                                      for f in ("frames", "times", "gains", "windows", "z", "exact")))
+                                      for f in ("frames", "times", "gains", "windows", "z", "exact",
+                                                "exact_shift", "exact_dist")))
     if evs[0].grains is not None:
         out.grains = np.concatenate([e.grains for e in evs])
+        out.grain_shift = np.concatenate([e.grain_shift for e in evs])
     return out
 
 

@@ -14,8 +14,11 @@ the voice used in its last ``taboo`` seconds; ``radius`` refuses candidates fart
 from the target (the event is dropped). Events without join cost or taboo are chosen all at
 once (vectorized); otherwise choices are made in time order, because each depends on the last.
 
-When a voice plainly follows a take, the grain the trajectory passes through is itself the
-candidate at distance 0, so reconstruction plays the take's own frames.
+When a voice follows a take, the grain the trajectory passes through is a candidate too,
+played from the take's frame at the event's take time (events rarely land on the grain
+grid), at the latent distance of the followed point from the target: 0 for a plain follow,
+so reconstruction plays the take's own frames at any density or jitter; an offset's length
+when the follow is offset.
 
 ``decode``: every decode event of a scale in the whole render goes through the model's decoder
 in batches (:meth:`corpus.model.GrainModel.decode`).
@@ -30,7 +33,7 @@ import numpy as np
 from corpus import fk
 from corpus.store import Corpus
 
-__all__ = ["MatchRequest", "match_events", "pose_positions"]
+__all__ = ["MatchRequest", "chosen_shifts", "match_events", "pose_positions"]
 
 
 @dataclass
@@ -41,7 +44,10 @@ class MatchRequest:
     (seconds), radius (inf for none) : ``(E,)``; desc_target, desc_weight : ``(E, K)``
     standardized descriptor targets and weights (weight 0 where unused); takes : take indices
     allowed (None: all); exact : ``(E,)`` grain id the voice's follow trajectory passes
-    through (-1 when not following).
+    through (-1 when not following); exact_shift : ``(E,)`` frames from that grain's first
+    frame to the take's frame at the event (its frames are played from there; None: 0);
+    exact_dist : ``(E,)`` that grain's latent distance, the followed point's distance from the
+    target (an offset's; None: 0).
     """
 
     z: np.ndarray
@@ -55,6 +61,8 @@ class MatchRequest:
     desc_weight: np.ndarray
     takes: list[int] | None
     exact: np.ndarray
+    exact_shift: np.ndarray | None = None
+    exact_dist: np.ndarray | None = None
 
 
 def pose_positions(corpus: Corpus) -> np.ndarray:
@@ -135,17 +143,24 @@ def match_events(corpus: Corpus, scale: str, req: MatchRequest, state: dict | No
             dist[sel, :n] = np.asarray(res.distances, dtype=np.float64).reshape(sel.size, -1)
     # Each event considers its own first k (+ its taboo margin) neighbours.
     valid = (ids >= 0) & (np.arange(ids.shape[1])[None, :] < (req.k + extra)[:, None])
-    # The grain a follow trajectory passes through joins the candidates at its true distance.
+    # The grain a follow trajectory passes through is a candidate at the distance of the
+    # followed point from the target (0 for a plain follow, an offset's length otherwise):
+    # played from the take's frame at the event (exact_shift), it is the followed trajectory
+    # itself, wherever the event falls between two grains of the grid (whose interpolated
+    # latent another take's grain may lie nearer to).
     has_exact = req.exact >= 0
     if np.any(has_exact):
-        ex = np.where(has_exact & ~(ids == req.exact[:, None]).any(axis=1), req.exact, -1)
-        ex_dist = np.linalg.norm(s.latents[np.maximum(ex, 0)] - req.z, axis=1)
+        is_ex = has_exact[:, None] & (ids == req.exact[:, None])
+        ex = np.where(has_exact & ~is_ex.any(axis=1), req.exact, -1)
         ids = np.concatenate([ids, ex[:, None]], axis=1)
-        dist = np.concatenate([dist, np.where(ex >= 0, ex_dist, np.inf)[:, None]], axis=1)
-        valid = np.concatenate([valid, (ex >= 0)[:, None]], axis=1)
+        is_ex = np.concatenate([is_ex, (ex >= 0)[:, None]], axis=1)
+        ex_dist = np.zeros(e) if req.exact_dist is None else np.asarray(req.exact_dist, np.float64)
+        dist = np.where(is_ex, ex_dist[:, None], np.concatenate([dist, np.full((e, 1), np.inf)], axis=1))
+        valid = np.concatenate([valid, np.zeros((e, 1), bool)], axis=1) | is_ex
     valid &= dist <= req.radius[:, None]
     d = req.z.shape[1]
-    cost = req.latent[:, None] * dist / np.sqrt(d)
+    # (inf marks a missing candidate, masked below; latent=0 must not turn it into nan)
+    cost = req.latent[:, None] * np.where(valid, dist, 0.0) / np.sqrt(d)
     if np.any(req.desc_weight > 0):
         sd = corpus.standardized_descriptors(scale)[np.maximum(ids, 0)]  # (E, C, K)
         cost = cost + np.sum(req.desc_weight[:, None, :] * np.abs(sd - req.desc_target[:, None, :]), axis=2)
@@ -159,7 +174,9 @@ def match_events(corpus: Corpus, scale: str, req: MatchRequest, state: dict | No
         chosen = _sequential_choice(corpus, s, ids, cost, req, horizon, hist_c, state)
     found = np.flatnonzero(chosen >= 0)
     if found.size:  # the previous grain of the next event (join cost)
-        state["prev"], state["prev_frame"] = int(chosen[found[-1]]), int(req.frames[found[-1]])
+        last = found[-1]
+        state["prev"], state["prev_frame"] = int(chosen[last]), int(req.frames[last])
+        state["prev_shift"] = int(chosen_shifts(req, chosen)[last])
     frames_all = all_frames
     chosen_all = np.concatenate([hist_c, chosen]) if h else chosen
     keep = state.get("keep_frames")
@@ -190,6 +207,8 @@ def _sequential_choice(corpus: Corpus, s, ids: np.ndarray, cost: np.ndarray, req
     chosen = chosen_all[h:]
     prev = int(state.get("prev", -1))
     prev_frame = int(state.get("prev_frame", 0))
+    prev_shift = int(state.get("prev_shift", 0))
+    shift = np.zeros(e, np.int64) if req.exact_shift is None else np.asarray(req.exact_shift, np.int64)
     for i in range(e):
         c = cost[i].copy()
         if req.taboo[i] > 0 and horizon[i] < h + i:
@@ -201,8 +220,10 @@ def _sequential_choice(corpus: Corpus, s, ids: np.ndarray, cost: np.ndarray, req
             ok = np.isfinite(c)
             if n >= 2 and np.any(ok):
                 span = np.arange(n)
-                a = pose[first_frame[ids[i][ok]][:, None] + span]   # (C, n, A, 3) candidates' first frames
-                b = pose[first_frame[prev] + lag + span]              # (n, A, 3) previous grain over the overlap
+                cand = ids[i][ok]
+                start = first_frame[cand] + np.where(cand == req.exact[i], shift[i], 0)
+                a = pose[start[:, None] + span]                                # (C, n, A, 3) candidates' first frames
+                b = pose[first_frame[prev] + prev_shift + lag + span]          # (n, A, 3) previous grain over the overlap
                 dp = np.sqrt(((a - b) ** 2).sum(-1)).mean(axis=(1, 2))
                 dv = np.sqrt(((np.diff(a, axis=1) - np.diff(b, axis=0)) ** 2).sum(-1)).mean(axis=(1, 2))
                 # velocity difference per frame, scaled to heights per 0.1 s like the positions
@@ -211,4 +232,14 @@ def _sequential_choice(corpus: Corpus, s, ids: np.ndarray, cost: np.ndarray, req
         if np.isfinite(c[best]):
             chosen[i] = ids[i, best]
             prev, prev_frame = int(chosen[i]), int(req.frames[i])
+            prev_shift = int(shift[i]) if chosen[i] == req.exact[i] else 0
     return chosen
+
+
+def chosen_shifts(req: MatchRequest, chosen: np.ndarray) -> np.ndarray:
+    """``(E,)`` frames from each chosen grain's first frame to where it is played from:
+    ``req.exact_shift`` where the event chose the grain its follow trajectory passes through,
+    else 0."""
+    if req.exact_shift is None:
+        return np.zeros(chosen.shape, np.int64)
+    return np.where((chosen >= 0) & (chosen == req.exact), req.exact_shift, 0).astype(np.int64)

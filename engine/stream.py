@@ -54,7 +54,7 @@ from corpus.quat import slerp
 from corpus.store import Corpus
 from engine.latent import LatentContext, VoiceTrajectory, evaluate_source, signal_values
 from engine.mix import BasePose, GrainBatch, MixStream, RootStream
-from engine.resolve import match_events
+from engine.resolve import chosen_shifts, match_events
 from engine.scheduler import SchedulerState, jitter_delays, onsets_in_block
 from engine.score import program as P
 from engine.signals import assign_generators
@@ -334,11 +334,22 @@ class StreamRender:
         win = R._windows(voice.window, scale.length, t,
                          lambda p, sig, times: self._ev(vs, qn, p, sig, times))
         exact = np.full(t.size, -1, np.int64)
+        exact_shift = np.zeros(t.size, np.int64)
+        exact_dist = np.zeros(t.size)
         if follow is not None and t.size:
-            take, tt = follow
+            # The grain nearest the take time, and how many frames its start lies before the
+            # take's own frame at that time: events rarely land on the grain grid (densities,
+            # jitter), and a match plays the take's frames from the event's take time on --
+            # the trajectory's point, as far from the target as an offset moved it.
+            take, tt, on_path = follow
+            exact_dist = np.linalg.norm(z - np.asarray(on_path, np.float64).reshape(z.shape), axis=1)
             rows, starts, _ = self.take_rows(take, scale.name)
-            idx = np.rint(np.interp(tt, starts, np.arange(len(starts)))).astype(np.int64)
-            exact = rows[np.clip(idx, 0, len(rows) - 1)]
+            idx = np.clip(np.rint(np.interp(tt, starts, np.arange(len(starts)))).astype(np.int64), 0, len(rows) - 1)
+            exact = rows[idx]
+            frame = np.rint(np.asarray(tt, np.float64) * self.fps).astype(np.int64)
+            first = np.rint(starts[idx] * self.fps).astype(np.int64)
+            last_start = self.corpus.takes[self.corpus.take_index(take)].frames - scale.length
+            exact_shift = np.clip(frame, 0, max(last_start, 0)) - first
         # What a voice following this one reads in this block: its latest earlier event, then these.
         if vs.last is not None:
             tr = VoiceTrajectory(np.concatenate([[vs.last[0]], t]), np.concatenate([vs.last[1][None], z]))
@@ -347,7 +358,7 @@ class StreamRender:
         trajectories[qn] = tr
         if t.size:
             vs.last = (float(t[-1]), z[-1].copy())
-        return R.VoiceEvents(voice, frames, t, gains, np.asarray(win, np.float32), z, exact)
+        return R.VoiceEvents(voice, frames, t, gains, np.asarray(win, np.float32), z, exact, exact_shift, exact_dist)
 
     def _resolve(self, events: dict[str, R.VoiceEvents]) -> None:
         stats = self.state.stats
@@ -359,12 +370,13 @@ class StreamRender:
                 req = R.match_request(self.corpus, ev, lambda p, sig, times, vs=vs, qn=qn: self._ev(vs, qn, p, sig, times))
                 vs.match["keep_frames"] = self._taboo_keep[qn]
                 ids = match_events(self.corpus, ev.voice.scale, req, vs.match)
+                shifts = chosen_shifts(req, ids)
                 if self.pause is not None:
                     self.pause()
                 found = ids >= 0
                 stats.dropped += int(np.count_nonzero(~found))
                 R._keep(ev, found)
-                ev.grains = ids[found]
+                ev.grains, ev.grain_shift = ids[found], shifts[found]
                 stats.lookups += int(found.sum())
             else:
                 decode_jobs.setdefault(ev.voice.scale, []).append(qn)
@@ -424,7 +436,8 @@ class StreamRender:
         if rot.shape[0] == self.corpus.skeleton.num_joints:
             return rot
         if ev.grains is not None:
-            return self.corpus.grain_features(ev.voice.scale, ev.grains[:1], canonical=False).rotations[0, 0]
+            return self.corpus.grain_features(ev.voice.scale, ev.grains[:1], canonical=False,
+                                              shifts=ev.grain_shift[:1]).rotations[0, 0]
         model = self.corpus.model(ev.voice.scale)  # decoded: the model's constant joints
         full = np.array(model.stats.constant_rotations, np.float32)
         full[np.asarray(model.config.joint_indices)] = rot
@@ -437,7 +450,8 @@ class StreamRender:
             if ev.frames.size == 0:
                 continue
             if ev.grains is not None:
-                grains = self.corpus.grain_features(ev.voice.scale, ev.grains, canonical=False, animated_only=True)
+                grains = self.corpus.grain_features(ev.voice.scale, ev.grains, canonical=False, animated_only=True,
+                                                    shifts=ev.grain_shift)
             elif ev.decoded is not None:
                 grains = ev.decoded
             else:

@@ -331,3 +331,32 @@ def test_parts_model_round_trips_and_rejects_bad_configs(fitted_parts, tmp_path)
         ModelConfig.from_dict(dict(model.config.to_dict(), pca_skip=False))
     with pytest.raises(CorpusError, match="part labels"):
         GrainModel.create(model.config.replace(parts=[0, 1]), model.skeleton, model.stats)
+
+
+@pytest.mark.parametrize("bidirectional", [False, True])
+def test_bidirectional_parts_correct_each_frame_from_the_whole_grain(take, bidirectional):
+    # One-way part LSTMs correct frame t from frames 0..t of the linear path only; two-way
+    # ones (part_bidirectional) also see the frames after t.
+    m, f = take
+    g = cut_grains(f, 8, 4)
+    cfg = TINY.replace(decoder="parts", part_hidden=8, part_bidirectional=bidirectional)
+    model = GrainModel.from_training_grains(cfg, m.skeleton, g, seed=3)
+    np.testing.assert_allclose(model.decode(model.encode(g)).rotations, model.pca_reconstruct(g).rotations, atol=2e-4)
+    dec = model.autoencoder.decoder.eval()
+    with torch.no_grad():
+        for p in dec.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+        z = torch.randn(3, model.config.latent_dim)
+        base = dec(z)
+        dec.skip.bias.view(8, -1)[-1].add_(1.0)  # change only the last frame of the linear path
+        moved = (dec(z) - base).abs().amax(dim=(0, 2))  # (L,) per frame
+    assert moved[-1] > 0
+    if bidirectional:
+        assert moved[:-1].min() > 1e-4
+    else:
+        assert moved[:-1].max() == 0
+
+
+def test_part_bidirectional_needs_the_parts_decoder():
+    with pytest.raises(CorpusError, match="part_bidirectional needs decoder 'parts'"):
+        ModelConfig.from_dict(dict(TINY.to_dict(), part_bidirectional=True))

@@ -104,6 +104,42 @@ def test_reconstruction_by_match_reproduces_the_take(corpus, height):
     assert h < 1e-4
 
 
+@pytest.mark.parametrize("scale, density, jitter, extra", [
+    (8, "19/s", 0.3, ""), (64, "7/s", 0.0, ""), (64, "9/s", 0.4, ""),
+    (64, "7/s", 0.2, "latent=0 join=1"),  # by join cost alone: it compares the played (shifted) frames
+    (8, "19/s", 0.3, "\n    offset 0"),     # an offset follow: its point at the offset's distance
+])
+def test_match_follow_off_the_grain_grid_plays_the_take(corpus, scale, density, jitter, extra):
+    # Events between the grains of the grid (hop 2 frames at scale 8, 16 at scale 64): the
+    # grain the trajectory passes through is played from the take's own frame at the event,
+    # so every density and jitter replays the take (before, the event took the nearest grid
+    # grain, or another take's grain nearer the interpolated latent, up to 8 frames off).
+    text = f"""corpus default
+fps 50
+duration 12s
+seed 2
+dancer replay at (0, 0, 0) {{
+  voice v {{
+    scale {scale}
+    follow take "61_01" 2s..20s
+    resolve match k=4 {extra}
+    density {density}
+    jitter {jitter}
+    window hann(floor=0.05)
+  }}
+}}
+"""
+    r = render(score_from_text(text), corpus)
+    ev = r.voices[0]
+    assert np.any(ev.grain_shift != 0)  # the case this is about: events off the grid
+    out = r.dancers["replay"]
+    src = corpus.motion("61_01").slice(int(2 * corpus.fps))
+    skip = 2 * scale  # the fade-in from the base pose
+    n = out.num_frames
+    ang = np.degrees(quat.angle_between(out.rotations[skip:, 1:], src.rotations[skip:n, 1:]))
+    assert ang.max() < 0.01
+
+
 def test_reconstruction_by_decode_is_within_the_models_error(corpus):
     text = (ROOT / "scores" / "reconstruction.gds").read_text().replace("resolve match k=1", "resolve decode")
     r = render(score_from_text(text), corpus, duration=12)

@@ -73,6 +73,6 @@ def test_midi_binds_density_and_other_parameters():
     bindings = {(b.channel, b.cc): b.used_by for b in p.midi_bindings()}
     assert len(bindings) >= 3
     a = p.voice("player.a")
-    assert a.density.midi_bindings() and at(0, a.density) == 10  # the default until the knob moves
+    assert a.density.midi_bindings() and at(0, a.density) == 16  # the default until the knob moves
     assert a.density.evaluate(np.zeros(1), None, {(1, 1): 127}).tolist() == [40]
     assert any("player.ab" in users for users in bindings.values())
