@@ -108,7 +108,10 @@ class ModelConfig:
     whole body, fed the dense code and the linear path's frame) or ``"parts"`` (one LSTM of
     width ``part_hidden`` per body part, each fed only its own part's channels of the linear
     path, see :class:`PartsDecoder`); ``parts`` is the part of every animated joint (filled
-    from the skeleton's left/right names by :func:`limb_parts` when empty). ``quat_loss``:
+    from the skeleton's left/right names by :func:`limb_parts` when empty);
+    ``part_bidirectional`` makes each part's LSTM read its channels both ways (width
+    ``part_hidden`` per direction), so a frame's correction also sees the frames after it.
+    ``quat_loss``:
     ``"sin_half"`` (the ``quat`` term is the mean ``sin(theta / 2)``, about half the angle)
     or ``"angle"`` (the mean geodesic angle ``theta`` itself, in radians: what
     ``angle_error_deg`` measures).
