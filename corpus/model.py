@@ -110,7 +110,8 @@ class ModelConfig:
     path, see :class:`PartsDecoder`); ``parts`` is the part of every animated joint (filled
     from the skeleton's left/right names by :func:`limb_parts` when empty);
     ``part_bidirectional`` makes each part's LSTM read its channels both ways (width
-    ``part_hidden`` per direction), so a frame's correction also sees the frames after it.
+    ``part_hidden`` per direction), so a frame's correction also sees the frames after it;
+    ``part_layers`` is the depth of the part LSTMs (0: ``layers``).
     ``quat_loss``:
     ``"sin_half"`` (the ``quat`` term is the mean ``sin(theta / 2)``, about half the angle)
     or ``"angle"`` (the mean geodesic angle ``theta`` itself, in radians: what
@@ -143,6 +144,7 @@ class ModelConfig:
     parts: list[int] = field(default_factory=list)
     part_hidden: int = 64
     part_bidirectional: bool = False
+    part_layers: int = 0
     dropout: float = 0.1
     input_noise: float = 0.05
     latent_noise: float = 0.0
@@ -195,8 +197,10 @@ class ModelConfig:
         cfg.parts = [int(p) for p in cfg.parts]
         if cfg.decoder not in ("body", "parts"):
             raise CorpusError(f"unknown model config decoder {cfg.decoder!r}; use 'body' or 'parts'")
-        if cfg.part_bidirectional and cfg.decoder != "parts":
-            raise CorpusError("model config part_bidirectional needs decoder 'parts'")
+        if (cfg.part_bidirectional or cfg.part_layers) and cfg.decoder != "parts":
+            raise CorpusError("model config part_bidirectional and part_layers need decoder 'parts'")
+        if cfg.part_layers < 0:
+            raise CorpusError(f"model config part_layers must be >= 0 (0: layers), got {cfg.part_layers}")
         if cfg.decoder == "parts" and not cfg.pca_skip:
             raise CorpusError("model config decoder 'parts' needs pca_skip (its LSTMs correct the linear path)")
         return cfg
@@ -524,9 +528,10 @@ class PartsDecoder(nn.Module):
         self._unpermute = torch.as_tensor(np.argsort(np.concatenate(groups)))
         self.skip = nn.Linear(d, length * c)
         bi = cfg.part_bidirectional
+        layers = cfg.part_layers or cfg.layers
         self.lstms = nn.ModuleList(
-            nn.LSTM(len(g), cfg.part_hidden, cfg.layers, batch_first=True, bidirectional=bi,
-                    dropout=cfg.dropout if cfg.layers > 1 else 0.0) for g in groups)
+            nn.LSTM(len(g), cfg.part_hidden, layers, batch_first=True, bidirectional=bi,
+                    dropout=cfg.dropout if layers > 1 else 0.0) for g in groups)
         self.outs = nn.ModuleList(nn.Linear(cfg.part_hidden * (2 if bi else 1), len(g)) for g in groups)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:

@@ -128,7 +128,7 @@ def take_time(src: P.FollowSource, times: np.ndarray, ctx: LatentContext, path: 
 
 
 def evaluate_source(src: P.SourceSpec, times: np.ndarray, scale: str, ctx: LatentContext,
-                    dim: int, path: str = "source") -> tuple[np.ndarray, tuple[str, np.ndarray] | None]:
+                    dim: int, path: str = "source") -> tuple[np.ndarray, tuple[str, np.ndarray, np.ndarray] | None]:
     """Latent targets ``(E, dim)`` of ``src`` at event ``times``; plus ``(take, take times,
     trajectory latents (E, dim))`` when the source follows a take, plainly or offset (used by
     ``match``: the take's grain at that time, played from there, *is* the trajectory's point,

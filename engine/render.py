@@ -77,7 +77,7 @@ class VoiceEvents:
     gains: np.ndarray           # (E,) window amount multiplier (gain x mix weight)
     windows: np.ndarray         # (E, L) float32
     z: np.ndarray               # (E, D) latent targets
-    exact: np.ndarray           # (E,) grain a plain follow passes through (-1: none)
+    exact: np.ndarray           # (E,) grain a follow (plain or offset) passes through (-1: none)
     exact_shift: np.ndarray     # (E,) frames from that grain's start to the take's frame at the event
     exact_dist: np.ndarray      # (E,) latent distance of the followed point from the target (offsets)
     grains: np.ndarray | None = None   # (E,) chosen corpus grain ids (match) or None (decode)

@@ -333,16 +333,17 @@ def test_parts_model_round_trips_and_rejects_bad_configs(fitted_parts, tmp_path)
         GrainModel.create(model.config.replace(parts=[0, 1]), model.skeleton, model.stats)
 
 
-@pytest.mark.parametrize("bidirectional", [False, True])
-def test_bidirectional_parts_correct_each_frame_from_the_whole_grain(take, bidirectional):
+@pytest.mark.parametrize("bidirectional, layers", [(False, 0), (True, 0), (True, 1)])
+def test_bidirectional_parts_correct_each_frame_from_the_whole_grain(take, bidirectional, layers):
     # One-way part LSTMs correct frame t from frames 0..t of the linear path only; two-way
     # ones (part_bidirectional) also see the frames after t.
     m, f = take
     g = cut_grains(f, 8, 4)
-    cfg = TINY.replace(decoder="parts", part_hidden=8, part_bidirectional=bidirectional)
+    cfg = TINY.replace(decoder="parts", part_hidden=8, part_bidirectional=bidirectional, part_layers=layers)
     model = GrainModel.from_training_grains(cfg, m.skeleton, g, seed=3)
     np.testing.assert_allclose(model.decode(model.encode(g)).rotations, model.pca_reconstruct(g).rotations, atol=2e-4)
     dec = model.autoencoder.decoder.eval()
+    assert all(lstm.num_layers == (layers or cfg.layers) for lstm in dec.lstms)
     with torch.no_grad():
         for p in dec.parameters():
             p.add_(0.05 * torch.randn_like(p))
@@ -357,6 +358,9 @@ def test_bidirectional_parts_correct_each_frame_from_the_whole_grain(take, bidir
         assert moved[:-1].max() == 0
 
 
-def test_part_bidirectional_needs_the_parts_decoder():
-    with pytest.raises(CorpusError, match="part_bidirectional needs decoder 'parts'"):
-        ModelConfig.from_dict(dict(TINY.to_dict(), part_bidirectional=True))
+def test_part_options_need_the_parts_decoder():
+    for bad in ({"part_bidirectional": True}, {"part_layers": 1}):
+        with pytest.raises(CorpusError, match="need decoder 'parts'"):
+            ModelConfig.from_dict(dict(TINY.to_dict(), **bad))
+    with pytest.raises(CorpusError, match="part_layers must be >= 0"):
+        ModelConfig.from_dict(dict(TINY.to_dict(), decoder="parts", part_layers=-1))
