@@ -16,7 +16,8 @@ def _body_decoder_model(scale: str) -> GrainModel:
     model = load_model(DEFAULT_MODELS[scale])
     if model.config.decoder == "body":
         return model
-    model = GrainModel.create(model.config.replace(decoder="body", parts=[]), model.skeleton, model.stats, seed=1)
+    body = model.config.replace(decoder="body", parts=[], part_bidirectional=False, part_layers=0)
+    model = GrainModel.create(body, model.skeleton, model.stats, seed=1)
     with torch.no_grad():
         out = model.autoencoder.decoder.out
         out.weight.copy_(0.1 * torch.randn(out.weight.shape, generator=torch.Generator().manual_seed(2)))
