@@ -234,7 +234,7 @@ class ModelConfig:
 # discriminator had most likely learned its few thousand training encodings one by one (its
 # loss fell to 0.35) and its push on the encoder cost reconstruction; blurred inputs keep it
 # to the distribution's shape (held out, both scales better on three splits of three).
-# part_bidirectional with part_layers 1 for 64 (session 6): each part's LSTM reads its grain
+# part_bidirectional with part_layers 1 for both (session 6): each part's LSTM reads its grain
 # both ways in one layer, so a frame's correction also sees what comes after it, at the
 # decode cost of the one-way two-layer LSTMs (two-way two-layer ones gained more but decode
 # 2.4x slower and broke the render target). See docs/models.md for the measurements behind
@@ -250,7 +250,7 @@ PRESETS: dict[str, ModelConfig] = {
                      pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                      w_root=0.1, w_prior=0.01, train_hop=1, batch_size=64, lr=3e-4, lr_disc=5e-4,
                      weight_decay=1e-4, epochs=60, patience=8, mirror=False, quat_loss="angle", w_speed=300.0,
-                     disc_noise=0.5),
+                     disc_noise=0.5, decoder="parts", part_hidden=64, part_bidirectional=True, part_layers=1),
     "64": ModelConfig(name="64", grain_length=64, hop=16, latent_dim=32, hidden=128, dense=256,
                       pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                       w_root=0.1, w_prior=0.01, train_hop=4, batch_size=32, lr=3e-4, lr_disc=5e-4,
