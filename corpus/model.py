@@ -234,11 +234,12 @@ class ModelConfig:
 # discriminator had most likely learned its few thousand training encodings one by one (its
 # loss fell to 0.35) and its push on the encoder cost reconstruction; blurred inputs keep it
 # to the distribution's shape (held out, both scales better on three splits of three).
-# part_bidirectional with part_layers 1 for both (session 6): each part's LSTM reads its grain
-# both ways in one layer, so a frame's correction also sees what comes after it, at the
-# decode cost of the one-way two-layer LSTMs (two-way two-layer ones gained more but decode
-# 2.4x slower and broke the render target). See docs/models.md for the measurements behind
-# each choice.
+# The parts decoder with part_bidirectional and part_layers 1 for both (session 6): each
+# part's LSTM reads its grain both ways in one layer, so a frame's correction also sees what
+# comes after it; for 64 at about the decode cost of the one-way two-layer LSTMs (two-way
+# two-layer ones gained more but decode 2.4x slower and broke the render target), for 8 at
+# 0.77x the whole-body decoder's decode speed (0.675 -> 0.625 of PCA held out). See
+# docs/models.md for the measurements behind each choice.
 PRESETS: dict[str, ModelConfig] = {
     "model8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=512, dense=512,
                           pca_skip=False, dropout=0.0, input_noise=0.0, w_prior=0.1, w_root=0.1,
@@ -508,8 +509,9 @@ class PartsDecoder(nn.Module):
     """Latent ``(N, D)`` -> normalized grain ``(N, L, C)``: the linear path plus one LSTM per body part.
 
     ``y = lin(z) + [R_1(lin_1(z)), ..., R_P(lin_P(z))]``: the linear path (the PCA inverse
-    at the start) reconstructs the whole grain; part ``b``'s 2-layer LSTM (width
-    ``config.part_hidden``) reads only part ``b``'s channels of it, frame by frame, and
+    at the start) reconstructs the whole grain; part ``b``'s LSTM (``config.part_layers``
+    deep, width ``config.part_hidden``, one-way or both ways with ``part_bidirectional``)
+    reads only part ``b``'s channels of it, frame by frame, and
     outputs a correction of those channels (its output layer starts at zero). The root
     channels belong to the root joint's part. No part's correction depends on what another
     part does, so the nonlinear corrections compose the way PCA's components do: on takes
