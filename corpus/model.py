@@ -111,7 +111,10 @@ class ModelConfig:
     from the skeleton's left/right names by :func:`limb_parts` when empty);
     ``part_bidirectional`` makes each part's LSTM read its channels both ways (width
     ``part_hidden`` per direction), so a frame's correction also sees the frames after it;
-    ``part_layers`` is the depth of the part LSTMs (0: ``layers``).
+    ``part_layers`` is the depth of the part LSTMs (0: ``layers``); ``part_context`` > 0
+    also feeds every limb's LSTM that many numbers per frame of torso context: the torso
+    part's channels of the linear path (root channels included) through one linear map
+    shared by all limbs (0: each part reads only its own channels).
     ``quat_loss``:
     ``"sin_half"`` (the ``quat`` term is the mean ``sin(theta / 2)``, about half the angle)
     or ``"angle"`` (the mean geodesic angle ``theta`` itself, in radians: what
@@ -145,6 +148,7 @@ class ModelConfig:
     part_hidden: int = 64
     part_bidirectional: bool = False
     part_layers: int = 0
+    part_context: int = 0
     dropout: float = 0.1
     input_noise: float = 0.05
     latent_noise: float = 0.0
@@ -197,10 +201,12 @@ class ModelConfig:
         cfg.parts = [int(p) for p in cfg.parts]
         if cfg.decoder not in ("body", "parts"):
             raise CorpusError(f"unknown model config decoder {cfg.decoder!r}; use 'body' or 'parts'")
-        if (cfg.part_bidirectional or cfg.part_layers) and cfg.decoder != "parts":
-            raise CorpusError("model config part_bidirectional and part_layers need decoder 'parts'")
+        if (cfg.part_bidirectional or cfg.part_layers or cfg.part_context) and cfg.decoder != "parts":
+            raise CorpusError("model config part_bidirectional, part_layers and part_context need decoder 'parts'")
         if cfg.part_layers < 0:
             raise CorpusError(f"model config part_layers must be >= 0 (0: layers), got {cfg.part_layers}")
+        if cfg.part_context < 0:
+            raise CorpusError(f"model config part_context must be >= 0 (0: off), got {cfg.part_context}")
         if cfg.decoder == "parts" and not cfg.pca_skip:
             raise CorpusError("model config decoder 'parts' needs pca_skip (its LSTMs correct the linear path)")
         return cfg
@@ -529,20 +535,31 @@ class PartsDecoder(nn.Module):
         root_part = cfg.parts[ja.index(0)] if 0 in ja else 0
         part_of = np.concatenate([np.repeat(np.asarray(cfg.parts, np.int64), 4),
                                   np.full(c - 4 * len(ja), root_part, np.int64)])
-        groups = [np.nonzero(part_of == b)[0] for b in sorted(set(part_of.tolist()))]
+        labels = sorted(set(part_of.tolist()))
+        groups = [np.nonzero(part_of == b)[0] for b in labels]
         self._index = [torch.as_tensor(g) for g in groups]
         self._unpermute = torch.as_tensor(np.argsort(np.concatenate(groups)))
         self.skip = nn.Linear(d, length * c)
+        # Torso context for the limbs: part 0 is the torso (limb_parts); a skeleton that is
+        # one part, or has no torso, has no limb to give it to.
+        ctx = cfg.part_context if labels[0] == 0 and len(groups) > 1 else 0
+        self.context = nn.Linear(len(groups[0]), ctx) if ctx else None
         bi = cfg.part_bidirectional
         layers = cfg.part_layers or cfg.layers
         self.lstms = nn.ModuleList(
-            nn.LSTM(len(g), cfg.part_hidden, layers, batch_first=True, bidirectional=bi,
-                    dropout=cfg.dropout if layers > 1 else 0.0) for g in groups)
+            nn.LSTM(len(g) + (ctx if b else 0), cfg.part_hidden, layers, batch_first=True, bidirectional=bi,
+                    dropout=cfg.dropout if layers > 1 else 0.0) for b, g in enumerate(groups))
         self.outs = nn.ModuleList(nn.Linear(cfg.part_hidden * (2 if bi else 1), len(g)) for g in groups)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         lin = self.skip(z).view(z.shape[0], self.length, self.c)
-        corr = [out(lstm(lin.index_select(-1, idx))[0]) for idx, lstm, out in zip(self._index, self.lstms, self.outs)]
+        inputs = [lin.index_select(-1, idx) for idx in self._index]
+        if self.context is not None:
+            # A limb moves relative to the chest it hangs from: its correction sees the
+            # torso's path instead of having to infer it (docs/models.md, session 8).
+            ctx = self.context(inputs[0])
+            inputs = inputs[:1] + [torch.cat([x, ctx], dim=-1) for x in inputs[1:]]
+        corr = [out(lstm(x)[0]) for x, lstm, out in zip(inputs, self.lstms, self.outs)]
         return lin + torch.cat(corr, dim=-1).index_select(-1, self._unpermute)
 
     def zero_corrections(self) -> None:

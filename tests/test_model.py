@@ -358,8 +358,55 @@ def test_bidirectional_parts_correct_each_frame_from_the_whole_grain(take, bidir
         assert moved[:-1].max() == 0
 
 
+def _moved_by_bump(model, joint_name):
+    """Per output channel, how far the decoder's output moves when one joint's channels of
+    the linear path are bumped (decoder weights jittered so every correction is nonzero)."""
+    dec = model.autoencoder.decoder.eval()
+    torch.manual_seed(0)
+    with torch.no_grad():
+        for p in dec.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+        z = torch.randn(3, model.config.latent_dim)
+        base = dec(z)
+        j = [model.skeleton.names[i] for i in model.config.joint_indices].index(joint_name)
+        bump = torch.zeros(model.config.grain_length, model.config.channels)
+        bump[:, 4 * j:4 * j + 4] = 1.0
+        dec.skip.bias.add_(bump.reshape(-1))
+        return (dec(z) - base).abs().amax(dim=(0, 1))
+
+
+def test_torso_context_reaches_the_limbs_and_nothing_else_crosses_parts(take):
+    # part_context: every limb's LSTM also reads the torso's channels of the linear path
+    # (through one shared map); a limb still sees nothing of the other limbs.
+    m, f = take
+    g = cut_grains(f, 8, 4)
+    cfg = TINY.replace(decoder="parts", part_hidden=8, part_bidirectional=True, part_layers=1, part_context=3)
+    model = GrainModel.from_training_grains(cfg, m.skeleton, g, seed=3)
+    np.testing.assert_allclose(model.decode(model.encode(g)).rotations, model.pca_reconstruct(g).rotations, atol=2e-4)
+    dec = model.autoencoder.decoder
+    assert dec.context.out_features == 3 and dec.lstms[0].input_size == dec.context.in_features
+    assert all(lstm.input_size == len(idx) + 3 for idx, lstm in zip(dec._index[1:], dec.lstms[1:]))
+    parts = np.repeat(np.asarray(model.config.parts), 4)
+    parts = torch.as_tensor(np.concatenate([parts, np.zeros(5, np.int64)]))  # root channels: torso
+    moved = _moved_by_bump(model, "chest")
+    for b in range(5):
+        assert moved[parts == b].min() > 0  # the torso moves itself and every limb
+    names = [model.skeleton.names[i] for i in model.config.joint_indices]
+    arm = model.config.parts[names.index("lForeArm")]
+    moved = _moved_by_bump(GrainModel.from_training_grains(cfg, m.skeleton, g, seed=3), "lForeArm")
+    assert moved[parts != arm].max() < 1e-6 and moved[parts == arm].min() > 0
+    back = GrainModel.from_bytes(model.to_bytes())
+    np.testing.assert_array_equal(back.decode(np.ones((2, 8), np.float32)).rotations,
+                                  model.decode(np.ones((2, 8), np.float32)).rotations)
+    # Without a torso (one part) there is no limb to give context to.
+    one = GrainModel.from_training_grains(cfg.replace(parts=[0] * len(model.config.joint_indices)), m.skeleton, g, seed=3)
+    assert one.autoencoder.decoder.context is None
+
+
 def test_part_options_need_the_parts_decoder():
-    for bad in ({"part_bidirectional": True}, {"part_layers": 1}):
+    with pytest.raises(CorpusError, match="part_context must be >= 0"):
+        ModelConfig.from_dict(dict(TINY.to_dict(), decoder="parts", part_context=-1))
+    for bad in ({"part_bidirectional": True}, {"part_layers": 1}, {"part_context": 4}):
         with pytest.raises(CorpusError, match="need decoder 'parts'"):
             ModelConfig.from_dict(dict(TINY.to_dict(), **bad))
     with pytest.raises(CorpusError, match="part_layers must be >= 0"):
