@@ -113,8 +113,8 @@ class ModelConfig:
     ``part_hidden`` per direction), so a frame's correction also sees the frames after it;
     ``part_layers`` is the depth of the part LSTMs (0: ``layers``); ``part_context`` > 0
     also feeds every limb's LSTM that many numbers per frame of torso context: the torso
-    part's channels of the linear path (root channels included) through one linear map
-    shared by all limbs (0: each part reads only its own channels).
+    part's LSTM output (it reads the torso's and root's channels of the linear path) through
+    one linear map shared by all limbs (0: each part reads only its own channels).
     ``quat_loss``:
     ``"sin_half"`` (the ``quat`` term is the mean ``sin(theta / 2)``, about half the angle)
     or ``"angle"`` (the mean geodesic angle ``theta`` itself, in radians: what
@@ -244,8 +244,11 @@ class ModelConfig:
 # part's LSTM reads its grain both ways in one layer, so a frame's correction also sees what
 # comes after it; for 64 at about the decode cost of the one-way two-layer LSTMs (two-way
 # two-layer ones gained more but decode 2.4x slower and broke the render target), for 8 at
-# 0.77x the whole-body decoder's decode speed (0.675 -> 0.625 of PCA held out). See
-# docs/models.md for the measurements behind each choice.
+# 0.77x the whole-body decoder's decode speed (0.675 -> 0.625 of PCA held out).
+# part_context 8 for 64 (session 8): every limb's LSTM also reads 8 numbers per frame made
+# from the torso LSTM's output; limbs move relative to the chest, and a correction that sees
+# the chest's path need not infer it (held out 0.742 -> 0.722 of PCA, decode about 7 % dearer).
+# See docs/models.md for the measurements behind each choice.
 PRESETS: dict[str, ModelConfig] = {
     "model8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=512, dense=512,
                           pca_skip=False, dropout=0.0, input_noise=0.0, w_prior=0.1, w_root=0.1,
@@ -262,7 +265,8 @@ PRESETS: dict[str, ModelConfig] = {
                       pca_skip=True, dropout=0.1, input_noise=0.05, w_norm=0.1, w_quat=1.0, w_pos=1.0,
                       w_root=0.1, w_prior=0.01, train_hop=4, batch_size=32, lr=3e-4, lr_disc=5e-4,
                       weight_decay=1e-4, epochs=50, patience=6, mirror=False, quat_loss="angle", w_speed=300.0,
-                      decoder="parts", part_hidden=64, part_bidirectional=True, part_layers=1, disc_noise=0.5),
+                      decoder="parts", part_hidden=64, part_bidirectional=True, part_layers=1, part_context=8,
+                      disc_noise=0.5),
 }
 
 
@@ -523,6 +527,10 @@ class PartsDecoder(nn.Module):
     part does, so the nonlinear corrections compose the way PCA's components do: on takes
     it never saw, where arms and legs combine in ways no training take showed, this
     generalizes better than one LSTM over the whole body (docs/models.md).
+
+    With ``config.part_context`` = k > 0 the limbs also read the torso: one linear map of
+    the torso LSTM's output, k numbers per frame shared by every limb, is appended to each
+    limb's channels. A limb then still sees nothing of the other limbs.
     """
 
     def __init__(self, cfg: ModelConfig):
@@ -540,26 +548,32 @@ class PartsDecoder(nn.Module):
         self._index = [torch.as_tensor(g) for g in groups]
         self._unpermute = torch.as_tensor(np.argsort(np.concatenate(groups)))
         self.skip = nn.Linear(d, length * c)
+        bi = cfg.part_bidirectional
+        layers = cfg.part_layers or cfg.layers
         # Torso context for the limbs: part 0 is the torso (limb_parts); a skeleton that is
         # one part, or has no torso, has no limb to give it to.
         ctx = cfg.part_context if labels[0] == 0 and len(groups) > 1 else 0
-        self.context = nn.Linear(len(groups[0]), ctx) if ctx else None
-        bi = cfg.part_bidirectional
-        layers = cfg.part_layers or cfg.layers
+        width = cfg.part_hidden * (2 if bi else 1)
         self.lstms = nn.ModuleList(
             nn.LSTM(len(g) + (ctx if b else 0), cfg.part_hidden, layers, batch_first=True, bidirectional=bi,
                     dropout=cfg.dropout if layers > 1 else 0.0) for b, g in enumerate(groups))
-        self.outs = nn.ModuleList(nn.Linear(cfg.part_hidden * (2 if bi else 1), len(g)) for g in groups)
+        self.outs = nn.ModuleList(nn.Linear(width, len(g)) for g in groups)
+        self.context = nn.Linear(width, ctx) if ctx else None
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         lin = self.skip(z).view(z.shape[0], self.length, self.c)
         inputs = [lin.index_select(-1, idx) for idx in self._index]
-        if self.context is not None:
-            # A limb moves relative to the chest it hangs from: its correction sees the
-            # torso's path instead of having to infer it (docs/models.md, session 8).
-            ctx = self.context(inputs[0])
-            inputs = inputs[:1] + [torch.cat([x, ctx], dim=-1) for x in inputs[1:]]
-        corr = [out(lstm(x)[0]) for x, lstm, out in zip(inputs, self.lstms, self.outs)]
+        if self.context is None:
+            corr = [out(lstm(x)[0]) for x, lstm, out in zip(inputs, self.lstms, self.outs)]
+        else:
+            # A limb moves relative to the chest it hangs from: its correction reads what the
+            # torso's LSTM made of the torso's path (both ways) instead of inferring it from
+            # its own channels alone (docs/models.md, session 8).
+            torso = self.lstms[0](inputs[0])[0]
+            ctx = self.context(torso)
+            corr = [self.outs[0](torso)]
+            corr += [out(lstm(torch.cat([x, ctx], dim=-1))[0])
+                     for x, lstm, out in zip(inputs[1:], self.lstms[1:], self.outs[1:])]
         return lin + torch.cat(corr, dim=-1).index_select(-1, self._unpermute)
 
     def zero_corrections(self) -> None:

@@ -376,15 +376,15 @@ def _moved_by_bump(model, joint_name):
 
 
 def test_torso_context_reaches_the_limbs_and_nothing_else_crosses_parts(take):
-    # part_context: every limb's LSTM also reads the torso's channels of the linear path
-    # (through one shared map); a limb still sees nothing of the other limbs.
+    # part_context: every limb's LSTM also reads the torso LSTM's output (through one shared
+    # map); a limb still sees nothing of the other limbs.
     m, f = take
     g = cut_grains(f, 8, 4)
     cfg = TINY.replace(decoder="parts", part_hidden=8, part_bidirectional=True, part_layers=1, part_context=3)
     model = GrainModel.from_training_grains(cfg, m.skeleton, g, seed=3)
     np.testing.assert_allclose(model.decode(model.encode(g)).rotations, model.pca_reconstruct(g).rotations, atol=2e-4)
     dec = model.autoencoder.decoder
-    assert dec.context.out_features == 3 and dec.lstms[0].input_size == dec.context.in_features
+    assert dec.context.out_features == 3 and dec.context.in_features == 2 * 8  # the torso LSTM, both ways
     assert all(lstm.input_size == len(idx) + 3 for idx, lstm in zip(dec._index[1:], dec.lstms[1:]))
     parts = np.repeat(np.asarray(model.config.parts), 4)
     parts = torch.as_tensor(np.concatenate([parts, np.zeros(5, np.int64)]))  # root channels: torso

@@ -16,7 +16,7 @@ def _body_decoder_model(scale: str) -> GrainModel:
     model = load_model(DEFAULT_MODELS[scale])
     if model.config.decoder == "body":
         return model
-    body = model.config.replace(decoder="body", parts=[], part_bidirectional=False, part_layers=0)
+    body = model.config.replace(decoder="body", parts=[], part_bidirectional=False, part_layers=0, part_context=0)
     model = GrainModel.create(body, model.skeleton, model.stats, seed=1)
     with torch.no_grad():
         out = model.autoencoder.decoder.out
