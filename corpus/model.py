@@ -247,7 +247,8 @@ class ModelConfig:
 # 0.77x the whole-body decoder's decode speed (0.675 -> 0.625 of PCA held out).
 # part_context 8 for 64 (session 8): every limb's LSTM also reads 8 numbers per frame made
 # from the torso LSTM's output; limbs move relative to the chest, and a correction that sees
-# the chest's path need not infer it (held out 0.742 -> 0.722 of PCA, decode about 7 % dearer).
+# the chest's path need not infer it (held out 0.742 -> 0.726 of PCA at the shipped epoch 23,
+# decode 3-6 % dearer).
 # See docs/models.md for the measurements behind each choice.
 PRESETS: dict[str, ModelConfig] = {
     "model8": ModelConfig(name="8", grain_length=8, hop=2, latent_dim=16, hidden=512, dense=512,
