@@ -14,7 +14,7 @@ loopback, which counts what it receives.
 ``--rt`` runs the loop with real-time scheduling (``gdance live --rt``): on a busy machine the
 wall-clock p99 otherwise mostly measures waiting for the CPU (compare the CPU p99 line).
 
-    python benchmarks/bench_live.py [--seconds 60] [--dancers 2] [--rate 50] [--jack] [--rt] [--score S.gds]
+    python benchmarks/bench_live.py [--seconds 60] [--dancers 2] [--rate 50] [--jack] [--rt] [--score S.gds [--bind-density] [--stepped | --thread]]
 """
 
 from __future__ import annotations
@@ -114,7 +114,10 @@ def main() -> None:
                     help="with --score: frames between a change's arrival and its effect (default: the live source's)")
     ap.add_argument("--stepped", action="store_true",
                     help="with --score: render between frames on the loop's thread (Performance.work) instead of "
-                         "on the render thread")
+                         "in the render process")
+    ap.add_argument("--thread", action="store_true",
+                    help="with --score: render on a thread of the loop's process (Performance(process=False), "
+                         "what `gdance live` did before session 9) instead of in a child process")
     args = ap.parse_args()
     if args.rt:
         from engine.clock import request_realtime_priority
@@ -140,6 +143,8 @@ def main() -> None:
             source.control_delay = args.control_delay
         if args.stepped:
             source.start = None  # run_live then renders with source.work between frames
+        if args.thread:
+            source.process = False
         what = args.score + (" (density bound to ch 1 cc 1)" if args.bind_density else "")
     else:
         takes = [read_bvh(DATA / f"{TAKES[i % len(TAKES)]}_scaled.bvh", fps=60) for i in range(args.dancers)]
@@ -192,7 +197,8 @@ def main() -> None:
     print(f"  OSC               {res.osc_sent} sent, {res.osc_errors} failed, {received[0]} received")
     if hasattr(source, "frames_rerendered"):
         changes = max(1, source.renders - 1)
-        mode = "stepped (loop thread)" if args.stepped else "render thread"
+        mode = ("stepped (loop thread)" if args.stepped else "render process" if source.process
+                else "render thread")
         print(f"  renderer          {mode}, control delay {source.control_delay} frames "
               f"({source.control_delay / res.fps * 1e3:.0f} ms); {source.blocks} blocks (up to {source.block} frames), "
               f"{source.frames_rendered} timeline frames rendered, {source.frames_rerendered} again after "

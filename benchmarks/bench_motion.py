@@ -152,10 +152,19 @@ def bench_write_fk(repeat: int) -> list[dict]:
         out = Path(tmp) / "out.bvh"
         rows = [{"what": "write BVH", "impl": "gdance write_bvh", "seconds": median_time(lambda: write_bvh(m, out), repeat)}]
     rows.append({"what": "forward kinematics", "impl": "gdance fk_motion", "seconds": median_time(lambda: fk_motion(m), repeat)})
+    # The live loop's FK: one pose of a duet per frame (engine.osc.FrameEncoder.world).
+    from engine.osc import FrameEncoder
+
+    enc = FrameEncoder([m.skeleton, m.skeleton])
+    poses = [[(m.root_positions[k], m.rotations[k]), (m.root_positions[k + 1], m.rotations[k + 1])]
+             for k in range(0, 400, 2)]
+    rows.append({"what": "FK, one duet pose", "impl": "gdance FrameEncoder.world (200 frames)",
+                 "seconds": median_time(lambda: [enc.world(p) for p in poses], repeat)})
     _with_cpu(rows, first)
     for r in rows:
-        r["rate"] = m.num_frames / r["seconds"]
-        r["cpu_rate"] = m.num_frames / r["cpu_seconds"]
+        n = len(poses) if r["what"] == "FK, one duet pose" else m.num_frames
+        r["rate"] = n / r["seconds"]
+        r["cpu_rate"] = n / r["cpu_seconds"]
         r["unit"] = "frames/s"
     return rows
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from . import quat
@@ -10,12 +12,19 @@ from .motion import Motion, Skeleton
 __all__ = ["global_rotations", "forward_kinematics", "fk_motion", "end_site_positions", "figure_height"]
 
 
-def _levels(parents: np.ndarray) -> list[np.ndarray]:
-    """Joints grouped by depth, so each level is one vectorized step."""
-    depth = np.zeros(len(parents), dtype=np.int64)
-    for j in range(1, len(parents)):
-        depth[j] = depth[parents[j]] + 1
-    return [np.nonzero(depth == d)[0] for d in range(1, depth.max() + 1)] if len(parents) > 1 else []
+@lru_cache(maxsize=64)
+def _levels_of(parents: bytes) -> tuple[np.ndarray, ...]:
+    p = np.frombuffer(parents, dtype=np.int64)
+    depth = np.zeros(len(p), dtype=np.int64)
+    for j in range(1, len(p)):
+        depth[j] = depth[p[j]] + 1
+    return tuple(np.nonzero(depth == d)[0] for d in range(1, depth.max() + 1)) if len(p) > 1 else ()
+
+
+def _levels(parents: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Joints grouped by depth, so each level is one vectorized step (cached per hierarchy:
+    the live loop does the FK of one pose per frame, where this loop cost a tenth of it)."""
+    return _levels_of(np.ascontiguousarray(parents, dtype=np.int64).tobytes())
 
 
 def global_rotations(parents: np.ndarray, rotations: np.ndarray) -> np.ndarray:
@@ -50,21 +59,44 @@ def forward_kinematics(
     parents = np.asarray(parents)
     lead = rotations.shape[:-2]
     j = len(parents)
-    # Joint-major working copies (J, ..., 4): each level then gathers whole contiguous blocks
-    # instead of strided rows, about 1.5x faster on long motions. Same arithmetic, same bits.
-    rot = np.ascontiguousarray(np.moveaxis(rotations, -2, 0))
+    rotations = quat._float(rotations)
+    translations = quat._float(translations)
+    dtype = np.result_type(rotations, translations)
+    # Joint-major components (J, ...) per quaternion and vector coordinate: each level then
+    # gathers whole contiguous blocks, and the products below are quat.multiply's and
+    # quat.rotate's expressions term for term (same operations in the same order, so the
+    # same bits) without their per-call stacking -- the FK of one pose (the live loop's,
+    # every frame) costs about 0.6 ms instead of 5 on a 2 GHz core.
+    r = np.moveaxis(rotations, -1, 0)
+    rw, rx, ry, rz = (np.ascontiguousarray(np.moveaxis(c, -1, 0)) for c in r)
     if translations.ndim == 2:
-        t = translations.reshape((j,) + (1,) * len(lead) + (3,))
+        tc = [translations[:, c].reshape((j,) + (1,) * len(lead)) for c in range(3)]
     else:
-        t = np.ascontiguousarray(np.moveaxis(np.broadcast_to(translations, lead + translations.shape[-2:]), -2, 0))
-    pos = np.empty((j,) + lead + (3,), dtype=np.result_type(rotations, translations))
-    pos[0] = np.broadcast_to(t[0], lead + (3,)) if root_positions is None else root_positions
-    g = rot.copy()
+        full = np.broadcast_to(translations, lead + translations.shape[-2:])
+        tc = [np.ascontiguousarray(np.moveaxis(full[..., c], -1, 0)) for c in range(3)]
+    pos = [np.empty((j,) + lead, dtype=dtype) for _ in range(3)]
+    for c in range(3):
+        pos[c][0] = np.broadcast_to(tc[c][0], lead) if root_positions is None else np.asarray(root_positions)[..., c]
+    gw, gx, gy, gz = rw.copy(), rx.copy(), ry.copy(), rz.copy()
+    px, py, pz = pos
     for lv in _levels(parents):
         p = parents[lv]
-        pos[lv] = pos[p] + quat.rotate(g[p], np.broadcast_to(t[lv], (len(lv),) + lead + (3,)))
-        g[lv] = quat.multiply(g[p], rot[lv])
-    return np.ascontiguousarray(np.moveaxis(pos, 0, -2)), np.ascontiguousarray(np.moveaxis(g, 0, -2))
+        w, x, y, z = gw[p], gx[p], gy[p], gz[p]
+        a, b, c = tc[0][lv], tc[1][lv], tc[2][lv]
+        tx = 2.0 * (y * c - z * b)
+        ty = 2.0 * (z * a - x * c)
+        tz = 2.0 * (x * b - y * a)
+        px[lv] = px[p] + (a + w * tx + (y * tz - z * ty))
+        py[lv] = py[p] + (b + w * ty + (z * tx - x * tz))
+        pz[lv] = pz[p] + (c + w * tz + (x * ty - y * tx))
+        bw, bx, by, bz = rw[lv], rx[lv], ry[lv], rz[lv]
+        gw[lv] = w * bw - x * bx - y * by - z * bz
+        gx[lv] = w * bx + x * bw + y * bz - z * by
+        gy[lv] = w * by - x * bz + y * bw + z * bx
+        gz[lv] = w * bz + x * by - y * bx + z * bw
+    positions = np.stack([np.moveaxis(c, 0, -1) for c in (px, py, pz)], axis=-1)
+    world = np.stack([np.moveaxis(c, 0, -1) for c in (gw, gx, gy, gz)], axis=-1)
+    return positions, world
 
 
 def fk_motion(motion: Motion) -> np.ndarray:

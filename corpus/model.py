@@ -370,6 +370,25 @@ def fit_stats(config: ModelConfig, grains: Grains, constant_rotations: np.ndarra
 # Networks
 # ----------------------------------------------------------------------------------------
 
+#: Rows a decoder's dense layer on latents computes at least: fewer are padded with zeros and
+#: the padding dropped. BLAS multiplies 1 to 3 rows with other kernels than more (measured:
+#: torch 2.13 on an AMD EPYC), and so with other last bits; a latent decoded alone then came
+#: out different from the same latent decoded among 256. The padding costs one small matrix
+#: product; the LSTMs after it still run on the real rows, which is what makes a one-latent
+#: decode 5x cheaper than padding the whole decode (:meth:`GrainModel.invariant_rows`).
+DENSE_MIN_ROWS = 16
+#: :meth:`GrainModel.invariant_rows` answers, by decoder architecture (measured once per process).
+_INVARIANT_ROWS: dict = {}
+
+
+def _dense(layer: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    """``layer(x)`` for ``x (N, F)``, computed on at least :data:`DENSE_MIN_ROWS` rows."""
+    n = x.shape[0]
+    if n >= DENSE_MIN_ROWS:
+        return layer(x)
+    return layer(torch.cat([x, x.new_zeros((DENSE_MIN_ROWS - n, x.shape[1]))]))[:n]
+
+
 class Encoder(nn.Module):
     """Normalized grain ``(N, L, C)`` -> latent ``(N, D)``."""
 
@@ -416,14 +435,14 @@ class Decoder(nn.Module):
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         n = z.shape[0]
-        h = self.drop(torch.tanh(self.fc2(self.drop(torch.tanh(self.fc1(z))))))
+        h = self.drop(torch.tanh(_dense(self.fc2, self.drop(torch.tanh(_dense(self.fc1, z))))))
         if not self.training and self.skip is not None and self.lstm.num_layers == 2:
             return self._infer(z, h)
         seq = h.unsqueeze(1).expand(n, self.length, h.shape[-1])
         if self.skip is None:
             r, _ = self.lstm(seq)
             return self.out(r)
-        lin = self.skip(z).view(n, self.length, self.c)
+        lin = _dense(self.skip, z).view(n, self.length, self.c)
         r, _ = self.lstm(torch.cat([seq, lin], dim=-1))
         return lin + self.out(r)
 
@@ -461,7 +480,7 @@ class Decoder(nn.Module):
         PyTorch's (i, f, g, o); results agree with ``nn.LSTM`` to float32 rounding.
         """
         n, length, lstm, hidden = z.shape[0], self.length, self.lstm, self.lstm.hidden_size
-        lin = self.skip(z).view(n, length, self.c)
+        lin = _dense(self.skip, z).view(n, length, self.c)
         dense = h.shape[-1]
         w_hh = lstm.weight_hh_l0
         w_h, w_z, b_z = self._infer_weights(dense)
@@ -562,7 +581,7 @@ class PartsDecoder(nn.Module):
         self.context = nn.Linear(width, ctx) if ctx else None
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
-        lin = self.skip(z).view(z.shape[0], self.length, self.c)
+        lin = _dense(self.skip, z).view(z.shape[0], self.length, self.c)
         inputs = [lin.index_select(-1, idx) for idx in self._index]
         if self.context is None:
             corr = [out(lstm(x)[0]) for x, lstm, out in zip(inputs, self.lstms, self.outs)]
@@ -799,6 +818,47 @@ class GrainModel:
         with frozen_decoder(self) as decoder:
             _on_worker_threads(lambda i: work(decoder, i), range(0, len(x), chunk))
         return out[:n].numpy().astype(np.float32)
+
+    def invariant_rows(self, most: int = 16) -> int:
+        """The fewest latents a :meth:`decode` call may hold (shorter calls padded with zero
+        latents) for every latent to decode to the same bits as in any call of up to 256.
+
+        Matrix-product and LSTM kernels are chosen by the number of rows, and a kernel for few
+        rows may sum in another order: measured on one machine, the whole decoder needed 12
+        rows; with the dense layers on latents padded (:data:`DENSE_MIN_ROWS`) another needs 1.
+        So it is measured here, on this machine, once per decoder architecture and process
+        (0.1-0.5 s): ``2 * most`` probe latents are decoded in one call, in two orders (a row's
+        bits must not depend on its position), then the first ``s`` of them alone for ``s =
+        most - 1, ..., 1``; the answer is the smallest ``s`` from which every call size agrees.
+        ``most`` is returned when even the larger calls disagree (calls of ``most`` rows and
+        more are the ones every decode uses anyway; tests/test_stream.py checks them).
+        """
+        key = (type(self.autoencoder.decoder).__name__, int(most),
+               tuple((n, tuple(p.shape)) for n, p in self.autoencoder.decoder.named_parameters()))
+        if key in _INVARIANT_ROWS:
+            return _INVARIANT_ROWS[key]
+        rng = np.random.default_rng(0)
+        z = torch.from_numpy(rng.standard_normal((2 * most, self.config.latent_dim)).astype(np.float32))
+        answer = [most]
+
+        def probe(_: int) -> None:
+            self.autoencoder.eval()
+            with torch.no_grad():
+                ref = self.decode_tensor(z)
+                swapped = self.decode_tensor(torch.cat([z[most:], z[:most]]))
+                if not all(torch.equal(a[:most], b[most:]) for a, b in zip(ref, swapped)):
+                    return
+                rows = most
+                for s in range(most - 1, 0, -1):
+                    got = self.decode_tensor(z[:s])
+                    if not all(torch.equal(a[:s], b) for a, b in zip(ref, got)):
+                        break
+                    rows = s
+                answer[0] = rows
+
+        _on_worker_threads(probe, range(1))  # one torch thread, as every decode batch runs
+        _INVARIANT_ROWS[key] = answer[0]
+        return answer[0]
 
     def decode_tensor(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Latent ``(N, D)`` -> unit animated-joint quaternions ``(N, L, Ja, 4)``, raw root ``(N, L, 5)``."""

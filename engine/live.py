@@ -406,6 +406,8 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
         with _StopFlag() as stop:
             if background[0] is not None:
                 background[0]()  # returns once the first frames are ready: before the clock starts
+            elif callable(getattr(source, "prepare", None)):
+                source.prepare()  # a stepped source's first render, before the clock starts too
             clock.start()
             while not stop.stopped:
                 if n_frames is not None and k >= n_frames:

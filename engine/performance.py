@@ -135,6 +135,9 @@ class Performance:
         what the change alters. 0 applies it at once (stepped: re-rendering within that frame).
     ahead : output frames :meth:`work` renders ahead of the next frame (stepped mode).
     live_ahead : output frames the render thread keeps ready (background mode, :meth:`start`).
+    process : background mode renders in a child process instead of on a thread
+        (:mod:`engine.render_process`; what ``gdance live`` does): the frame loop then shares
+        neither a core nor the interpreter lock with the renderer. Needs a corpus file.
 
     Attributes
     ----------
@@ -150,7 +153,8 @@ class Performance:
 
     def __init__(self, program: ScoreProgram | str | os.PathLike, corpus: str | Corpus | None = None,
                  seed: int | None = None, duration: float | None = None, block: int | None = None,
-                 control_delay: int = 0, ahead: int = AHEAD, live_ahead: int = LIVE_AHEAD):
+                 control_delay: int = 0, ahead: int = AHEAD, live_ahead: int = LIVE_AHEAD,
+                 process: bool = False):
         import engine
         from engine.api import open_corpus_for
 
@@ -166,6 +170,8 @@ class Performance:
         self.control_delay: int = max(0, int(control_delay))
         self.ahead: int = max(1, int(ahead))
         self.live_ahead: int = max(1, int(live_ahead))
+        self.process: bool = bool(process)
+        self._proc = None  # engine.render_process.RenderProcess while a render process runs
         self._block_cost = 0.0  # seconds, a running estimate of one block's render time
         self.renders: int = 0
         self.blocks: int = 0
@@ -219,8 +225,8 @@ class Performance:
 
     @property
     def running(self) -> bool:
-        """True while the render thread runs (:meth:`start`)."""
-        return self._thread is not None
+        """True while the render thread or process runs (:meth:`start`)."""
+        return self._thread is not None or self._proc is not None
 
     @property
     def timeline(self) -> ControllerTimeline:
@@ -258,17 +264,23 @@ class Performance:
             except ValueError as e:
                 raise GdanceError(str(e)) from None
             self._inbox.append((t, key[0], key[1], v))
+            first = None
             if self._values.get(key) != v and key in self._signals:
-                self._invalidate(t)
+                first = self._invalidate(t)
                 self._cond.notify_all()
             self._values[key] = v
+            if self._proc is not None:  # the child renders it; this side only dropped frames
+                self._inbox.clear()
+                self._pending = None
+                self._proc.change(t, key[0], key[1], v, first)
 
-    def _invalidate(self, t: float) -> None:
+    def _invalidate(self, t: float) -> int | None:
         """Frames rendered for times at or after ``t`` no longer hold: drop them now, and go
         back to the last block snapshot before them when rendering next (so a change costs
-        its frame nothing but this bookkeeping; the renderer does the rest). Holds the lock."""
+        its frame nothing but this bookkeeping; the renderer does the rest). Holds the lock.
+        Returns the first timeline frame the change reaches (None before the first render)."""
         if self._stream is None:
-            return
+            return None
         first = self._first_timeline_frame(t)
         # Always marked pending, even if the renderer has not reached `first`: a block in
         # flight on the render thread may be rendering it from the timeline before the change.
@@ -276,6 +288,7 @@ class Performance:
         # Output frames made only of timeline frames before `first` stay (the render is causal).
         for k in [k for k in self._ready if self._last_timeline_frame(k) >= first]:
             del self._ready[k]
+        return first
 
     def _take_changes(self) -> int | None:
         """Renderer side, holding the lock: read the changes set since the last block into the
@@ -322,16 +335,34 @@ class Performance:
         """Timeline frames to render from the renderer's position so output frame ``k`` is done."""
         return max(1, self._last_timeline_frame(k) + 1 - self._stream.frame)
 
+    def _make_stream(self) -> None:
+        from engine.stream import StreamRender
+
+        self._stream = StreamRender(self.program, self.corpus, self.seed, self.duration, self._render_timeline,
+                                    decode_cache=DECODE_CACHE, small_decodes=True)
+        self.renders = 1
+
+    def _warm_up(self) -> None:
+        """Load now what the first event of each voice would load in the middle of a live run:
+        each scale's model and the decode batch size it needs (a measurement, up to 0.6 s:
+        :meth:`corpus.model.GrainModel.invariant_rows`), and the index of each matched scale."""
+        from engine.render import DECODE_MIN_ROWS
+        from engine.score import program as P
+
+        for qn in self.program.voice_order:
+            v = self.program.voice(qn)
+            if isinstance(v.resolve, P.MatchSpec):
+                self.corpus.index(v.scale)
+            else:
+                self.corpus.model(v.scale).invariant_rows(DECODE_MIN_ROWS)
+
     def prepare(self) -> None:
         """Render now what the next frames need (a live loop calls this before its clock starts,
         so the first render is not a missed deadline)."""
         if self._stream is None:
-            from engine.stream import StreamRender
-
-            self._stream = StreamRender(self.program, self.corpus, self.seed, self.duration, self._render_timeline,
-                                        decode_cache=DECODE_CACHE)
-            self.renders = 1
-        if self._thread is not None:
+            self._make_stream()
+            self._warm_up()
+        if self._thread is not None or self._proc is not None:
             return
         while self._frame not in self._ready and not self.done:
             self._render_block(self.block)
@@ -342,6 +373,9 @@ class Performance:
         ``time.monotonic()`` value: the live loop passes the next frame's deadline). Returns the
         blocks rendered. A loop calls this in the time it would otherwise sleep. In background
         mode the render thread does this: returns 0 at once."""
+        if self._proc is not None:
+            self._proc.receive(0.0)  # file the frames that came in
+            return 0
         if self._thread is not None:
             # The loop is idle until `deadline` (+ its margin): the renderer pauses from a
             # moment before the next frame is due until the loop calls this again (_pause).
@@ -430,8 +464,21 @@ class Performance:
     # --- background mode ---------------------------------------------------------------------
     def start(self, wait: bool = True) -> None:
         """Render on a background thread from now on (module docstring); with ``wait``, return
-        once :attr:`live_ahead` frames (or all there are) are ready. Idempotent."""
-        if self._thread is not None:
+        once :attr:`live_ahead` frames (or all there are) are ready. Idempotent. With
+        :attr:`process`, the render runs in a child process (:mod:`engine.render_process`)."""
+        if self._thread is not None or self._proc is not None:
+            return
+        if self.process:
+            from engine.render_process import RenderProcess
+
+            if self._stream is None:
+                self._make_stream()  # maps times to frames here; the child renders
+            proc = RenderProcess(self)
+            proc.start(wait)
+            self._proc = proc
+            gc.collect()  # as below: no full collection of the loop's heap during the run
+            gc.freeze()
+            self._frozen = True
             return
         self.prepare()
         self._stop = False
@@ -460,6 +507,9 @@ class Performance:
     def stop(self) -> None:
         """Stop the render thread (after the block it is in) and go back to stepped mode;
         raises the render thread's error, if it had one. Idempotent."""
+        if self._proc is not None:
+            self._stop_process()
+            return
         thread = self._thread
         if thread is None:
             return
@@ -477,6 +527,25 @@ class Performance:
             sys.setswitchinterval(self._switch_interval)
             self._switch_interval = None
         self._raise_error()
+
+    def _stop_process(self) -> None:
+        """Stop the render process; stepped rendering then starts over from frame 0 (with
+        every change so far), checking each frame already played on the way."""
+        proc, self._proc = self._proc, None
+        proc.stop()
+        if self._frozen:
+            gc.unfreeze()
+            self._frozen = False
+        self._stream = None
+        self._snaps = []
+        self._ready = {}
+        self._render_timeline = ControllerTimeline(list(self._timeline))
+        self._inbox = []
+        self._pending = None
+        self._rerender_until = 0
+        if proc.error is not None and not proc.error_raised:
+            proc.error_raised = True
+            raise proc.error
 
     def _pause(self) -> None:
         """Render thread, between the stages of a block: from :data:`QUIET_LEAD_S` before a
@@ -546,6 +615,8 @@ class Performance:
         """
         if self.done:
             raise GdanceError(f"the performance is over ({self.num_frames} frames, {self.duration:g} s)")
+        if self._proc is not None:
+            return self._next_from_process()
         if self._thread is None:
             self.prepare()
         with self._cond:
@@ -572,6 +643,22 @@ class Performance:
             self._frame += 1
             if self._thread is not None:
                 self._cond.notify_all()
+        return poses
+
+    def _next_from_process(self) -> list[Pose]:
+        k = self._frame
+        self._proc.receive(0.0)
+        if k not in self._ready:
+            self.waits += 1
+            self._proc.wait_for(k)
+        poses: list[Pose] = []
+        for i, (root, rot) in enumerate(self._ready.pop(k)):
+            pose = (root.copy(), rot.copy())
+            self._roots[i].append(pose[0])
+            self._rots[i].append(pose[1])
+            poses.append(pose)
+        self._frame += 1
+        self._proc.pulled(self._frame)
         return poses
 
     def motions(self) -> list[Motion]:

@@ -163,24 +163,27 @@ def match_request(corpus: Corpus, ev: VoiceEvents, values) -> MatchRequest:
 
 #: Latents decoded per model call at most.
 DECODE_BATCH = 256
-#: Rows decoded per model call at least (a shorter call is padded with zeros). Batch size
-#: changes the BLAS kernels torch uses, and with them the last bits: measured on the default
-#: models (torch 2.13, CPU), batches of 4 or 8 rows give other bits than 256, while from 12
-#: rows on every row's output is bit-identical whatever its position in the batch, the batch's
-#: size (up to 256) and the other rows (tests/test_stream.py checks it). So an event decodes to
-#: the same frames in a block of one event as in the whole render's batches of 256.
+#: Rows decoded per model call at least: batch size changes the kernels torch uses, and with
+#: them the last bits. Measured on the default models (torch 2.13, CPU): from 12 rows on every
+#: row's output is bit-identical whatever its position in the batch, the batch's size (up to
+#: 256) and the other rows (tests/test_stream.py checks it). A live performance decodes its
+#: few events per block in smaller calls, as small as
+#: :meth:`corpus.model.GrainModel.invariant_rows` measures on the machine (1 on the AMD EPYC
+#: of session 9, where padding one grain to 16 made a live block's decode 5x dearer). So an
+#: event decodes to the same frames in a block of one event as in the whole render's batches.
 DECODE_MIN_ROWS = 16
 
 
-def _decode(model, z: np.ndarray, full: bool = True):
-    """Decode ``z`` ``(E, D)`` in calls of :data:`DECODE_MIN_ROWS` .. :data:`DECODE_BATCH` rows
-    (``full=False``: the model's joints only, see :meth:`corpus.model.GrainModel.decode`)."""
+def _decode(model, z: np.ndarray, full: bool = True, least: int = DECODE_MIN_ROWS):
+    """Decode ``z`` ``(E, D)`` in calls of ``least`` .. :data:`DECODE_BATCH` rows (fewer are
+    padded with zero latents; ``full=False``: the model's joints only, see
+    :meth:`corpus.model.GrainModel.decode`)."""
     e = z.shape[0]
     rest = e % DECODE_BATCH
-    rows = e + (DECODE_MIN_ROWS - rest if 0 < rest < DECODE_MIN_ROWS else 0)
+    rows = e + (least - rest if 0 < rest < least else 0)
     padded = np.zeros((rows, z.shape[1]), np.float32)
     padded[:e] = z
-    g = model.decode(padded, batch_size=DECODE_BATCH, full=full)  # calls of DECODE_BATCH rows, the last >= DECODE_MIN_ROWS
+    g = model.decode(padded, batch_size=DECODE_BATCH, full=full)  # calls of DECODE_BATCH rows, the last >= least
     return _slice_grains(g, 0, e)
 
 
@@ -288,13 +291,13 @@ def make_live_source(score, corpus=None, seed: int | None = None):
     """The source ``gdance live`` plays: an :class:`engine.performance.Performance` of ``score``.
 
     Frames equal an offline render of the controller changes so far (the render is causal).
-    In a real-time run it renders block by block on its own thread, a few frames ahead of the
-    frame the loop plays, and a controller change takes effect
+    In a real-time run it renders block by block in a child process of its own
+    (:mod:`engine.render_process`), a few frames ahead of the frame the loop plays, and a
+    controller change takes effect
     :data:`~engine.performance.LIVE_CONTROL_DELAY` frames after it arrives (2 frames, 40 ms at
     50 fps), which leaves the renderer time to re-render the frames the change reaches.
     """
     from engine.performance import LIVE_CONTROL_DELAY, Performance
 
-    performance = Performance(score, corpus, seed, control_delay=LIVE_CONTROL_DELAY)
-    performance.prepare()  # the first render happens before the live clock starts
-    return performance
+    # In real time (Performance.start) it renders in a child process: engine.render_process.
+    return Performance(score, corpus, seed, control_delay=LIVE_CONTROL_DELAY, process=True)

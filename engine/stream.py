@@ -99,11 +99,35 @@ class _State:
 
 
 
+#: Seeds the bit generators a restore creates before it sets their state (any seed does:
+#: the state is overwritten). A ready ``SeedSequence`` keeps numpy from reading OS entropy
+#: for each one, which made creating a generator cost ~70 us; snapshots hold ~35 of them.
+_RESTORE_SEED = np.random.SeedSequence(0)
+
+
+class _FrozenGenerator:
+    """A snapshot's stand-in for a ``numpy.random.Generator``: its bit generator's type and
+    state (reading the state costs ~3 us, creating a generator ~25 us; a snapshot that is
+    never restored -- most are not -- creates none)."""
+
+    __slots__ = ("kind", "state")
+
+    def __init__(self, gen: np.random.Generator):
+        self.kind = type(gen.bit_generator)
+        self.state = gen.bit_generator.state
+
+    def thaw(self) -> np.random.Generator:
+        bg = self.kind(_RESTORE_SEED)
+        bg.state = self.state
+        return np.random.Generator(bg)
+
+
 def _copy_state(obj, memo: dict):
     """A copy of the render state for a snapshot: containers and objects are copied, random
-    generators get a copy of their state, and numpy arrays are shared -- the renderer never
-    writes into a carried array (it replaces them), so sharing them is safe and keeps a
-    snapshot cheap (tens of microseconds, where ``copy.deepcopy`` took milliseconds)."""
+    generators become :class:`_FrozenGenerator` (and those become generators again when a
+    snapshot is restored), and numpy arrays are shared -- the renderer never writes into a
+    carried array (it replaces them), so sharing them is safe and keeps a snapshot cheap
+    (about a millisecond for the duet, where ``copy.deepcopy`` took tens)."""
     if obj is None or isinstance(obj, (int, float, str, bool, bytes, np.ndarray, np.generic, BasePose)):
         return obj
     key = id(obj)
@@ -122,9 +146,10 @@ def _copy_state(obj, memo: dict):
         out = memo[key] = tuple(_copy_state(v, memo) for v in obj)
         return out
     if isinstance(obj, np.random.Generator):
-        bg = type(obj.bit_generator)()
-        bg.state = obj.bit_generator.state
-        out = memo[key] = np.random.Generator(bg)
+        out = memo[key] = _FrozenGenerator(obj)
+        return out
+    if isinstance(obj, _FrozenGenerator):
+        out = memo[key] = obj.thaw()
         return out
     out = object.__new__(type(obj))
     memo[key] = out
@@ -145,6 +170,11 @@ class StreamRender:
         controller change decodes again); 0 for none.
     keep_events : collect every resolved event in :attr:`events` (one :class:`RenderResult`'s
         ``voices``; the offline render keeps them).
+    small_decodes : decode a block's events in calls of as few rows as this machine keeps
+        bit-exact (:meth:`corpus.model.GrainModel.invariant_rows`, measured once per process
+        and model, 0.1-0.6 s) instead of at least :data:`engine.render.DECODE_MIN_ROWS`: a
+        live performance's blocks hold one or two decode events, an offline render's whole
+        batches, where the measurement would cost more than it saves.
 
     Attributes
     ----------
@@ -153,7 +183,7 @@ class StreamRender:
     """
 
     def __init__(self, program: P.ScoreProgram, corpus: Corpus, seed: int, duration: float, controllers=None,
-                 decode_cache: int = 0, keep_events: bool = False):
+                 decode_cache: int = 0, keep_events: bool = False, small_decodes: bool = False):
         self.program = program
         self.corpus = corpus
         self.seed = int(seed)
@@ -173,6 +203,7 @@ class StreamRender:
         self._cache: OrderedDict | None = OrderedDict() if decode_cache else None
         self._cache_size = int(decode_cache)
         self.keep_events = keep_events
+        self.small_decodes = bool(small_decodes)
         self.events: dict[str, list[R.VoiceEvents]] = {}
         self._weights: dict[str, P.Signal | None] = {}
         self._dancer_of: dict[str, P.DancerProgram] = {}
@@ -400,13 +431,14 @@ class StreamRender:
                 self.events.setdefault(qn, []).append(ev)
 
     def _decode(self, model, scale: str, z: np.ndarray):
+        least = model.invariant_rows(R.DECODE_MIN_ROWS) if self.small_decodes else R.DECODE_MIN_ROWS
         if self._cache is None:
-            return R._decode(model, z, full=self._full_decode(model))
+            return R._decode(model, z, full=self._full_decode(model), least=least)
         z32 = np.ascontiguousarray(z, dtype=np.float32)
         keys = [(scale, row.tobytes()) for row in z32]
         missing = [i for i, k in enumerate(keys) if k not in self._cache]
         if missing:
-            got = R._decode(model, z32[missing], full=self._full_decode(model))
+            got = R._decode(model, z32[missing], full=self._full_decode(model), least=least)
             for n, i in enumerate(missing):
                 self._cache[keys[i]] = R._slice_grains(got, n, n + 1)
             while len(self._cache) > self._cache_size:

@@ -163,10 +163,13 @@ def test_decoded_rows_do_not_depend_on_their_batch(corpus):
         lat = corpus.latents(scale)
         z = (lat[rng.integers(0, len(lat), 40)] + rng.normal(0, 0.3, (40, lat.shape[1]))).astype(np.float32)
         whole = _decode(model, z)
-        for a, b in [(0, 1), (5, 7), (20, 40), (13, 14)]:
-            part = _decode(model, z[a:b])
-            assert np.array_equal(part.rotations, whole.rotations[a:b]), (scale, a, b)
-            assert np.array_equal(part.root_velocity, whole.root_velocity[a:b]), (scale, a, b)
+        least = model.invariant_rows(DECODE_MIN_ROWS)  # what a live performance pads to
+        assert 1 <= least <= DECODE_MIN_ROWS
+        for rows in sorted({DECODE_MIN_ROWS, least}):
+            for a, b in [(0, 1), (5, 7), (20, 40), (13, 14), (3, 6)]:
+                part = _decode(model, z[a:b], least=rows)
+                assert np.array_equal(part.rotations, whole.rotations[a:b]), (scale, rows, a, b)
+                assert np.array_equal(part.root_velocity, whole.root_velocity[a:b]), (scale, rows, a, b)
         assert DECODE_MIN_ROWS >= 12
 
 
@@ -278,3 +281,81 @@ def test_a_rerender_that_changes_a_played_frame_is_caught(corpus):
     perf.set_controller(1, 1, 77)  # at frame 10's time: back to the snapshot at 8, frames 8, 9 again
     with pytest.raises(AssertionError, match="changed frame 9, which was already played"):
         perf.next_frame()
+
+
+# ---- background mode: the render process (gdance live) --------------------------------------------
+
+def test_a_performance_rendering_in_a_process_equals_the_offline_render_of_its_changes(corpus):
+    """The child process races the caller as the thread does; frames in flight when a change
+    is set must be dropped (the child re-sends them), and the take is the offline render's."""
+    import time
+
+    program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
+    perf = engine.Performance(program, corpus, duration=3, control_delay=2, live_ahead=6, process=True)
+    with perf:
+        perf.start()
+        assert perf.running and perf._thread is None and perf.work(float("inf")) == 0
+        assert len(perf._ready) >= 6  # start() waits until the child is that far ahead
+        changes = 0
+        while not perf.done:
+            k = perf.frame
+            if k % 8 == 1:  # let the child get ahead, so that the change has frames to drop
+                time.sleep(0.05)
+                perf.work(0.0)
+            if k % 4 == 1:
+                perf.set_controller(1, 1, (37 * changes + 5) % 128, time=(k + perf.control_delay) / perf.fps)
+                changes += 1
+            perf.next_frame()
+    assert not perf.running
+    offline = render_program(program, corpus, duration=3, controllers=perf.timeline).dancers["solo"]
+    take = perf.motions()[0]
+    assert np.array_equal(take.rotations, offline.rotations)
+    assert np.array_equal(take.root_positions, offline.root_positions)
+    assert perf.renders > changes // 2  # the child went back for the changes (its counters)
+    still = render_program(program, corpus, duration=3).dancers["solo"]
+    assert not np.array_equal(still.rotations, offline.rotations)
+
+
+def test_stopping_the_render_process_goes_back_to_stepped_rendering(corpus):
+    program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
+    perf = engine.Performance(program, corpus, duration=1.5, control_delay=1, process=True)
+    perf.start()
+    for k in range(30):
+        if k % 6 == 0:
+            perf.set_controller(1, 1, 20 + 3 * k, time=(k + 1) / perf.fps)
+        perf.next_frame()
+    perf.stop()
+    assert not perf.running
+    perf.set_controller(1, 1, 99, time=perf.time)
+    rest = len(list(perf.frames()))  # stepped: renders from frame 0 again, checking the 30 played
+    assert rest == perf.num_frames - 30
+    offline = render_program(program, corpus, duration=1.5, controllers=perf.timeline).dancers["solo"]
+    assert np.array_equal(perf.motions()[0].rotations, offline.rotations)
+
+
+def test_a_render_process_that_cannot_open_its_corpus_says_why(corpus, tmp_path):
+    import shutil
+
+    from corpus.errors import GdanceError
+
+    path = tmp_path / "mine.h5"
+    shutil.copy(corpus._src, path)
+    program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
+    perf = engine.Performance(program, str(path), duration=1, process=True)
+    path.write_bytes(b"not a corpus")  # broken after this side opened it: the child cannot
+    with pytest.raises(GdanceError, match="mine.h5"):
+        perf.start()
+    assert not perf.running
+
+
+def test_a_render_process_that_dies_is_an_error_never_a_hang(corpus):
+    program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
+    perf = engine.Performance(program, corpus, duration=4, live_ahead=4, process=True)
+    perf.start()
+    perf._proc.proc.kill()
+    with pytest.raises(RuntimeError, match="render process stopped"):
+        for _ in range(perf.num_frames):
+            perf.next_frame()
+    assert 1 <= perf.frame <= 20  # what had arrived was played
+    perf.stop()  # already raised: stopping is quiet
+    assert not perf.running
