@@ -204,7 +204,7 @@ def main() -> None:
               f"{source.frames_rendered} timeline frames rendered, {source.frames_rerendered} again after "
               f"{source.renders - 1} changes that re-rendered ({source.frames_rerendered / changes:.1f} per change); "
               f"next_frame waited {getattr(source, 'waits', 0)} times, the renderer paused for the loop "
-              f"{getattr(source, 'pauses', 0)} times")
+              f"{getattr(source, 'pauses', 0)} times, gave up {getattr(source, 'superseded', 0)} blocks for a change")
     ok = abs(c.drift_frames) <= 1 and c.compute_p99_ms <= 5.0 and c.missed - first_s == 0
     print("  targets           " + ("met" if ok else "NOT met")
           + " (drift <= 1 frame, p99 <= 5 ms, no missed deadline after the first second)")

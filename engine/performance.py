@@ -149,6 +149,8 @@ class Performance:
     blocks : blocks rendered; frames_rendered : timeline frames rendered (corpus fps), of which
         frames_rerendered were rendered again after a controller change.
     waits : frames :meth:`next_frame` had to wait for in background mode (not ready when asked).
+    superseded : blocks the render process (``process=True``) gave up mid-way because a change
+        arrived that reached them (:mod:`engine.render_process`).
     """
 
     def __init__(self, program: ScoreProgram | str | os.PathLike, corpus: str | Corpus | None = None,
@@ -178,6 +180,9 @@ class Performance:
         self.frames_rendered: int = 0
         self.frames_rerendered: int = 0
         self.waits: int = 0
+        #: Background mode: timeline frames of a block rendered while fewer than URGENT are ready.
+        self.urgent_block: int = URGENT_BLOCK
+        self.superseded: int = 0  # render process: blocks given up mid-way for a change that reached them
         self._signals: dict[Binding, Midi] = {
             (b.channel, b.cc): b.signals[0] for b in self.program.midi_bindings() if b.signals}
         self._timeline = ControllerTimeline()       # every change, as set (the loop's thread)
@@ -189,6 +194,7 @@ class Performance:
         self._ready: dict[int, list[Pose]] = {}     # rendered output frames not yet pulled
         self._snaps: list[tuple[int, int, object]] = []  # (timeline frame, output frame, state) per block start
         self._rerender_until = 0                    # timeline frames below this are rendered again
+        self._block_span = (0, 0)                   # the block in flight: timeline frames a .. b - 1
         self._pending: int | None = None            # first timeline frame a change invalidated
         self._names = [d.name for d in self.program.dancers]
         self._roots: list[list[np.ndarray]] = [[] for _ in self._names]
@@ -419,9 +425,10 @@ class Performance:
                 urgent = k < self._frame + URGENT
             # Few frames ready: the loop will soon wait for frame k, so render up to it and no
             # further, in one block (a small block holds few events, so it is ready soonest).
-            size = max(URGENT_BLOCK, self._timeline_frames_until(k)) if urgent else self.block
+            size = max(self.urgent_block, self._timeline_frames_until(k)) if urgent else self.block
         a = st.frame
         self._snaps.append((a, st.out, st.snapshot()))
+        self._block_span = (a, a + size)  # timeline frames this block renders (engine.render_process)
         k0, frames = st.advance(size)
         n = st.frame - a
         self.blocks += 1

@@ -41,6 +41,12 @@ from corpus.errors import GdanceError
 
 __all__ = ["RenderProcess"]
 
+#: Timeline frames of the child's urgent blocks (fewer than URGENT frames ready; the render
+#: thread's are 1). A block costs ~6 ms plus ~2 ms a frame on a 2 GHz core: one-frame blocks
+#: after every change kept the child at its limit, two-frame ones are ready as soon and leave it
+#: time (bench_live with the density on a knob, 40 s: 2-4 missed deadlines against 9-103 per 60 s).
+URGENT_BLOCK = 2
+
 #: Seconds :meth:`RenderProcess.start` waits for the child to load the corpus and models and
 #: render its first frames (a fresh interpreter imports numpy, torch and the engine first).
 START_TIMEOUT_S = 120.0
@@ -73,11 +79,31 @@ def _serve(conn, spec: dict) -> None:
         conn.close()
 
 
+class _Superseded(Exception):
+    """Raised between the stages of a block that a change has made useless (:meth:`_Child.between_stages`)."""
+
+
 class _Child:
     def __init__(self, conn, perf, gen: int):
         self.conn, self.perf, self.gen = conn, perf, gen
         self.sent = perf.frame  # frames perf.frame .. sent - 1 were sent with the current changes
         self.started = False
+        self.pulled = perf.frame  # the parent's position, as last heard (applied between blocks)
+        self.stopping = False
+        self.aborted = 0          # blocks given up because a change reached them
+        self.catching_up = False  # a block rendered inside catch_up is never given up
+        perf._stream.pause = self.between_stages
+        perf.urgent_block = URGENT_BLOCK
+
+    def between_stages(self) -> None:
+        """StreamRender.pause: between the stages of a block, read what the parent sent. A
+        change that reaches the block in flight ends it at once: its frames would be dropped,
+        and finishing it first -- a block with a decode takes 30 ms on a 2 GHz core -- would
+        leave the frame the change reaches too little of the control delay to be re-rendered."""
+        self.receive(0.0, in_block=True)
+        first = self.perf._pending
+        if first is not None and first < self.perf._block_span[1] and not self.catching_up:
+            raise _Superseded
 
     def run(self) -> None:
         perf = self.perf
@@ -98,18 +124,31 @@ class _Child:
                 if perf._stream.done:
                     continue
             if perf._pending is not None or len(perf._ready) < perf.live_ahead:
-                perf._render_block(None)
+                try:
+                    perf._render_block(None)
+                except _Superseded:
+                    # Back to the block's start (its snapshot); the next block takes the change
+                    # and goes back as far as it reaches.
+                    _, _, state = perf._snaps.pop()
+                    perf._stream.restore(state)
+                    self.aborted += 1
+                self.catch_up()
+            if self.stopping:
+                return
 
-    def receive(self, timeout: float | None) -> bool:
+    def receive(self, timeout: float | None, in_block: bool = False) -> bool:
         """Apply every message that arrived (waiting up to ``timeout`` for the first; None:
-        until one comes); False once the parent said stop or went away."""
+        until one comes); False once the parent said stop or went away. Changes apply at once
+        (they only drop frames and mark where to go back to); the parent's position is applied
+        between blocks (:meth:`catch_up`), never inside one."""
         perf = self.perf
         while self.conn.poll(timeout):
             timeout = 0.0
             try:
                 msg = self.conn.recv()
             except EOFError:
-                return False
+                self.stopping = True
+                break
             kind = msg[0]
             if kind == "set":
                 _, t, ch, cc, v, gen = msg
@@ -120,12 +159,24 @@ class _Child:
                     k += 1
                 self.sent = min(self.sent, k)
             elif kind == "pulled":
-                while perf.frame < msg[1]:
-                    perf.next_frame()
-                self.sent = max(self.sent, perf.frame)
+                self.pulled = max(self.pulled, msg[1])
             elif kind == "stop":
-                return False
-        return True
+                self.stopping = True
+                break
+        if not in_block:
+            self.catch_up()
+        return not self.stopping
+
+    def catch_up(self) -> None:
+        """Play (drop) the frames the parent has played."""
+        perf = self.perf
+        self.catching_up = True
+        try:
+            while perf.frame < self.pulled:
+                perf.next_frame()  # ready: the parent played it (a block is rendered if not)
+        finally:
+            self.catching_up = False
+        self.sent = max(self.sent, perf.frame)
 
     def send_frames(self) -> None:
         perf = self.perf
@@ -137,7 +188,7 @@ class _Child:
         poses = [perf._ready[i] for i in range(self.sent, k)]
         roots = np.stack([np.stack([p[0] for p in pose]) for pose in poses])
         rots = np.stack([np.stack([p[1] for p in pose]) for pose in poses])
-        counters = (perf.renders, perf.blocks, perf.frames_rendered, perf.frames_rerendered)
+        counters = (perf.renders, perf.blocks, perf.frames_rendered, perf.frames_rerendered, self.aborted)
         self.conn.send(("frames", self.gen, self.sent, roots, rots, counters))
         self.sent = k
 
@@ -209,7 +260,8 @@ class RenderProcess:
                 kind = msg[0]
                 if kind == "frames":
                     _, gen, k0, roots, rots, counters = msg
-                    perf.renders, perf.blocks, perf.frames_rendered, perf.frames_rerendered = counters
+                    (perf.renders, perf.blocks, perf.frames_rendered, perf.frames_rerendered,
+                     perf.superseded) = counters
                     later = [first for g, first in self.reaches if g > gen]
                     reach = min(later) if later else None
                     for i in range(roots.shape[0]):
