@@ -359,3 +359,47 @@ def test_a_render_process_that_dies_is_an_error_never_a_hang(corpus):
     assert 1 <= perf.frame <= 20  # what had arrived was played
     perf.stop()  # already raised: stopping is quiet
     assert not perf.running
+
+
+def test_the_render_process_gives_up_a_block_that_a_change_reaches(corpus):
+    """The child's loop in this process, its pipe scripted: a change arrives between the stages
+    of the block in flight; the block is given up, and the frames the child sends (the last
+    version of each) are the offline render of that change."""
+    from engine.render_process import _Child
+
+    class Pipe:  # the child's end: a change at the 4th poll (inside the second block), then stop
+        def __init__(self, script):
+            self.script, self.polls, self.sent = list(script), 0, []
+
+        def poll(self, timeout=None):
+            self.polls += 1
+            if timeout is None and not self.script:
+                self.script.append((0, ("stop",)))
+            return bool(self.script) and self.polls >= self.script[0][0]
+
+        def recv(self):
+            return self.script.pop(0)[1]
+
+        def send(self, msg):
+            self.sent.append(msg)
+
+    program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
+    perf = engine.Performance(program, corpus, duration=2, block=4, live_ahead=8)
+    perf.prepare()  # frames 0-3
+    t = 3 / perf.fps
+    pipe = Pipe([(4, ("set", t, 1, 1, 99, 1))])
+    child = _Child(pipe, perf, 0)
+    child.run()
+    assert child.aborted == 1
+    frames = {}
+    for msg in pipe.sent:
+        if msg[0] == "frames":
+            _, gen, k0, roots, rots, _ = msg
+            for i in range(roots.shape[0]):
+                frames[k0 + i] = (gen, roots[i, 0], rots[i, 0])
+    assert sorted(frames) == list(range(8)) and all(frames[k][0] == 1 for k in range(3, 8))
+    tl = ControllerTimeline()
+    tl.append(t, 1, 1, 99)
+    offline = render_program(program, corpus, duration=2, controllers=tl).dancers["solo"]
+    for k, (_, root, rot) in frames.items():
+        assert np.array_equal(rot, offline.rotations[k]) and np.array_equal(root, offline.root_positions[k]), k
