@@ -590,18 +590,22 @@ class Performance:
                         self._cond.wait()
                     if self._stop:
                         return
-                if self._stream.done:  # only a change to a finished render: take it, render nothing
-                    with self._cond:
-                        first = self._take_changes()
-                    if first is not None:
-                        self._go_back(first)
-                    if self._stream.done:
-                        continue
+                if self._stream.done and self._finished_after_changes():
+                    continue
                 self._render_block(None)
         except BaseException as e:  # noqa: BLE001 -- handed to the loop thread
             with self._cond:
                 self._error = e
                 self._cond.notify_all()
+
+    def _finished_after_changes(self) -> bool:
+        """The render is finished: take the changes (one reaches back into it: go back there);
+        is it still finished? Background mode's renderer, between blocks."""
+        with self._cond:
+            first = self._take_changes()
+        if first is not None:
+            self._go_back(first)
+        return self._stream.done
 
     def _raise_error(self) -> None:
         """Raise the render thread's error in the caller's thread (once: later calls do not)."""
@@ -641,15 +645,20 @@ class Performance:
                     self._error_raised = False  # raised here, whatever was raised before
                 self._raise_error()
                 raise RuntimeError(f"the render thread stopped before frame {k} was rendered")
-            poses: list[Pose] = []
-            for i, (root, rot) in enumerate(self._ready.pop(k)):
-                pose = (root.copy(), rot.copy())
-                self._roots[i].append(pose[0])
-                self._rots[i].append(pose[1])
-                poses.append(pose)
-            self._frame += 1
+            poses = self._play(k)
             if self._thread is not None:
                 self._cond.notify_all()
+        return poses
+
+    def _play(self, k: int) -> list[Pose]:
+        """Take ready frame ``k`` (the next one) and add it to the take (copies)."""
+        poses: list[Pose] = []
+        for i, (root, rot) in enumerate(self._ready.pop(k)):
+            pose = (root.copy(), rot.copy())
+            self._roots[i].append(pose[0])
+            self._rots[i].append(pose[1])
+            poses.append(pose)
+        self._frame += 1
         return poses
 
     def _next_from_process(self) -> list[Pose]:
@@ -658,13 +667,7 @@ class Performance:
         if k not in self._ready:
             self.waits += 1
             self._proc.wait_for(k)
-        poses: list[Pose] = []
-        for i, (root, rot) in enumerate(self._ready.pop(k)):
-            pose = (root.copy(), rot.copy())
-            self._roots[i].append(pose[0])
-            self._rots[i].append(pose[1])
-            poses.append(pose)
-        self._frame += 1
+        poses = self._play(k)
         self._proc.pulled(self._frame)
         return poses
 

@@ -116,13 +116,8 @@ class _Child:
             # Wait for the parent only when there is nothing to render.
             if not self.receive(0.0 if busy else None):
                 return
-            if perf._stream.done:  # only a change to a finished render: take it, render nothing
-                with perf._cond:
-                    first = perf._take_changes()
-                if first is not None:
-                    perf._go_back(first)
-                if perf._stream.done:
-                    continue
+            if perf._stream.done and perf._finished_after_changes():
+                continue
             if perf._pending is not None or len(perf._ready) < perf.live_ahead:
                 try:
                     perf._render_block(None)
@@ -227,11 +222,17 @@ class RenderProcess:
         perf._ready.clear()  # the child sends every frame from the next one on
         if wait:
             end = _time.monotonic() + START_TIMEOUT_S
-            while not self._started:
-                if _time.monotonic() > end:
-                    self.stop()
-                    raise GdanceError(f"the render process did not start within {START_TIMEOUT_S:g} s")
-                self.receive(0.5)
+            try:
+                while not self._started:
+                    if _time.monotonic() > end:
+                        raise GdanceError(f"the render process did not start within {START_TIMEOUT_S:g} s")
+                    self.receive(0.5)
+                    if not self._started and not self.proc.is_alive():
+                        self.receive(0.0)
+                        self._died()
+            except BaseException:
+                self.stop()  # joined (or killed): no child left behind
+                raise
 
     def change(self, t: float, channel: int, cc: int, value: int, first: int | None) -> None:
         """Send a change the parent has set (``first``: the first timeline frame it
