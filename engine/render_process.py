@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 import time as _time
 
 import numpy as np
@@ -55,6 +56,9 @@ START_TIMEOUT_S = 120.0
 def _serve(conn, spec: dict) -> None:
     """The child: render ``spec``'s performance ahead of the parent, answer its messages."""
     try:
+        # Ctrl-C in a terminal reaches the whole process group: the loop stops the child itself
+        # (after saving the take), so the child must not die of it first.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         # Under `gdance live --rt` the parent is SCHED_FIFO and a spawned child inherits it: a
         # real-time process that renders without pause would take a core from everything else.
         if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:

@@ -403,3 +403,20 @@ def test_the_render_process_gives_up_a_block_that_a_change_reaches(corpus):
     offline = render_program(program, corpus, duration=2, controllers=tl).dancers["solo"]
     for k, (_, root, rot) in frames.items():
         assert np.array_equal(rot, offline.rotations[k]) and np.array_equal(root, offline.root_positions[k]), k
+
+
+def test_ctrl_c_reaches_the_loop_not_the_render_process(corpus):
+    """A terminal's Ctrl-C goes to the whole process group; the loop stops the child itself."""
+    import os
+    import signal
+    import time
+
+    program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
+    perf = engine.Performance(program, corpus, duration=1, process=True)
+    with perf:
+        perf.start()
+        os.kill(perf._proc.proc.pid, signal.SIGINT)
+        time.sleep(0.3)
+        assert perf._proc.proc.is_alive()
+        frames = list(perf.frames())
+    assert len(frames) == perf.num_frames
