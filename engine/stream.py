@@ -354,12 +354,23 @@ class StreamRender:
         frames = np.sort(landing[now], kind="stable")
         t = frames / fps
         scale = self.corpus.scale(voice.scale)
-        gains = self._ev(vs, qn, "gain", voice.gain, t)
-        weight = self._weights[qn]
-        gains = gains * self._ev(vs, qn, "mix", weight, t) if weight is not None else np.zeros_like(gains)
         ctx = LatentContext(self._take_trajectory, self._point, trajectories,
                             lambda p: self._rng(vs, qn, p), self.controllers, fps, self.num_frames,
                             states=lambda p, sig: self._sigstate(vs, qn, p, sig), carry=vs.carry, block=(a, b))
+        if t.size == 0:
+            # Most blocks of a live performance (1-4 frames) hold no event of a voice. Only the
+            # latent source still runs: a followed take moves on frame by frame (its carry);
+            # signals evaluated at no times change no state (engine.signals), so gains,
+            # windows and the rest are skipped -- they cost 0.7 of this voice's millisecond.
+            evaluate_source(voice.source, t, scale.name, ctx, scale.latent_dim)
+            trajectories[qn] = (VoiceTrajectory(np.array([vs.last[0]]), vs.last[1][None]) if vs.last is not None
+                                else VoiceTrajectory(t, np.zeros((0, scale.latent_dim))))
+            none = np.zeros(0, np.int64)
+            return R.VoiceEvents(voice, frames, t, np.zeros(0), np.zeros((0, scale.length), np.float32),
+                                 np.zeros((0, scale.latent_dim)), none, none.copy(), np.zeros(0))
+        gains = self._ev(vs, qn, "gain", voice.gain, t)
+        weight = self._weights[qn]
+        gains = gains * self._ev(vs, qn, "mix", weight, t) if weight is not None else np.zeros_like(gains)
         z, follow = evaluate_source(voice.source, t, scale.name, ctx, scale.latent_dim)
         z = np.asarray(z, dtype=np.float64).reshape(t.size, scale.latent_dim)
         win = R._windows(voice.window, scale.length, t,
