@@ -3,7 +3,7 @@
 :func:`run_live` drives any :class:`LiveSource` -- the score renderer (``engine.render``'s
 ``make_live_source``) or the :class:`ReplaySource` the tests use -- at its frame rate::
 
-    source.start()                                 if the source has it (real time only): render on its thread
+    source.start()                                 if the source has it (real time only): render in its own process
     for frame k = 0, 1, ...:                      (until --duration, the source's end, or Ctrl-C)
         wait until start + k / fps                 engine.clock.FrameClock (absolute deadlines)
         t = k / fps                                the frame's score time
@@ -14,12 +14,12 @@
         poses = source.next_frame()                one (root_position, rotations) per dancer
         send poses over OSC                        engine.osc (one bundle per frame)
         source.work(next deadline - margin)        if the source has it: render ahead while waiting
-    source.stop()                                  joins the render thread (its error, if any, is raised)
+    source.stop()                                  stops the renderer (its error, if any, is raised)
     write the take (-o, atomically) and the recorded controllers (--record, a .mid)
 
 A message therefore takes effect at the score time of the ``d``-th frame after the first frame
 computed after it arrived (``d`` = 0: that frame; the score renderer uses ``d`` = 2, so that
-its render thread re-renders after a change while the frames before it play), and it is
+its render process re-renders after a change while the frames before it play), and it is
 recorded with exactly that time. Offline, a :class:`~engine.midi.ControllerTimeline` read from the ``.mid``
 gives the same values at the same score times, so the take replays to the same frames: a
 source only has to evaluate its controllers *as of score time* ``t`` -- from the values set by
@@ -391,7 +391,7 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
     bound = set(source.bindings())
     delay = int(getattr(source, "control_delay", 0))
     work = getattr(source, "work", None)
-    # A source that can render on a thread of its own (Performance.start) does so in real
+    # A source that can render on its own (Performance.start: a child process) does so in real
     # time: the loop then only takes ready frames and never waits for a render.
     background = (getattr(source, "start", None), getattr(source, "stop", None)) if realtime else (None, None)
     if background[0] is None or background[1] is None:
@@ -445,7 +445,7 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
     finally:
         if background[1] is not None:
             try:
-                background[1]()  # joins the render thread; raises its error, if it had one
+                background[1]()  # stops the renderer; raises its error, if it had one
             except BaseException as e:
                 if error is None:
                     error = e
