@@ -827,7 +827,7 @@ class GrainModel:
         rows may sum in another order: measured on one machine, the whole decoder needed 12
         rows; with the dense layers on latents padded (:data:`DENSE_MIN_ROWS`) another needs 1.
         So it is measured here, on this machine, once per decoder architecture and process
-        (0.1-0.5 s): ``2 * most`` probe latents are decoded in one call, in two orders (a row's
+        (0.25 s for the default short scale, 0.6 s for the long one on a 2 GHz core): ``2 * most`` probe latents are decoded in one call, in two orders (a row's
         bits must not depend on its position), then the first ``s`` of them alone for ``s =
         most - 1, ..., 1``; the answer is the smallest ``s`` from which every call size agrees.
         ``most`` is returned when even the larger calls disagree (calls of ``most`` rows and

@@ -192,6 +192,12 @@ class _Child:
         self.sent = k
 
 
+def _child_error(msg: tuple) -> BaseException:
+    """The exception the parent raises for the child's ``("error", ...)`` message."""
+    _, is_gdance, name, message = msg
+    return GdanceError(message) if is_gdance else RuntimeError(f"the render process failed: {name}: {message}")
+
+
 class RenderProcess:
     """The parent's end of a performance rendered in a child process (module docstring).
 
@@ -279,9 +285,7 @@ class RenderProcess:
                 elif kind == "started":
                     self._started = True
                 elif kind == "error":
-                    _, is_gdance, name, message = msg
-                    self.error = GdanceError(message) if is_gdance else RuntimeError(
-                        f"the render process failed: {name}: {message}")
+                    self.error = _child_error(msg)
                     self._raise()
         except (OSError, EOFError):
             self._died()
@@ -293,9 +297,7 @@ class RenderProcess:
                 while self.conn.poll(1.0):
                     msg = self.conn.recv()
                     if msg[0] == "error":
-                        _, is_gdance, name, message = msg
-                        self.error = GdanceError(message) if is_gdance else RuntimeError(
-                            f"the render process failed: {name}: {message}")
+                        self.error = _child_error(msg)
                         break
             except (OSError, EOFError):
                 pass
