@@ -14,8 +14,9 @@ The ``pca_*`` numbers are the same metrics for the model's stored linear baselin
 the normalized training grains with as many components as the latent has dimensions).
 ``random_speed_ratio_*``: how fast random latents move. ``N(0, I)`` draws are decoded and
 each grain's fastest joint turn is divided by the fastest that joint turns in reference
-recordings; the largest and the median over draws are reported (``<= 1``: no random grain
-moves any joint faster than the recordings ever do).
+recordings (the model's training grains, or others); the largest and the median over draws
+are reported (``<= 1``: no random grain moves any joint faster than the recordings
+ever do).
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ __all__ = [
     "evaluate_model",
     "joint_speeds",
     "random_latent_speeds",
+    "random_latent_turns",
+    "speed_ratios",
 ]
 
 
@@ -140,17 +143,36 @@ def joint_speeds(rotations: np.ndarray, fps: float) -> np.ndarray:
     return quat.angle_between(r[..., :-1, :, :], r[..., 1:, :, :]) * float(fps)
 
 
-def random_latent_speeds(model, limit: np.ndarray, draws: int = 1024, seed: int = 11) -> dict[str, float]:
-    """``random_speed_ratio_max`` / ``_median`` of ``draws`` ``N(0, I)`` latents decoded by ``model``.
-
-    ``limit``: ``(J,)`` fastest turn of every joint in reference recordings, rad/s (e.g. the
-    ``max`` over frames of :func:`joint_speeds` of each take). A grain's ratio is its
-    largest ``speed / limit`` over frames and the model's animated joints; the draws come
-    from ``numpy.random.default_rng(seed)``, so the numbers are repeatable.
-    """
+def random_latent_turns(model, draws: int = 1024, seed: int = 11) -> np.ndarray:
+    """``(draws, Ja)``: how fast each of ``model``'s animated joints turns at most, rad/s, in
+    each of ``draws`` decoded ``N(0, I)`` latents (from ``numpy.random.default_rng(seed)``,
+    so the numbers are repeatable)."""
     z = np.random.default_rng(seed).standard_normal((int(draws), model.config.latent_dim)).astype(np.float32)
     out = model.decode(z)
     joints = np.asarray(model.config.joint_indices)
-    lim = np.maximum(np.asarray(limit, np.float64)[joints], 1e-9)
-    ratio = (joint_speeds(out.rotations[..., joints, :], out.fps) / lim).max(axis=(1, 2))
+    return joint_speeds(out.rotations[..., joints, :], out.fps).max(axis=1)
+
+
+def speed_ratios(turns: np.ndarray, limit: np.ndarray) -> dict[str, float]:
+    """``random_speed_ratio_max`` / ``_median`` of :func:`random_latent_turns` output ``turns``
+    ``(N, Ja)`` against ``limit`` ``(Ja,)`` (rad/s, the same joints): a grain's ratio is its
+    largest ``turn / limit`` over joints; the largest and the median over grains."""
+    ratio = (np.asarray(turns, np.float64) / np.maximum(np.asarray(limit, np.float64), 1e-9)).max(axis=1)
     return {"random_speed_ratio_max": float(ratio.max()), "random_speed_ratio_median": float(np.median(ratio))}
+
+
+def random_latent_speeds(model, limit: np.ndarray | None = None, draws: int = 1024, seed: int = 11) -> dict[str, float]:
+    """``random_speed_ratio_max`` / ``_median`` of ``draws`` ``N(0, I)`` latents decoded by ``model``.
+
+    ``limit``: ``(J,)`` fastest turn of every skeleton joint in reference recordings, rad/s
+    (e.g. the ``max`` over frames of :func:`joint_speeds` of each take); ``None``: the model's
+    training grains' (``model.stats.joint_speed_max``; ``ValueError`` for a model file too
+    old to carry it). See :func:`speed_ratios`.
+    """
+    if limit is None:
+        if model.stats.joint_speed_max is None:
+            raise ValueError("this model file does not record how fast its training grains turn; pass limit")
+        lim = model.stats.joint_speed_max
+    else:
+        lim = np.asarray(limit, np.float64)[np.asarray(model.config.joint_indices)]
+    return speed_ratios(random_latent_turns(model, draws, seed), lim)

@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import os
 import struct
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import MISSING, asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Callable
 
@@ -317,6 +317,10 @@ class ModelStats:
     ``pca_mean`` ``(L*C,)``, ``pca_components`` ``(D, L*C)`` (orthonormal rows) and
     ``pca_scale`` ``(D,)`` (std of each coefficient): PCA of the normalized, flattened
     training grains, kept for the linear baseline and to initialize the skip path.
+    ``joint_speed_max`` ``(Ja,)``: the fastest each modelled joint (``config.joint_indices``)
+    turns between two frames of the training grains, rad/s -- the yardstick for how fast
+    decoded random latents may move (:func:`corpus.evaluate.random_latent_speeds`) and the
+    bound of the training's ``w_speed`` term; ``None`` in model files older than it.
     """
 
     mean: np.ndarray
@@ -325,13 +329,17 @@ class ModelStats:
     pca_mean: np.ndarray
     pca_components: np.ndarray
     pca_scale: np.ndarray
+    joint_speed_max: np.ndarray | None = None
 
     def tensors(self) -> dict[str, torch.Tensor]:
-        return {f"stats.{k}": torch.as_tensor(np.ascontiguousarray(v, dtype=np.float32)) for k, v in asdict(self).items()}
+        return {f"stats.{k}": torch.as_tensor(np.ascontiguousarray(v, dtype=np.float32))
+                for k, v in asdict(self).items() if v is not None}
 
     @classmethod
     def from_tensors(cls, t: dict[str, torch.Tensor]) -> "ModelStats":
-        return cls(**{f.name: t[f"stats.{f.name}"].float().numpy() for f in fields(cls)})
+        # A field with a default may be missing (a file written before the field existed).
+        return cls(**{f.name: t[f"stats.{f.name}"].float().numpy() for f in fields(cls)
+                      if f"stats.{f.name}" in t or f.default is MISSING})
 
 
 def fit_stats(config: ModelConfig, grains: Grains, constant_rotations: np.ndarray | None = None) -> ModelStats:
@@ -722,7 +730,10 @@ class GrainModel:
         if not config.joint_indices:
             config.joint_indices = detect_animated_joints(grains.rotations)
         stats = fit_stats(config, grains)
-        return cls.create(config, skeleton, stats, seed)
+        model = cls.create(config, skeleton, stats, seed)
+        x = model.normalize(torch.as_tensor(grain_channels(grains, config.joint_indices)))
+        stats.joint_speed_max = model.fastest_turns(x).numpy()
+        return model
 
     def reset_skip_to_pca(self) -> None:
         """Set the linear skip paths to the whitened PCA projection and its inverse, and the
@@ -952,6 +963,12 @@ class GrainModel:
         d = (q[:, 1:] * q[:, :-1]).sum(-1).abs()
         s = torch.sqrt((1.0 - d * d).clamp_min(0.0) + 1e-12)
         return 2.0 * torch.atan2(s, d) * self.config.fps
+
+    def fastest_turns(self, y: torch.Tensor, chunk: int = 1024) -> torch.Tensor:
+        """``(Ja,)``: the fastest each animated joint turns in normalized grains ``y`` ``(N, L, C)``, rad/s."""
+        with torch.no_grad():
+            per = [self.joint_speeds(y[i:i + chunk]).amax(dim=(0, 1)) for i in range(0, len(y), chunk)]
+        return torch.stack(per).amax(0)
 
     def _quat_term(self, d: torch.Tensor) -> torch.Tensor:
         """The ``quat`` loss from the dot products ``d`` of unit quaternions (``config.quat_loss``)."""

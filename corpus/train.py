@@ -211,11 +211,13 @@ class Trainer:
         self.ema_state: dict[str, torch.Tensor] | None = (
             {k: v.detach().clone() for k, v in ae.state_dict().items()} if self.cfg.ema > 0 else None)
 
-    def _training_speed_limit(self, chunk: int = 1024) -> torch.Tensor:
-        with torch.no_grad():
-            per = [self.model.joint_speeds(self.train_x[i:i + chunk]).amax(dim=(0, 1))
-                   for i in range(0, len(self.train_x), chunk)]
-        return torch.stack(per).amax(0).clamp_min(1e-3)
+    def _training_speed_limit(self) -> torch.Tensor:
+        # The model's own record of its training grains (GrainModel.from_training_grains) when
+        # it has one; a model built otherwise gets it from these grains, and keeps it.
+        stats = self.model.stats
+        if stats.joint_speed_max is None:
+            stats.joint_speed_max = self.model.fastest_turns(self.train_x).numpy()
+        return torch.as_tensor(stats.joint_speed_max).clamp_min(1e-3)
 
     # --- data order -------------------------------------------------------------------------
     @property

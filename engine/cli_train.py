@@ -133,12 +133,15 @@ def evaluate_takes(models: dict, inputs: list[str], source_fps: float | None,
     """``{"scales": {name: metrics}}`` for every model on every grain of ``inputs``.
 
     Besides :func:`corpus.evaluate.evaluate_model`'s metrics, each scale reports how fast
-    1024 random latents move against the fastest turns of ``inputs``
-    (:func:`corpus.evaluate.random_latent_speeds`).
+    1024 random latents move (:func:`corpus.evaluate.random_latent_turns`): against the
+    fastest turns of the model's training grains (``random_speed_ratio_*``: the corpus's own
+    maximum; ``random_speed_reference`` says ``"training"``) and against those of ``inputs``
+    (``random_speed_ratio_inputs_*``). A model file too old to record its training grains'
+    turns is measured against ``inputs`` for both (reference ``"inputs"``).
     """
     import numpy as np
 
-    from corpus.evaluate import evaluate_model, joint_speeds, random_latent_speeds
+    from corpus.evaluate import evaluate_model, joint_speeds, random_latent_turns, speed_ratios
     from corpus.train import load_takes, take_grains
 
     out = {}
@@ -155,8 +158,13 @@ def evaluate_takes(models: dict, inputs: list[str], source_fps: float | None,
                               path=inputs[0])
         grains = take_grains(takes, model.config.grain_length, model.config.hop)
         out[name] = evaluate_model(model, grains, refine_steps)
-        limit = np.max([joint_speeds(t.features.rotations, t.features.fps).max(axis=0) for t in takes], axis=0)
-        out[name].update(random_latent_speeds(model, limit))
+        seen = np.max([joint_speeds(t.features.rotations, t.features.fps).max(axis=0) for t in takes], axis=0)
+        seen = seen[np.asarray(model.config.joint_indices)]
+        own = model.stats.joint_speed_max
+        turns = random_latent_turns(model)
+        out[name].update(speed_ratios(turns, seen if own is None else own))
+        out[name]["random_speed_reference"] = "inputs" if own is None else "training"
+        out[name].update({k.replace("ratio_", "ratio_inputs_"): v for k, v in speed_ratios(turns, seen).items()})
     return {"scales": out}
 
 
@@ -182,6 +190,12 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
               f"yaw rate {m['yaw_rate_rmse']:.4f} rad/s (PCA {m['pca_yaw_rate_rmse']:.4f})")
         print(f"  latent        |mean| <= {m['latent_mean_abs_max']:.3f}, std {m['latent_std_min']:.3f}"
               f"..{m['latent_std_max']:.3f}")
-        print(f"  random latents fastest joint {m['random_speed_ratio_max']:.2f}x the recordings' fastest "
-              f"(median grain {m['random_speed_ratio_median']:.2f}x, 1024 draws)")
+        if m["random_speed_reference"] == "training":
+            print(f"  random latents fastest joint {m['random_speed_ratio_max']:.2f}x the training grains' fastest "
+                  f"(median grain {m['random_speed_ratio_median']:.2f}x, 1024 draws); "
+                  f"{m['random_speed_ratio_inputs_max']:.2f}x these recordings' fastest")
+        else:
+            print(f"  random latents fastest joint {m['random_speed_ratio_max']:.2f}x these recordings' fastest "
+                  f"(median grain {m['random_speed_ratio_median']:.2f}x, 1024 draws; the model file does not "
+                  f"record its training grains' turns)")
     return 0

@@ -103,7 +103,9 @@ def test_fresh_model_equals_its_pca_baseline(real):
 
 def test_cli_evaluate_json(real, tmp_path, capsys):
     m, g = real
-    model = GrainModel.from_training_grains(TINY, m.skeleton, g, seed=0)
+    # trained on the take's first 40 grains, so its own fastest turns are slower than the take's
+    first = Grains(g.rotations[:40], g.root_height[:40], g.root_velocity[:40], g.yaw_rate[:40], g.starts[:40], g.fps)
+    model = GrainModel.from_training_grains(TINY, m.skeleton, first, seed=0)
     path = tmp_path / "m.safetensors"
     save_model(model, path)
     assert main(["evaluate", "--corpus", str(path), str(DATA / "61_10_scaled.bvh"), "--source-fps", "60",
@@ -111,13 +113,18 @@ def test_cli_evaluate_json(real, tmp_path, capsys):
     out = json.loads(capsys.readouterr().out)
     s = out["scales"]["t8"]
     for k in ("angle_error_deg", "mpjpe_rel", "pca_angle_error_deg", "pca_mpjpe_rel", "latent_mean_abs_max",
-              "latent_std_min", "latent_std_max", "random_speed_ratio_max", "random_speed_ratio_median"):
+              "latent_std_min", "latent_std_max", "random_speed_ratio_max", "random_speed_ratio_median",
+              "random_speed_ratio_inputs_max", "random_speed_ratio_inputs_median"):
         assert np.isfinite(s[k])
-    assert s["angle_error_deg"] == pytest.approx(s["pca_angle_error_deg"], rel=1e-3)
-    # the same number as computing it by hand against the take's fastest turns
+    assert s["angle_error_deg"] == pytest.approx(s["pca_angle_error_deg"], rel=1e-3)  # a fresh model is PCA
+    # random latents against the model's training grains (the corpus's own maximum) ...
+    assert s["random_speed_reference"] == "training"
+    assert s["random_speed_ratio_max"] == pytest.approx(random_latent_speeds(model)["random_speed_ratio_max"])
+    # ... and against the given recording's fastest turns, computed by hand
     f = motion_features(m)
-    assert s["random_speed_ratio_max"] == pytest.approx(
+    assert s["random_speed_ratio_inputs_max"] == pytest.approx(
         random_latent_speeds(model, joint_speeds(f.rotations, f.fps).max(axis=0))["random_speed_ratio_max"])
+    assert s["random_speed_ratio_max"] > 1.05 * s["random_speed_ratio_inputs_max"]
 
 
 def test_cli_evaluate_bad_model_is_one_line_error(tmp_path, capsys):

@@ -129,6 +129,38 @@ def test_save_and_load_model_files(fitted, tmp_path):
         load_model(tmp_path / "missing.safetensors")
 
 
+def test_model_records_how_fast_its_training_grains_turn(take, fitted, tmp_path):
+    """``stats.joint_speed_max``: per modelled joint, the fastest turn between two frames of the
+    training grains (the numpy measure agrees); kept in the file; an older file without it
+    loads with ``None`` and is still measured against given recordings."""
+    from safetensors.torch import load, save
+
+    from corpus.evaluate import joint_speeds, random_latent_speeds
+
+    model, g = fitted
+    joints = model.config.joint_indices
+    lim = model.stats.joint_speed_max
+    assert lim.shape == (len(joints),) and lim.dtype == np.float32
+    np.testing.assert_allclose(lim, joint_speeds(g.rotations[:, :, joints], g.fps).max(axis=(0, 1)), rtol=1e-4)
+    assert lim.max() > 5.0  # a dancing take: some joint turns faster than 5 rad/s
+    path = tmp_path / "m.safetensors"
+    save_model(model, path)
+    np.testing.assert_array_equal(load_model(path).stats.joint_speed_max, lim)
+    # against its own record, or the same numbers passed by hand: the same ratios
+    by_hand = np.zeros(model.config.num_joints)
+    by_hand[joints] = lim
+    assert random_latent_speeds(model, draws=64) == random_latent_speeds(model, by_hand, draws=64)
+    # a file written before the field existed
+    t = load(path.read_bytes())
+    del t["stats.joint_speed_max"]
+    old = GrainModel.from_bytes(save(t, metadata=model.metadata()))
+    assert old.stats.joint_speed_max is None
+    np.testing.assert_array_equal(old.decode(np.zeros((2, 8), np.float32)).rotations,
+                                  model.decode(np.zeros((2, 8), np.float32)).rotations)
+    with pytest.raises(ValueError, match="does not record"):
+        random_latent_speeds(old, draws=4)
+
+
 def test_create_without_stats_and_config_json():
     from corpus.motion import Skeleton
 

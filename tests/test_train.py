@@ -202,6 +202,8 @@ def test_joint_speeds_of_a_constant_turn(takes):
     # the training limit is the fastest turn of the training grains, per joint
     tr2 = build_trainer(takes, TINY.replace(w_speed=1.0), seed=0)
     assert torch.allclose(tr2.speed_limit, model.joint_speeds(tr.train_x).amax(dim=(0, 1)))
+    # ... and it is what the model records of its training grains (saved with it)
+    np.testing.assert_array_equal(tr2.model.stats.joint_speed_max, tr2.speed_limit.numpy())
 
 
 def test_speed_term_slows_random_latents(takes):
