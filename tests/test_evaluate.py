@@ -127,6 +127,27 @@ def test_cli_evaluate_json(real, tmp_path, capsys):
     assert s["random_speed_ratio_max"] > 1.05 * s["random_speed_ratio_inputs_max"]
 
 
+def test_cli_evaluate_model_without_training_turns(real, tmp_path, capsys):
+    """A model file from before ``stats.joint_speed_max``: random latents are measured against
+    the given recordings, and the JSON says so."""
+    from safetensors.torch import load, save
+
+    m, g = real
+    model = GrainModel.from_training_grains(TINY, m.skeleton, g, seed=0)
+    t = load(model.to_bytes())
+    del t["stats.joint_speed_max"]
+    path = tmp_path / "old.safetensors"
+    path.write_bytes(save(t, metadata=model.metadata()))
+    assert main(["evaluate", "--corpus", str(path), str(DATA / "61_10_scaled.bvh"), "--source-fps", "60",
+                 "--refine-steps", "0", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)["scales"]["t8"]
+    assert s["random_speed_reference"] == "inputs"
+    assert s["random_speed_ratio_max"] == s["random_speed_ratio_inputs_max"] > 0
+    assert main(["evaluate", "--corpus", str(path), str(DATA / "61_10_scaled.bvh"), "--source-fps", "60",
+                 "--refine-steps", "0"]) == 0
+    assert "does not record its training grains' turns" in capsys.readouterr().out
+
+
 def test_cli_evaluate_bad_model_is_one_line_error(tmp_path, capsys):
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"not a model at all")
