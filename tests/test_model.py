@@ -132,7 +132,7 @@ def test_save_and_load_model_files(fitted, tmp_path):
 def test_model_records_how_fast_its_training_grains_turn(take, fitted, tmp_path):
     """``stats.joint_speed_max``: per modelled joint, the fastest turn between two frames of the
     training grains (the numpy measure agrees); kept in the file; an older file without it
-    loads with ``None`` and is still measured against given recordings."""
+    loads with ``None``, decodes the same, and asking it for its own record is an error."""
     from safetensors.torch import load, save
 
     from corpus.evaluate import joint_speeds, random_latent_speeds
