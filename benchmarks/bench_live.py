@@ -1,12 +1,12 @@
 """The live loop's timing: frame-clock drift and per-frame compute time over a real-time run.
 
-Targets (issue 7): over a 60 s run the clock drifts <= 1 frame and the p99 frame compute time is
+Targets: over a 60 s run the clock drifts <= 1 frame and the p99 frame compute time is
 <= 5 ms. Compute time is everything the loop does for a frame: drain MIDI, apply controllers,
 compute the poses, forward kinematics and OSC encoding, the UDP send.
 
-What plays: a duet of two real CMU salsa takes replayed by :class:`engine.live.ReplaySource`
-(one per dancer; speed and turn bound to controllers) -- the renderer's live source takes its
-place once it exists (``--score``). MIDI: a thread sends a controller sweep (speed and turn,
+What plays: a duet of two real CMU salsa takes replayed by :class:`engine.live.loop.ReplaySource`
+(one per dancer; speed and turn bound to controllers), or a score's
+:func:`~engine.live.performance.live_performance` with ``--score``. MIDI: a thread sends a controller sweep (speed and turn,
 ``--rate`` messages per second) into the loop's input queue, or through a real JACK port with
 ``--jack`` (needs `source .ci/jack.sh`). OSC: every frame goes to a python-osc server on
 loopback, which counts what it receives.
@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 from corpus import read_bvh
-from engine import live, midi
+from engine.live import loop as live, midi_ports
+from engine.rendering import controllers as midi
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data" / "cmu_salsa"
@@ -37,7 +38,7 @@ TAKES = ["61_01", "61_05", "61_02", "61_07"]
 
 
 class Ensemble:
-    """Several :class:`~engine.live.ReplaySource` dancers played as one source (a duet)."""
+    """Several :class:`~engine.live.loop.ReplaySource` dancers played as one source (a duet)."""
 
     def __init__(self, sources: list[live.ReplaySource]):
         self.sources = sources
@@ -72,7 +73,7 @@ def sweep_messages(rate: float, seconds: float):
     return [(1.0 / rate, (0xB0, 1 + (i % 2), int(v))) for i, v in zip(k.tolist(), values.tolist())]
 
 
-def feed_queue(inp: midi.MidiInput, msgs, stop: threading.Event) -> None:
+def feed_queue(inp: midi_ports.MidiInput, msgs, stop: threading.Event) -> None:
     t0 = time.monotonic()
     due = 0.0
     for delay, m in msgs:
@@ -105,7 +106,7 @@ def main() -> None:
     ap.add_argument("--dancers", type=int, default=2)
     ap.add_argument("--rate", type=float, default=50.0, help="MIDI messages per second")
     ap.add_argument("--jack", action="store_true", help="send the sweep through a JACK port")
-    ap.add_argument("--score", help="play this score (engine.render.make_live_source)")
+    ap.add_argument("--score", help="play this score (engine.rendering.offline.make_live_source)")
     ap.add_argument("--bind-density", action="store_true",
                     help="with --score: bind every `density 4/s` of the score to ch 1 cc 1 (2..8/s), so the "
                          "sweep's cc 1 messages really change what is rendered")
@@ -116,11 +117,11 @@ def main() -> None:
                     help="with --score: render between frames on the loop's thread (Performance.work) instead of "
                          "in the render process")
     ap.add_argument("--thread", action="store_true",
-                    help="with --score: render on a thread of the loop's process (Performance(process=False), "
-                         "what `gdance live` did before session 9) instead of in a child process")
+                    help="with --score: render on a thread of the loop's process (Performance(process=False)) "
+                         "instead of in a child process")
     args = ap.parse_args()
     if args.rt:
-        from engine.clock import request_realtime_priority
+        from engine.live.clock import request_realtime_priority
 
         why = request_realtime_priority()
         if why:
@@ -130,7 +131,7 @@ def main() -> None:
     from pythonosc.osc_server import ThreadingOSCUDPServer
 
     if args.score:
-        from engine.cli_live import _score_source
+        from engine.live.performance import live_performance as _score_source
 
         score = args.score
         if args.bind_density:
@@ -161,14 +162,14 @@ def main() -> None:
     msgs = sweep_messages(args.rate, args.seconds)
     if args.jack:
         name = f"gdance-bench-{os.getpid()}"
-        inp = midi.open_input(name, virtual=True)
+        inp = midi_ports.open_input(name, virtual=True)
         feeder = threading.Thread(target=feed_jack, args=(name, msgs, stop), daemon=True)
     else:
-        inp = midi.MidiInput("queue")
+        inp = midi_ports.MidiInput("queue")
         feeder = threading.Thread(target=feed_queue, args=(inp, msgs, stop), daemon=True)
     feeder.start()
     try:
-        from engine.clock import FrameClock
+        from engine.live.clock import FrameClock
 
         clock = FrameClock(source.fps)
         res = live.run_live(source, duration=args.seconds, midi_in=inp, osc_out=("127.0.0.1", server.server_address[1]),

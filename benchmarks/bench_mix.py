@@ -11,7 +11,7 @@ Scenarios, as the render issue sizes them:
 * ``duet``: two dancers, each with both voices (what a 10-minute duet render mixes).
 
 For each: the median wall time and CPU time (``time.process_time``; the machine is shared, so
-CPU time is the steadier number) of :func:`engine.mix.mix`, throughput in frames x joints
+CPU time is the steadier number) of :func:`engine.rendering.mix.mix`, throughput in frames x joints
 per second, and the time of :meth:`Mix.to_motion` (root integration). Then the output of the
 duet: combining the dancers, :func:`corpus.bvh.format_bvh` split into its channel
 conversion and its text formatting, the atomic file write, and the ``.npz`` write. Last, the
@@ -33,10 +33,10 @@ import numpy as np
 from corpus import read_bvh
 from corpus.bvh import format_bvh, motion_channels
 from corpus.grains import cut_grains, motion_features, prepare_take
-from engine.mix import BasePose, GrainBatch, mix
-from engine.navigate import random_walk
-from engine.output import combine_dancers, write_dancers_bvh, write_dancers_npz
-from engine.windows import window
+from engine.rendering.mix import BasePose, GrainBatch, mix
+from engine.rendering.navigate import random_walk
+from engine.rendering.output import combine_dancers, write_dancers_bvh, write_dancers_npz
+from engine.score.windows import window
 
 DATA = Path(__file__).resolve().parent.parent / "tests" / "data" / "cmu_salsa"
 FPS = 50.0

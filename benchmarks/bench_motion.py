@@ -152,8 +152,8 @@ def bench_write_fk(repeat: int) -> list[dict]:
         out = Path(tmp) / "out.bvh"
         rows = [{"what": "write BVH", "impl": "gdance write_bvh", "seconds": median_time(lambda: write_bvh(m, out), repeat)}]
     rows.append({"what": "forward kinematics", "impl": "gdance fk_motion", "seconds": median_time(lambda: fk_motion(m), repeat)})
-    # The live loop's FK: one pose of a duet per frame (engine.osc.FrameEncoder.world).
-    from engine.osc import FrameEncoder
+    # The live loop's FK: one pose of a duet per frame (engine.live.osc.FrameEncoder.world).
+    from engine.live.osc import FrameEncoder
 
     enc = FrameEncoder([m.skeleton, m.skeleton])
     poses = [[(m.root_positions[k], m.rotations[k]), (m.root_positions[k + 1], m.rotations[k + 1])]

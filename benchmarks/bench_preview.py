@@ -69,7 +69,7 @@ def main() -> None:
     ap.add_argument("--keep", default=None, help="also copy the MP4 here")
     args = ap.parse_args()
 
-    from engine.preview import preview
+    from engine.views.preview import preview
 
     with tempfile.TemporaryDirectory() as tmp:
         src = Path(tmp) / "duet.bvh"

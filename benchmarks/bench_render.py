@@ -6,7 +6,7 @@ loading count, as they do for a user) and reports wall time, real-time factor an
 
     python benchmarks/bench_render.py [--minutes 10] [--json out.json]
 
-Targets (issue 6, 2 cores): >= 500x real time match-only, >= 100x decode-heavy (10 minutes of
+Targets (2 cores): >= 500x real time match-only, >= 100x decode-heavy (10 minutes of
 duet in <= 6 s end to end including start-up).
 """
 
@@ -33,7 +33,7 @@ def match_only(text: str) -> str:
 
 
 def run(score: Path, minutes: float, out: Path) -> dict:
-    cmd = [sys.executable, "-m", "engine.cli", "render", str(score), "-o", str(out), "--duration", str(minutes * 60),
+    cmd = [sys.executable, "-m", "engine.cli.main", "render", str(score), "-o", str(out), "--duration", str(minutes * 60),
            "--no-progress"]
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t0 = time.perf_counter()

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 from engine.score import compile_score, format_score, load_text, parse  # noqa: E402
-from engine.score.parser import _get_lark  # noqa: E402
+from engine.score.parser import get_lark  # noqa: E402
 from test_score_support import salsa_catalog  # noqa: E402
 
 HEADER = """corpus default
@@ -97,7 +97,7 @@ def main() -> None:
     n_lines = text.count("\n")
     catalog = salsa_catalog()
     t = time.perf_counter()
-    _get_lark()
+    get_lark()
     load_ms = 1000 * (time.perf_counter() - t)
     prog = compile_score(load_text(text, "bench.gds"), catalog)
     voices = sum(len(d.voices) for d in prog.dancers)

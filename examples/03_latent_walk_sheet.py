@@ -8,7 +8,7 @@ Generator: the same seed, the same walk), decodes every point with the scale's a
 and writes:
 
 * ``OUT_DIR/latent_walk.png``: a contact sheet of the middle pose of each decoded grain
-  (:func:`engine.preview.render_contact_sheet`);
+  (:func:`engine.views.preview.render_contact_sheet`);
 * ``OUT_DIR/latent_walk.bvh``: the decoded grains end to end, each from the origin.
 
 It also prints, for each step, the corpus grain nearest the walk (which take, when).
@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 import corpus
-from engine.preview import render_contact_sheet
+from engine.views.preview import render_contact_sheet
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -6,7 +6,7 @@ A score written inline binds its density to a MIDI controller (``midi cc 1 ch 1 
 No MIDI device is needed: the loop sets that parameter itself, from a sine (a 2 s period,
 8 to 30 grains per second), at a control rate of 5 Hz, pulls each frame with
 :meth:`engine.Performance.next_frame` and sends it as one OSC bundle to 127.0.0.1:PORT
-(:class:`engine.osc.OscFrameSender`: ``/mocap/<d>/joint/pos_world`` and ``rot_world``, the
+(:class:`engine.live.osc.OscFrameSender`: ``/mocap/<d>/joint/pos_world`` and ``rot_world``, the
 addresses of docs/live.md). It writes
 
 * ``OUT_DIR/take.bvh``: every frame it sent;
@@ -29,8 +29,8 @@ import time
 from pathlib import Path
 
 import engine
-from engine.midi import write_midi_file
-from engine.osc import DEFAULT_PORT, OscFrameSender
+from engine.rendering.controllers import write_midi_file
+from engine.live.osc import DEFAULT_PORT, OscFrameSender
 
 SCORE = """\
 corpus default

@@ -7,6 +7,7 @@ import inspect
 import re
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +15,7 @@ import pytest
 
 import corpus
 import engine
-from engine.midi import ControllerTimeline
+from engine.rendering.controllers import ControllerTimeline
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -53,14 +54,14 @@ def test_importing_the_packages_and_checking_a_score_loads_neither_torch_nor_fai
     assert out.returncode == 0, out.stderr
 
 
-def test_engine_render_is_the_function_and_the_renderer_module_still_imports():
+def test_engine_render_is_the_function_whatever_is_imported():
     import importlib
 
-    from engine.render import render_program
-
-    assert callable(engine.render) and inspect.isfunction(engine.render)
-    assert importlib.import_module("engine.render").render_program is render_program
-    assert engine.render is not sys.modules["engine.render"]
+    for layer in ("engine.score", "engine.rendering.offline", "engine.live.performance", "engine.views.report",
+                  "engine.cli.main", "engine.api"):
+        importlib.import_module(layer)
+    assert inspect.isfunction(engine.render) and engine.render.__module__ == "engine.api"
+    assert type(sys.modules["engine"]) is types.ModuleType  # a plain package, no class swapped in
 
 
 # ---- docs/api.md and the names --------------------------------------------------------------------
@@ -154,7 +155,7 @@ def test_render_takes_text_programs_and_paths_alike():
 
 def test_a_performance_stepped_from_python_equals_the_offline_render_of_its_controllers():
     perf = engine.Performance(CAUSAL_SCORE)
-    from engine.live import LiveSource
+    from engine.live.loop import LiveSource
 
     assert isinstance(perf, LiveSource) and perf.bindings() == {(1, 1), (2, 7)}
     values = []
@@ -197,7 +198,7 @@ def test_performance_costs_nothing_without_changes_and_refuses_the_past():
 
 
 def test_a_performance_plays_in_the_live_loop(tmp_path: Path):
-    from engine.live import TimelinePlayer, run_live
+    from engine.live.loop import TimelinePlayer, run_live
 
     first = engine.Performance(CAUSAL_SCORE, duration=1)
     first.set_controller(1, 1, 90)
@@ -217,7 +218,7 @@ def test_a_real_time_loop_renders_on_the_performances_thread_and_the_take_replay
     stopped after the loop), and the take is still the offline render of what was applied."""
     import threading
 
-    from engine.live import TimelinePlayer, run_live
+    from engine.live.loop import TimelinePlayer, run_live
 
     score = CAUSAL_SCORE.replace("duration 3s", "duration 1s")
     sweep = ControllerTimeline([(j / 50, 1, 1, (j * 29) % 128) for j in range(3, 50, 4)])

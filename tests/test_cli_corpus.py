@@ -18,7 +18,7 @@ import pytest
 
 from corpus import read_bvh
 from corpus.store import Corpus
-from engine.cli import main
+from engine.cli.main import main
 
 DATA = Path(__file__).parent / "data" / "cmu_salsa"
 TAKES = [DATA / "61_10_scaled.bvh", DATA / "61_05_scaled.bvh"]

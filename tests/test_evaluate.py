@@ -15,7 +15,7 @@ from corpus.evaluate import (angle_error_deg, evaluate_model, joint_speeds, late
 from corpus.fk import figure_height
 from corpus.grains import Grains, cut_grains, motion_features, prepare_take
 from corpus.model import GrainModel, ModelConfig, save_model
-from engine.cli import main
+from engine.cli.main import main
 
 DATA = Path(__file__).parent / "data" / "cmu_salsa"
 

@@ -94,7 +94,7 @@ def test_04_live_from_python_streams_osc_and_its_take_replays_offline(tmp_path: 
     from pythonosc.osc_bundle import OscBundle
 
     import engine
-    from engine.midi import read_midi_file
+    from engine.rendering.controllers import read_midi_file
 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)

@@ -27,7 +27,7 @@ import numpy as np
 import pytest
 
 from corpus import read_bvh
-from engine.midi import ControllerTimeline, read_midi_file, write_midi_file
+from engine.rendering.controllers import ControllerTimeline, read_midi_file, write_midi_file
 
 pytestmark = pytest.mark.jack
 
@@ -35,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TAKE = ROOT / "tests" / "data" / "cmu_salsa" / "61_01_scaled.bvh"
 
 #: What plays. None: the test source (a real take replayed, speed and turn on ch 1 cc 1 / cc 2).
-#: Once the renderer provides engine.render.make_live_source, set this to a score with MIDI
+#: Once the renderer provides engine.rendering.offline.make_live_source, set this to a score with MIDI
 #: bindings (e.g. ROOT / "scores" / "live.gds") -- the one line to change.
 SCORE: Path | None = ROOT / "tests" / "data" / "live.gds"
 

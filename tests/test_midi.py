@@ -1,5 +1,5 @@
-"""MIDI controllers over time (engine.midi), the frame clock (engine.clock) and the live loop's
-handling of controller messages (engine.live) -- everything that needs no MIDI port.
+"""MIDI controllers over time (engine.rendering.controllers), the frame clock (engine.live.clock) and the live loop's
+handling of controller messages (engine.live.loop) -- everything that needs no MIDI port.
 
 The JACK end-to-end test is tests/test_live_jack.py; OSC output is tests/test_osc.py.
 """
@@ -16,16 +16,17 @@ import pytest
 
 from corpus import read_bvh
 from corpus.errors import GdanceError
-from engine import live, midi
-from engine.clock import FrameClock
-from engine.midi import (
+from engine.live import loop as live, midi_ports
+from engine.rendering import controllers as midi
+from engine.live.clock import FrameClock
+from engine.rendering.controllers import (
     ControllerTimeline,
     MessageCounts,
     classify_message,
     read_midi_file,
     write_midi_file,
 )
-from engine.signals import Curve, Midi
+from engine.score.signals import Curve, Midi
 
 FPS_CASES = [60.0, 30.0, 24.0, 25.0, 120.0, 29.97, 59.94, 23.976]
 
@@ -259,21 +260,21 @@ def test_bad_output_paths_fail_before_the_run(tmp_path: Path, salsa_short):
 
 def test_choose_port_takes_the_first_match_and_lists_ports_when_none():
     names = ["Midi Through:Midi Through Port-0 14:0", "nanoKONTROL2:nanoKONTROL2 MIDI 1 20:0", "nano pad"]
-    assert midi.choose_port(names, "nano") == names[1]
-    assert midi.choose_port(names, "KONTROL") == names[1]
-    assert midi.choose_port(names, "kontrol") == names[1]  # case-insensitive fallback
+    assert midi_ports.choose_port(names, "nano") == names[1]
+    assert midi_ports.choose_port(names, "KONTROL") == names[1]
+    assert midi_ports.choose_port(names, "kontrol") == names[1]  # case-insensitive fallback
     with pytest.raises(GdanceError) as e:
-        midi.choose_port(names, "launchpad")
+        midi_ports.choose_port(names, "launchpad")
     assert "'launchpad'" in str(e.value) and all(n in e.value.detail for n in names)
     with pytest.raises(GdanceError) as e:
-        midi.choose_port([], "x")
+        midi_ports.choose_port([], "x")
     assert "(none)" in e.value.detail and "--virtual" in e.value.detail
 
 
 def test_midi_input_queue_drains_in_order_across_threads():
     import threading
 
-    inp = midi.MidiInput("test")
+    inp = midi_ports.MidiInput("test")
     threads = [threading.Thread(target=lambda k=k: [inp.push((k, i)) for i in range(200)]) for k in range(3)]
     for t in threads:
         t.start()
@@ -378,7 +379,7 @@ def test_live_command_stops_on_ctrl_c_and_still_writes_take_and_recording(tmp_pa
 
 
 def test_live_command_argument_errors(capsys):
-    from engine.cli import main
+    from engine.cli.main import main
 
     assert main(["live", "x.gds", "--virtual"]) == 1
     assert "--virtual needs --midi-in" in capsys.readouterr().err

@@ -8,8 +8,8 @@ import pytest
 from corpus import quat, read_bvh
 from corpus.fk import figure_height, fk_motion
 from corpus.grains import cut_grains, integrate_root, motion_features, prepare_take
-from engine.mix import BasePose, GrainBatch, GrainEvent, batches_from_events, mix
-from engine.windows import window
+from engine.rendering.mix import BasePose, GrainBatch, GrainEvent, batches_from_events, mix
+from engine.score.windows import window
 
 DATA = Path(__file__).parent / "data" / "cmu_salsa"
 FPS = 50.0

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from engine.navigate import WALK_MODES, interpolate, offset_trajectory, random_walk, sample_trajectory
-from engine.navigate import _limited_walk, _noise_gain, _unit_directions
+from engine.rendering.navigate import WALK_MODES, interpolate, offset_trajectory, random_walk, sample_trajectory
+from engine.rendering.navigate import limited_walk, noise_gain, unit_directions
 
 
 def _walk(seed=0, d=16, n=3000, step=0.3, limit=2.0, mode="position", **kw):
@@ -65,8 +65,8 @@ def test_loop_and_vectorized_walks_agree_without_reflection(mode):
     """The sequential walk (used with a limit) and the vectorized one (without) are the same process."""
     start = np.zeros(8)
     free = random_walk(start, 500, 0.2, np.random.default_rng(9), mode=mode)
-    noise = _unit_directions(np.random.default_rng(9), 499, 8) * (0.2 * _noise_gain(mode, 0.9))
-    loop = _limited_walk(start, noise, mode, 0.9, 1e9)
+    noise = unit_directions(np.random.default_rng(9), 499, 8) * (0.2 * noise_gain(mode, 0.9))
+    loop = limited_walk(start, noise, mode, 0.9, 1e9)
     np.testing.assert_allclose(loop, free, atol=1e-9)
 
 

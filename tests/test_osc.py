@@ -1,4 +1,4 @@
-"""Frames out over OSC (engine.osc): the encoding is python-osc's, and a short live run received
+"""Frames out over OSC (engine.live.osc): the encoding is python-osc's, and a short live run received
 by a python-osc server on loopback matches the take's BVH, frame by frame."""
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from pythonosc.osc_server import ThreadingOSCUDPServer
 
 from corpus import fk, quat, read_bvh
 from corpus.fk import figure_height
-from engine import live
-from engine.osc import (
+from engine.live import loop as live
+from engine.live.osc import (
     FrameEncoder,
     OscFrameSender,
     parse_host_port,
@@ -25,7 +25,7 @@ from engine.osc import (
     rot_address,
     world_transforms,
 )
-from engine.output import read_dancers_bvh
+from engine.rendering.output import read_dancers_bvh
 
 DATA = Path(__file__).parent / "data" / "cmu_salsa"
 

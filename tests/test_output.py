@@ -8,7 +8,7 @@ import pytest
 
 from corpus import GdanceError, parse_bvh, quat, read_bvh
 from corpus.fk import figure_height, fk_motion
-from engine.output import (
+from engine.rendering.output import (
     combine_dancers, dancers_npz_bytes, format_dancers_bvh, read_dancers_bvh, read_dancers_npz, split_dancers,
     split_paths, write_dancers_bvh, write_output,
 )

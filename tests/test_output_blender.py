@@ -14,7 +14,7 @@ import pytest
 
 from corpus import quat, read_bvh
 from corpus.fk import figure_height, fk_motion
-from engine.output import combine_dancers, write_dancers_bvh, write_split_bvh
+from engine.rendering.output import combine_dancers, write_dancers_bvh, write_split_bvh
 from test_blender import SCRIPT, run_blender  # the motion-core QA runner of the dump script
 
 pytestmark = pytest.mark.blender

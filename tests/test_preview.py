@@ -12,8 +12,9 @@ from PIL import Image
 from corpus import quat, read_bvh, write_bvh
 from corpus.errors import GdanceError
 from corpus.motion import EndSite, Motion, Skeleton
-from engine import preview as pv
-from engine.cli import main
+from engine.views import canvas, figures, video
+from engine.views import preview as pv
+from engine.cli.main import main
 
 DATA = Path(__file__).parent / "data" / "cmu_salsa"
 
@@ -76,23 +77,23 @@ def decode(path: Path) -> list[np.ndarray]:
 
 # --- dancers --------------------------------------------------------------------------------
 def test_a_take_is_one_dancer_named_after_the_file(take):
-    (d,) = pv.find_dancers(take.skeleton, take.name)
+    (d,) = figures.find_dancers(take.skeleton, take.name)
     assert d.name == "61_09_scaled"
     assert np.array_equal(d.joints, np.arange(take.skeleton.num_joints))
-    assert len(pv.bone_segments(take.skeleton, d)) == take.skeleton.num_joints - 1 + len(take.skeleton.end_sites)
+    assert len(figures.bone_segments(take.skeleton, d)) == take.skeleton.num_joints - 1 + len(take.skeleton.end_sites)
 
 
 def test_a_two_dancer_file_splits_into_its_takes(duet_file):
     m = read_bvh(duet_file)
-    lead, follow = pv.find_dancers(m.skeleton, m.name)
+    lead, follow = figures.find_dancers(m.skeleton, m.name)
     assert (lead.name, follow.name) == ("lead", "follow")
     assert 0 not in lead.joints and 0 not in follow.joints  # the shared root is nobody's
     assert len(lead.joints) == len(follow.joints) == 43
     assert all(m.skeleton.names[j].startswith("follow:") for j in follow.joints)
     # The split's points are the original takes' points (the follower moved 1.2 along x).
-    pts = pv.figure_points(m)
+    pts = figures.figure_points(m)
     b = read_bvh(DATA / "61_05_scaled.bvh", fps=60).slice(0, 720)
-    want = pv.figure_points(b) + np.array([1.2, 0, 0], np.float32)
+    want = figures.figure_points(b) + np.array([1.2, 0, 0], np.float32)
     got = pts[:, np.concatenate([follow.joints, 1 + 2 * 43 + 14 + np.arange(14)])]
     assert np.abs(got - want).max() < 1e-3
 
@@ -100,21 +101,21 @@ def test_a_two_dancer_file_splits_into_its_takes(duet_file):
 def test_position_channels_inside_a_dancer_do_not_make_a_second_dancer(take):
     chans = list(take.skeleton.channels)
     chans[3] = ("Xposition", "Yposition", "Zposition") + chans[3]  # the neck carries positions too
-    dancers = pv.find_dancers(take.skeleton.with_channels(tuple(chans)))
+    dancers = figures.find_dancers(take.skeleton.with_channels(tuple(chans)))
     assert len(dancers) == 1 and len(dancers[0].joints) == take.skeleton.num_joints
 
 
 def test_a_skeleton_without_position_channels_is_one_dancer(take):
     chans = tuple(tuple(c for c in ch if c.endswith("rotation")) for ch in take.skeleton.channels)
-    (d,) = pv.find_dancers(take.skeleton.with_channels(chans), "x")
+    (d,) = figures.find_dancers(take.skeleton.with_channels(chans), "x")
     assert d.name == "x" and len(d.joints) == take.skeleton.num_joints
 
 
 # --- camera ---------------------------------------------------------------------------------
 def test_camera_keeps_every_point_in_view_and_moves_smoothly(take):
-    xy = pv.project(pv.figure_points(take.slice(0, 1200)), 20.0, 20.0)
+    xy = figures.project(figures.figure_points(take.slice(0, 1200)), 20.0, 20.0)
     aspect = 16 / 9
-    center, half = pv.frame_camera(xy, aspect, take.fps, min_half_height=0.5)
+    center, half = figures.frame_camera(xy, aspect, take.fps, min_half_height=0.5)
     dx = np.abs(xy[..., 0] - center[:, None, 0]).max(axis=1)
     dy = np.abs(xy[..., 1] - center[:, None, 1]).max(axis=1)
     assert np.all(dx <= half * aspect + 1e-9) and np.all(dy <= half + 1e-9)
@@ -152,7 +153,7 @@ def test_a_travelling_dancer_stays_in_frame(tmp_path):
     take = read_bvh(DATA / "61_05_scaled.bvh", fps=60)
     # The 5 s of the take in which the root travels farthest across the screen.
     win = int(5 * take.fps)
-    screen_x = pv.project(take.root_positions, pv.DEFAULT_AZIMUTH, 20.0)[:, 0]
+    screen_x = figures.project(take.root_positions, figures.DEFAULT_AZIMUTH, 20.0)[:, 0]
     travel = np.ptp(np.lib.stride_tricks.sliding_window_view(screen_x, win + 1), axis=1)
     s = int(np.argmax(travel))
     assert travel[s] > 1.8  # metres, more than a body height
@@ -194,7 +195,7 @@ def test_gif_plays_at_whole_centiseconds(take, tmp_path):
 
 def test_a_failed_render_leaves_no_file(take, tmp_path, monkeypatch):
     calls = {"n": 0}
-    real = pv._rgba
+    real = canvas.canvas_rgba
 
     def failing(*a):
         calls["n"] += 1
@@ -202,7 +203,7 @@ def test_a_failed_render_leaves_no_file(take, tmp_path, monkeypatch):
             raise RuntimeError("disk on fire")
         return real(*a)
 
-    monkeypatch.setattr(pv, "_rgba", failing)
+    monkeypatch.setattr(video, "canvas_rgba", failing)
     out = tmp_path / "x.mp4"
     with pytest.raises(RuntimeError):
         pv.preview(take, out, fps=10, start=1, end=3, width=160, height=90, progress=False)

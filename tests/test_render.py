@@ -14,8 +14,9 @@ from corpus import fk, quat
 from corpus.grains import prepare_take
 from corpus.bvh import read_bvh
 from corpus.store import Corpus
-from engine.api import load_score, render, score_from_text
-from engine.output import format_dancers_bvh, read_dancers_npz
+from engine.api import load_score, score_from_text
+from engine.api import render_result as render
+from engine.rendering.output import format_dancers_bvh, read_dancers_npz
 
 ROOT = Path(__file__).resolve().parents[1]
 SCORES = sorted((ROOT / "scores").glob("*.gds"))

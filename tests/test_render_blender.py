@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from corpus.fk import figure_height
-from engine.output import read_dancers_bvh
+from engine.rendering.output import read_dancers_bvh
 from test_blender import run_blender
 from test_render import _bone_speed_p999_of_takes
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from engine.scheduler import (
+from engine.rendering.scheduler import (
     SchedulerState,
     apply_jitter,
     jitter_delays,

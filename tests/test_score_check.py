@@ -9,10 +9,10 @@ import pytest
 
 from corpus.catalog import Catalog, ScaleInfo, TakeInfo
 from corpus.errors import GdanceError
-from engine import signals as S
+from engine.score import signals as S
 from engine.score import (DecodeSpec, FollowSource, InterpolateSource, MatchSpec, OffsetSource, PointSource,
                           ScoreError, VoiceSource, WalkSource, catalog_for, check_text, load, load_text)
-from test_score_support import salsa_catalog
+from score_support import salsa_catalog
 
 HEAD = "corpus default\nfps 50\nduration 60s\nseed 1\ntempo 120\n"
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from test_score_support import ROOT, SCORES, run_gdance, shipped_scores
+from score_support import ROOT, SCORES, run_gdance, shipped_scores
 
 
 def test_check_passes_every_shipped_score_without_torch_or_faiss(tmp_path):
@@ -21,7 +21,7 @@ def test_check_passes_every_shipped_score_without_torch_or_faiss(tmp_path):
 def test_the_real_command_line_imports_no_torch_for_check(tmp_path):
     code = (
         "import sys\n"
-        "from engine.cli import main\n"
+        "from engine.cli.main import main\n"
         f"rc = main(['check', '--corpus', {str(tmp_path / 'missing.h5')!r}, {str(SCORES / 'duet.gds')!r}])\n"
         "assert rc == 1, rc\n"
         "import corpus.store\n"

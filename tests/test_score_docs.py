@@ -11,7 +11,7 @@ import re
 import pytest
 
 from engine.score import ast, check_text, format_score, parse
-from test_score_support import DOC, SCORES, salsa_catalog
+from score_support import DOC, SCORES, salsa_catalog
 
 _BLOCK = re.compile(r"^```gds([^\n]*)\n(.*?)^```", re.S | re.M)
 

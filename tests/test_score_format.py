@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from engine.score import ast, format_score, parse
 from engine.score.parser import KEYWORDS
-from test_score_support import SCORES, shipped_scores
+from score_support import SCORES, shipped_scores
 
 SHIPPED = shipped_scores() + sorted((SCORES / "lib").glob("*.gds"))
 

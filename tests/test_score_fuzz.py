@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from corpus.errors import GdanceError
 from engine.score import ScoreError, compile_score, format_score, load_text, parse
 from test_score_format import scores
-from test_score_support import SCORES, run_gdance, salsa_catalog, shipped_scores
+from score_support import SCORES, run_gdance, salsa_catalog, shipped_scores
 
 SOURCES = [p.read_bytes() for p in shipped_scores()]
 _LOCATED = re.compile(r"^\S.*:\d+:\d+: \S")

@@ -10,7 +10,7 @@ from engine.score import ast, parse
 from engine.score.diagnostics import ScoreError
 from engine.score.parser import MAX_DEPTH
 
-# The sketch in ../shared/DESIGN.md, as written there.
+# The score sketch of the starting design notes, as written there.
 SKETCH = """
 # scores/duet.gds
 corpus default            # the embedded default corpus

@@ -7,7 +7,7 @@ import pytest
 
 from engine.score import (DecodeSpec, FollowSource, InterpolateSource, MatchSpec, OffsetSource, WalkSource, check_file,
                           parse)
-from test_score_support import SCORES, salsa_catalog, shipped_scores
+from score_support import SCORES, salsa_catalog, shipped_scores
 
 
 def prog(name: str):

@@ -1,4 +1,4 @@
-"""Parameter signals (engine.signals): shapes, randomness, MIDI, bounds."""
+"""Parameter signals (engine.score.signals): shapes, randomness, MIDI, bounds."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from engine import signals as S
+from engine.score import signals as S
 
 T = np.linspace(0.0, 10.0, 101)
 

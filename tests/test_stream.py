@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 
 import engine
-from engine import signals as S
+from engine.score import signals as S
 from engine.api import open_corpus_for
-from engine.midi import ControllerTimeline
-from engine.render import render_program
-from engine.stream import StreamRender
+from engine.rendering.controllers import ControllerTimeline
+from engine.rendering.offline import render_program
+from engine.rendering.stream import StreamRender
 
 ROOT = Path(__file__).resolve().parents[1]
 SCORES = sorted((ROOT / "scores").glob("*.gds")) + [ROOT / "tests" / "data" / "live.gds"]
@@ -95,7 +95,7 @@ def test_a_performance_with_many_changes_equals_the_offline_render_and_rerenders
     assert 1 + n_changes // 2 <= perf.renders <= 1 + n_changes
     # Bounded: each change re-renders at most one block (the one it falls in), never the score.
     assert perf.frames_rerendered <= n_changes * perf.block
-    assert perf.frames_rendered <= perf._stream.num_frames + perf.frames_rerendered
+    assert perf.frames_rendered <= perf.stream.num_frames + perf.frames_rerendered
     # and the changes really changed the motion
     still = render_program(program, corpus).dancers["solo"]
     assert not np.array_equal(still.rotations, offline.rotations)
@@ -105,7 +105,7 @@ def test_work_renders_ahead_and_a_delayed_change_takes_effect_one_frame_later(co
     program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
     perf = engine.Performance(program, corpus, duration=2, control_delay=1, ahead=8)
     perf.work(deadline=float("inf"))
-    assert len(perf._ready) >= 8
+    assert len(perf.ready) >= 8
     for k in range(60):
         if k % 5 == 2:
             perf.set_controller(1, 1, (k * 11) % 128, time=(k + 1) / perf.fps)
@@ -155,19 +155,19 @@ def test_signals_in_chunks_equal_one_call_even_with_nested_random_nodes():
 
 
 def test_decoded_rows_do_not_depend_on_their_batch(corpus):
-    from engine.render import DECODE_MIN_ROWS, _decode
+    from engine.rendering.decode import DECODE_MIN_ROWS, decode_latents
 
     rng = np.random.default_rng(4)
     for scale in ("8", "64"):
         model = corpus.model(scale)
         lat = corpus.latents(scale)
         z = (lat[rng.integers(0, len(lat), 40)] + rng.normal(0, 0.3, (40, lat.shape[1]))).astype(np.float32)
-        whole = _decode(model, z)
+        whole = decode_latents(model, z)
         least = model.invariant_rows(DECODE_MIN_ROWS)  # what a live performance pads to
         assert 1 <= least <= DECODE_MIN_ROWS
         for rows in sorted({DECODE_MIN_ROWS, least}):
             for a, b in [(0, 1), (5, 7), (20, 40), (13, 14), (3, 6)]:
-                part = _decode(model, z[a:b], least=rows)
+                part = decode_latents(model, z[a:b], least=rows)
                 assert np.array_equal(part.rotations, whole.rotations[a:b]), (scale, rows, a, b)
                 assert np.array_equal(part.root_velocity, whole.root_velocity[a:b]), (scale, rows, a, b)
         assert DECODE_MIN_ROWS >= 12
@@ -210,14 +210,14 @@ def test_a_performance_rendering_on_its_thread_equals_the_offline_render_of_its_
     perf = engine.Performance(program, corpus, duration=3, control_delay=2, live_ahead=6)
     perf.start()
     assert perf.running and perf.work(float("inf")) == 0  # the thread renders, not work()
-    ready_at_start = len(perf._ready)
+    ready_at_start = len(perf.ready)
     changes = 0
     try:
         while not perf.done:
             k = perf.frame
             if k % 8 == 1:  # let the thread get ahead first, so the change has frames to drop
                 end = time.monotonic() + 30
-                while perf._stream.out < min(perf.num_frames, k + 4) and time.monotonic() < end:
+                while perf.stream.out < min(perf.num_frames, k + 4) and time.monotonic() < end:
                     time.sleep(0.001)
             if k % 4 == 1:  # and the other changes come while it renders
                 perf.set_controller(1, 1, (37 * changes + 5) % 128, time=(k + perf.control_delay) / perf.fps)
@@ -262,7 +262,7 @@ def test_an_error_in_the_render_thread_is_raised_by_next_frame_never_a_hang(corp
         calls.append(n)
         raise ValueError("decoder exploded")
 
-    perf._stream.advance = broken
+    perf.stream.advance = broken
     with pytest.raises(RuntimeError, match="render thread failed: ValueError: decoder exploded"):
         for _ in range(perf.num_frames):
             perf.next_frame()
@@ -295,7 +295,7 @@ def test_a_performance_rendering_in_a_process_equals_the_offline_render_of_its_c
     with perf:
         perf.start()
         assert perf.running and perf._thread is None and perf.work(float("inf")) == 0
-        assert len(perf._ready) >= 6  # start() waits until the child is that far ahead
+        assert len(perf.ready) >= 6  # start() waits until the child is that far ahead
         changes = 0
         while not perf.done:
             k = perf.frame
@@ -365,7 +365,7 @@ def test_the_render_process_gives_up_a_block_that_a_change_reaches(corpus):
     """The child's loop in this process, its pipe scripted: a change arrives between the stages
     of the block in flight; the block is given up, and the frames the child sends (the last
     version of each) are the offline render of that change."""
-    from engine.render_process import _Child
+    from engine.live.render_process import RenderChild
 
     class Pipe:  # the child's end: a change at the 4th poll (inside the second block), then stop
         def __init__(self, script):
@@ -388,7 +388,7 @@ def test_the_render_process_gives_up_a_block_that_a_change_reaches(corpus):
     perf.prepare()  # frames 0-3
     t = 3 / perf.fps
     pipe = Pipe([(4, ("set", t, 1, 1, 99, 1))])
-    child = _Child(pipe, perf, 0)
+    child = RenderChild(pipe, perf, 0)
     child.run()
     assert child.aborted == 1
     frames = {}

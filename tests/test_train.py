@@ -17,7 +17,7 @@ from corpus.grains import cut_grains
 from corpus.model import ModelConfig, load_model
 from corpus.train import (Trainer, build_trainer, load_checkpoint, load_takes, mirror_features, mirror_map,
                           speed_variant, split_takes)
-from engine.cli import main
+from engine.cli.main import main
 
 DATA = Path(__file__).parent / "data" / "cmu_salsa"
 TAKE = DATA / "61_10_scaled.bvh"
@@ -146,7 +146,7 @@ def test_torchrun_two_processes(tmp_path):
     out = tmp_path / "m.safetensors"
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-           "-m", "engine.cli", "train", str(TAKE), "--preset", "8", "--source-fps", "60", "-o", str(out),
+           "-m", "engine.cli.main", "train", str(TAKE), "--preset", "8", "--source-fps", "60", "-o", str(out),
            "--max-steps", "3", "--no-progress", "--threads", "1"]
     r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120,
                        cwd=Path(__file__).parent.parent)

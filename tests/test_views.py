@@ -22,11 +22,13 @@ from corpus import quat
 from corpus.errors import GdanceError
 from corpus.fk import figure_height, fk_motion
 from corpus.store import Corpus
-from engine import report as rp
-from engine import views
-from engine.api import load_score, render
-from engine.cli import main
-from engine.output import write_output
+from engine.views import report as rp
+from engine.views.encoding import encode_motion
+from engine.views import maps as views
+from engine.api import load_score
+from engine.api import render_result as render
+from engine.cli.main import main
+from engine.rendering.output import write_output
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -132,7 +134,7 @@ def test_nearest_distances_exact_and_indexed_agree(corpus):
 
 
 def test_a_corpus_take_encoded_again_has_novelty_zero(corpus):
-    z, times = rp.encode_motion(corpus, corpus.motion("61_01"), "64")
+    z, times = encode_motion(corpus, corpus.motion("61_01"), "64")
     s = corpus.scale("64")
     stored = s.latents[s.take == corpus.take_index("61_01")]
     assert z.shape == stored.shape

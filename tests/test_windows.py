@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from engine.windows import DEFAULT_FLOOR, WINDOWS, WindowError, check_window, window, window_params
+from engine.score.windows import DEFAULT_FLOOR, WINDOWS, WindowError, check_window, window, window_params
 
 NAMES = sorted(WINDOWS)
 

@@ -29,7 +29,8 @@ from .parser import parse, parse_file
 from .program import (DancerProgram, DecodeSpec, FollowSource, InterpolateSource, MatchSpec, MidiBinding, MixEntry,
                       OffsetSource, OriginSource, PointSource, ScoreProgram, VoiceProgram, VoiceSource, WalkSource,
                       WindowSpec)
-from .validate import Loaded, compile_score, load, load_text, read_catalog
+from .loading import Loaded, load, load_text, read_catalog
+from .validate import compile_score
 
 __all__ = [
     "ast", "parse", "parse_file", "load", "load_text", "compile_score", "check_file", "check_text",

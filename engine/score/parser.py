@@ -22,7 +22,7 @@ from lark.lexer import Lexer
 from . import ast
 from .diagnostics import SYNTAX, Diagnostic, ScoreError, words
 
-__all__ = ["parse", "parse_file", "decode_source", "GRAMMAR_PATH", "MAX_DEPTH", "KEYWORDS"]
+__all__ = ["parse", "parse_file", "decode_source", "get_lark", "GRAMMAR_PATH", "MAX_DEPTH", "KEYWORDS"]
 
 GRAMMAR_PATH = Path(__file__).with_name("gds.lark")
 
@@ -566,7 +566,8 @@ def _on_comment(tok: Token) -> Token:
     return tok
 
 
-def _get_lark() -> Lark:
+def get_lark() -> Lark:
+    """The score parser (LALR, built from gds.lark once per process and kept)."""
     global _lark
     if _lark is None:
         kw = dict(parser="lalr", lexer=_Lexer, keep_all_tokens=True, maybe_placeholders=False,
@@ -738,7 +739,7 @@ def parse(source: str | bytes, path: str | os.PathLike | None = None) -> ast.Sco
     """
     path = None if path is None else str(path)
     text = decode_source(source, path)
-    lark = _get_lark()
+    lark = get_lark()
     with _lock:
         _state.path, _state.text, _state.comments, _state.depth = path, text, [], {}
         try:

@@ -2,8 +2,8 @@
 
 Everything here is plain data: names are resolved, units converted (times in seconds, rates
 per second, angles in degrees), defaults filled in, and every parameter is a
-:class:`engine.signals.Signal` that is safe to evaluate (a value that could leave its
-parameter's range, such as a Gaussian draw, is wrapped in a :class:`~engine.signals.Clip`).
+:class:`engine.score.signals.Signal` that is safe to evaluate (a value that could leave its
+parameter's range, such as a Gaussian draw, is wrapped in a :class:`~engine.score.signals.Clip`).
 
 Shape of a program::
 
@@ -25,7 +25,7 @@ from typing import Union
 
 import numpy as np
 
-from engine.signals import Const, Midi, Signal
+from engine.score.signals import Const, Midi, Signal
 
 __all__ = [
     "FollowSource", "PointSource", "OriginSource", "WalkSource", "OffsetSource", "InterpolateSource",
@@ -72,7 +72,7 @@ class WalkSource:
     """A random walk around ``origin`` (a fixed point or a moving trajectory).
 
     The walk is ``origin`` plus an offset that starts at 0 and takes one random step per grain
-    event of the walking voice (``engine.navigate.random_walk`` from the zero vector): ``step``
+    event of the walking voice (``engine.rendering.navigate.random_walk`` from the zero vector): ``step``
     is the RMS distance moved per event in latent units, in a uniformly random direction.
     ``smooth`` says what the randomness changes: ``position`` (a plain random walk, jagged),
     ``velocity`` (the walk keeps its direction for a while) or ``acceleration`` (smoother
@@ -137,7 +137,7 @@ def source_voices(src: SourceSpec) -> list[str]:
 
 @dataclass(frozen=True, eq=False)
 class WindowSpec:
-    """A grain window (see :mod:`engine.windows`): its family and a signal per parameter.
+    """A grain window (see :mod:`engine.score.windows`): its family and a signal per parameter.
 
     ``params`` holds every parameter the family takes (``floor``, ``alpha``, ``sigma``), defaults
     filled in; evaluate them at an event's time and pass the values to :meth:`shape`.
@@ -147,8 +147,8 @@ class WindowSpec:
     params: dict[str, Signal] = field(default_factory=dict)
 
     def shape(self, length: int, **values: float) -> np.ndarray:
-        """The window over ``length`` frames, ``(length,)`` float32 in 0..1 (``engine.windows.window``)."""
-        from engine.windows import window
+        """The window over ``length`` frames, ``(length,)`` float32 in 0..1 (``engine.score.windows.window``)."""
+        from engine.score.windows import window
 
         return window(self.family, length, **values)
 

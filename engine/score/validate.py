@@ -20,229 +20,38 @@ import math
 import os
 import re
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Callable
 
 from corpus.catalog import Catalog
-from corpus.errors import GdanceError
-from engine import signals as S
-from engine.windows import window_params
+from engine.score import signals as S
+from engine.score.windows import window_params
 
 from . import ast
 from . import program as P
-from .diagnostics import MEANING, Diagnostic, ScoreError, words
-from .parser import KEYWORDS, parse
+from .diagnostics import Diagnostic, ScoreError, words
+from .loading import Loaded, diagnostic
+from .params import (
+    ANGLE,
+    DEFAULT_OVERLAP,
+    DEFAULT_STEP,
+    DIMENSION_UNITS,
+    NUM,
+    PARAMS,
+    RATE,
+    RATE_KEYS,
+    TIME,
+    Param,
+    dimension_words,
+    format_number,
+)
+from .parser import KEYWORDS
 
-__all__ = ["Loaded", "load", "load_text", "compile_score", "read_catalog", "MAX_DURATION"]
-
-MAX_DURATION = 24 * 3600.0
-
-# dimensions: (time exponent, angle exponent)
-NUM, TIME, RATE, ANGLE = (0, 0), (1, 0), (-1, 0), (0, 1)
-_DIM_WORDS = {NUM: "a plain number", TIME: "a time", RATE: "a rate", ANGLE: "an angle"}
-_DIM_UNITS = {TIME: "s, ms, min, h, beats or frames", RATE: "/s, /min or /beat", ANGLE: "deg or rad",
-              NUM: "no unit"}
-
-
-def _dim_words(d) -> str:
-    if d in _DIM_WORDS:
-        return _DIM_WORDS[d]
-    t, a = d
-    parts = ([f"s^{t}"] if t else []) + ([f"deg^{a}"] if a else [])
-    return "a value in " + "·".join(parts)
-
-
-@dataclass(frozen=True)
-class _Param:
-    """How a parameter is checked: its dimension, valid range and the range random values are clipped to."""
-
-    what: str
-    dim: tuple
-    lo: float
-    hi: float
-    lo_open: bool = False
-    hi_open: bool = False
-    whole: bool = False
-    clip: tuple[float, float] | None = None  # defaults to lo..hi
-
-    def words(self) -> str:
-        lo_w = ("greater than " if self.lo_open else "at least ") + _fmt(self.lo)
-        hi_w = ("less than " if self.hi_open else "at most ") + _fmt(self.hi)
-        if math.isinf(self.lo) and math.isinf(self.hi):
-            return "a finite number"
-        if math.isinf(self.lo):
-            return hi_w
-        if math.isinf(self.hi):
-            return lo_w
-        if not self.lo_open and not self.hi_open:
-            return f"between {_fmt(self.lo)} and {_fmt(self.hi)}"
-        return f"{lo_w} and {hi_w}"
-
-
-_INF = math.inf
-PARAMS = {
-    "density": _Param("density", RATE, 0, 1000, lo_open=True, clip=(1e-3, 1000)),
-    "hop": _Param("hop", TIME, 1e-3, 3600),
-    "overlap": _Param("overlap", NUM, 0, 64, lo_open=True, clip=(1e-3, 64)),
-    "jitter": _Param("jitter", NUM, 0, 1),
-    "gain": _Param("gain", NUM, 0, 1),
-    "weight": _Param("mix weight", NUM, 0, 1),
-    "k": _Param("k", NUM, 1, 1000, whole=True),
-    "radius": _Param("radius", NUM, 0, 1e6, lo_open=True, clip=(1e-9, 1e6)),
-    "taboo": _Param("taboo", TIME, 0, MAX_DURATION),
-    "join": _Param("join", NUM, 0, 1000),
-    "latent": _Param("latent", NUM, 0, 1000),
-    "target": _Param("descriptor target", NUM, 0, _INF),
-    "dweight": _Param("descriptor weight", NUM, 0, 1000),
-    "step": _Param("step", NUM, 0, 100),
-    "limit": _Param("limit", NUM, 0, 1e6, lo_open=True, clip=(1e-9, 1e6)),
-    "rate": _Param("rate", NUM, -64, 64),
-    "t": _Param("interpolation amount", NUM, -100, 100),
-    "offset": _Param("offset", NUM, -1000, 1000),
-    "position": _Param("position", NUM, -1e6, 1e6),
-    "facing": _Param("facing", ANGLE, -1e6, 1e6),
-    "fps": _Param("fps", NUM, 1, 1000),
-    "duration": _Param("duration", TIME, 0, MAX_DURATION, lo_open=True),
-    "seed": _Param("seed", NUM, 0, 2 ** 63 - 1, whole=True),
-    "tempo": _Param("tempo", NUM, 0, 1000, lo_open=True),
-}
-
-_RATE_KEYS = ("density", "hop", "overlap")
-DEFAULT_OVERLAP = 4.0
-DEFAULT_STEP = 0.1
-
-
-def _fmt(v: float) -> str:
-    if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
-        return str(int(v))
-    return f"{v:.6g}"
+__all__ = ["compile_score"]
 
 
 class _Fail(Exception):
     """Unwinds out of a value or source whose problem has already been recorded."""
 
 
-# ---- loading files --------------------------------------------------------------------------------
-
-@dataclass
-class Loaded:
-    """A score and everything it includes, parsed; ``items`` is the merged top level."""
-
-    main: ast.Score
-    files: dict[str, ast.Score]  # path -> parsed file, main first
-    texts: dict[str, str]  # path -> text (for caret lines)
-    items: list = field(default_factory=list)
-    diagnostics: list[Diagnostic] = field(default_factory=list)  # include problems
-
-    @property
-    def path(self) -> str | None:
-        return self.main.path
-
-
-def _read_file(path: str) -> bytes:
-    return Path(path).read_bytes()
-
-
-def load(path: str | os.PathLike, read: Callable[[str], bytes] | None = None) -> Loaded:
-    """Parse ``path`` and, recursively, the files it includes (each once; a cycle is an error).
-
-    ``read`` maps a path to its bytes (default: the file system), so tests and editors can supply
-    unsaved text. A syntax error in any file raises ScoreError (exit code 2); a missing main file
-    raises GdanceError.
-    """
-    read = read or _read_file
-    path = str(path)
-    try:
-        data = read(path)
-    except (OSError, ValueError) as e:
-        raise GdanceError(f"cannot read score: {getattr(e, 'strerror', None) or e}", path=path) from None
-    return _load(parse(data, path), data, read)
-
-
-def load_text(text: str | bytes, path: str | None = None, read: Callable[[str], bytes] | None = None) -> Loaded:
-    """Like :func:`load` for text in memory; includes are resolved relative to ``path`` (or the cwd)."""
-    return _load(parse(text, path), text, read or _read_file)
-
-
-def _load(main: ast.Score, data, read) -> Loaded:
-    from .parser import decode_source
-
-    key = main.path or "<score>"
-    loaded = Loaded(main, {key: main}, {key: decode_source(data, main.path)})
-    active = [_norm(main.path) if main.path else None]
-    loaded.items = _expand(main, loaded, read, active)
-    return loaded
-
-
-def _norm(p: str) -> str:
-    return os.path.normcase(os.path.abspath(p))
-
-
-def _expand(score: ast.Score, loaded: Loaded, read, active: list) -> list:
-    out = []
-    base = os.path.dirname(score.path) if score.path else os.getcwd()
-    for item in score.items:
-        if not isinstance(item, ast.Include):
-            out.append(item)
-            continue
-        target = os.path.join(base, item.path)
-        norm = _norm(target)
-        if norm in active:
-            chain = [os.path.basename(p) for p in active if p] + [os.path.basename(target)]
-            loaded.diagnostics.append(_diag(loaded.texts, item.pos, f"include cycle: {' -> '.join(chain)}",
-                                            "an include chain that never comes back to a file already including it"))
-            continue
-        if any(_norm(p) == norm for p in loaded.files if p != "<score>"):
-            continue  # already included elsewhere: each file's definitions are made once
-        try:
-            data = read(target)
-        except (OSError, ValueError) as e:  # ValueError: a path the system cannot name (NUL)
-            reason = getattr(e, "strerror", None) or str(e)
-            loaded.diagnostics.append(_diag(loaded.texts, item.pos, f"cannot include \"{item.path}\": {reason}",
-                                            f"a score file relative to {base or '.'}"))
-            continue
-        sub = parse(data, target)
-        from .parser import decode_source
-
-        loaded.files[target] = sub
-        loaded.texts[target] = decode_source(data, target)
-        out.extend(_expand(sub, loaded, read, active + [norm]))
-    return out
-
-
-def _diag(texts: dict, pos: ast.Pos, message: str, expected: str | None = None) -> Diagnostic:
-    text = texts.get(pos.path or "<score>")
-    line = None
-    if text is not None and pos.line:
-        lines = text.split("\n")
-        line = lines[pos.line - 1] if pos.line <= len(lines) else ""
-    return Diagnostic(message, pos.path or "<score>", pos.line or None, pos.column or None, line, expected, MEANING)
-
-
-# ---- catalogs ---------------------------------------------------------------------------------------
-
-def read_catalog(corpus: str, base_dir: str | None = None) -> Catalog:
-    """The catalog of a corpus: ``default`` (the embedded corpus) or a path (relative to ``base_dir``).
-
-    Uses ``corpus.store.read_catalog`` (h5py only). A missing store module or file is a GdanceError.
-    """
-    try:
-        from corpus import store  # lazy: h5py only, but not needed to parse or format
-    except ImportError as e:
-        raise GdanceError(f"cannot read the corpus catalog: the corpus store is not available ({e})") from None
-    if corpus == "default":
-        path = getattr(store, "DEFAULT_CORPUS", None)
-        if path is None or not os.path.exists(str(path)):
-            raise GdanceError("the embedded default corpus is missing (build it, or pass --corpus PATH)",
-                              path=None if path is None else str(path))
-    else:
-        path = corpus if os.path.isabs(corpus) or base_dir is None else os.path.join(base_dir, corpus)
-        if not os.path.exists(path):
-            raise GdanceError("corpus file not found", path=path)
-    return store.read_catalog(str(path))
-
-
-# ---- the checker ------------------------------------------------------------------------------------
 
 @dataclass
 class _VoiceCtx:
@@ -275,7 +84,7 @@ class _Checker:
     # -- reporting
     def error(self, node, message: str, expected: str | None = None) -> None:
         pos = node.pos if hasattr(node, "pos") else node
-        self.diags.append(_diag(self.loaded.texts, pos, message, expected))
+        self.diags.append(diagnostic(self.loaded.texts, pos, message, expected))
 
     def fail(self, node, message: str, expected: str | None = None):
         self.error(node, message, expected)
@@ -372,8 +181,8 @@ class _Checker:
         if s.key in layer:
             self.error(s, f"{s.key} is set twice here", f"one {s.key} (first at {_where(layer[s.key].pos)})")
             return
-        if s.key in _RATE_KEYS:
-            other = [k for k in _RATE_KEYS if k in layer]
+        if s.key in RATE_KEYS:
+            other = [k for k in RATE_KEYS if k in layer]
             if other:
                 self.error(s, f"{s.key} and {other[0]} are both set here",
                            f"one of density, hop or overlap ({other[0]} at {_where(layer[other[0]].pos)})")
@@ -409,7 +218,7 @@ class _Checker:
         return result
 
     # -- values
-    def value(self, node, param: _Param, as_int: bool = False) -> S.Signal | None:
+    def value(self, node, param: Param, as_int: bool = False) -> S.Signal | None:
         """A checked, clipped signal for a parameter, or None (problem recorded)."""
         try:
             sig, dim = self.val(node)
@@ -418,17 +227,17 @@ class _Checker:
         except _Fail:
             return None
 
-    def constant(self, node, param: _Param) -> float | None:
+    def constant(self, node, param: Param) -> float | None:
         sig = self.value(node, param)
         if sig is None:
             return None
         if not isinstance(sig, S.Const):
             self.error(node, f"{param.what} must be a constant",
-                       f"{_dim_words(param.dim)} that does not change over time")
+                       f"{dimension_words(param.dim)} that does not change over time")
             return None
         return sig.value
 
-    def coerce(self, node, dim, param: _Param) -> None:
+    def coerce(self, node, dim, param: Param) -> None:
         if dim == param.dim or dim == NUM:
             return
         hint = ""
@@ -436,25 +245,25 @@ class _Checker:
             hint = " (a rate such as 8/s belongs in density)"
         elif param.dim == RATE and dim == TIME:
             hint = " (a time between grains belongs in hop)"
-        self.fail(node, f"{param.what} needs {_dim_words(param.dim)}, but this is {_dim_words(dim)}{hint}",
-                  f"{_dim_words(param.dim)} ({_DIM_UNITS.get(param.dim, 'a unit')})")
+        self.fail(node, f"{param.what} needs {dimension_words(param.dim)}, but this is {dimension_words(dim)}{hint}",
+                  f"{dimension_words(param.dim)} ({DIMENSION_UNITS.get(param.dim, 'a unit')})")
 
-    def in_range(self, node, sig: S.Signal, p: _Param) -> S.Signal:
+    def in_range(self, node, sig: S.Signal, p: Param) -> S.Signal:
         lo, hi = sig.bounds()
         if isinstance(sig, S.Const):
             v = sig.value
             bad = (v < p.lo or (p.lo_open and v <= p.lo) or v > p.hi or (p.hi_open and v >= p.hi)
                    or not math.isfinite(v))
             if bad:
-                self.fail(node, f"{p.what} must be {p.words()}, got {_fmt(v)}", f"{p.what} {p.words()}")
+                self.fail(node, f"{p.what} must be {p.words()}, got {format_number(v)}", f"{p.what} {p.words()}")
             if p.whole and not float(v).is_integer():
-                self.fail(node, f"{p.what} must be a whole number, got {_fmt(v)}", "a whole number")
+                self.fail(node, f"{p.what} must be a whole number, got {format_number(v)}", "a whole number")
             return sig
         too_low = math.isfinite(lo) and (lo < p.lo or (p.lo_open and lo <= p.lo))
         too_high = math.isfinite(hi) and (hi > p.hi or (p.hi_open and hi >= p.hi))
         if too_low or too_high:
-            self.fail(node, f"{p.what} must stay {p.words()}, but this can reach {_fmt(lo if too_low else hi)} "
-                            f"(its range is {_fmt(lo)}..{_fmt(hi)})", f"values {p.words()}")
+            self.fail(node, f"{p.what} must stay {p.words()}, but this can reach {format_number(lo if too_low else hi)} "
+                            f"(its range is {format_number(lo)}..{format_number(hi)})", f"values {p.words()}")
         if not (math.isfinite(lo) and math.isfinite(hi)):
             c = p.clip or (p.lo, p.hi)
             sig = S.Clip(sig, c[0], c[1])
@@ -496,7 +305,7 @@ class _Checker:
             return S.Const(v), ANGLE
         if unit == "rad":
             return S.Const(math.degrees(v)), ANGLE
-        self.fail(n, f"unknown unit '{unit}'", _DIM_UNITS[TIME])  # pragma: no cover (the grammar stops it)
+        self.fail(n, f"unknown unit '{unit}'", DIMENSION_UNITS[TIME])  # pragma: no cover (the grammar stops it)
 
     def v_Name(self, n: ast.Name):
         let = self.lets.get(n.name)
@@ -537,21 +346,21 @@ class _Checker:
         dims = {d for _, d in parts if d != NUM}
         if len(dims) > 1:
             (n1, d1), (n2, d2) = [(x, d) for x, d in parts if d != NUM][:2]
-            self.fail(node, f"{what} mixes {_dim_words(d1)} and {_dim_words(d2)}", "values of one kind")
+            self.fail(node, f"{what} mixes {dimension_words(d1)} and {dimension_words(d2)}", "values of one kind")
         return dims.pop() if dims else NUM
 
     def time_const(self, node, what: str, allow_after_end: bool = False) -> float:
         sig, dim = self.val(node)
         if dim not in (TIME, NUM):
-            self.fail(node, f"{what} must be a time, but this is {_dim_words(dim)}", f"a time ({_DIM_UNITS[TIME]})")
+            self.fail(node, f"{what} must be a time, but this is {dimension_words(dim)}", f"a time ({DIMENSION_UNITS[TIME]})")
         if not isinstance(sig, S.Const):
             self.fail(node, f"{what} must be a constant time", "a time such as 10s or 4 beats")
         v = sig.value
         if v < 0:
-            self.fail(node, f"{what} must not be negative, got {_fmt(v)}s", "a time of 0s or later")
+            self.fail(node, f"{what} must not be negative, got {format_number(v)}s", "a time of 0s or later")
         if self.duration is not None and v > self.duration + 1e-9 and not allow_after_end:
-            self.fail(node, f"{what} {_fmt(v)}s is after the end of the score ({_fmt(self.duration)}s)",
-                      f"a time between 0s and {_fmt(self.duration)}s")
+            self.fail(node, f"{what} {format_number(v)}s is after the end of the score ({format_number(self.duration)}s)",
+                      f"a time between 0s and {format_number(self.duration)}s")
         return v
 
     def span(self, rng: ast.Range, what: str) -> tuple[float, float]:
@@ -559,7 +368,7 @@ class _Checker:
         lo = self.time_const(lo_node, f"the start of {what}")
         hi = self.time_const(hi_node, f"the end of {what}")
         if hi < lo:
-            self.fail(rng, f"{what} ends ({_fmt(hi)}s) before it starts ({_fmt(lo)}s)", "start..end with start <= end")
+            self.fail(rng, f"{what} ends ({format_number(hi)}s) before it starts ({format_number(lo)}s)", "start..end with start <= end")
         return lo, hi
 
     def curve(self, c: ast.Curve | None) -> S.Curve:
@@ -572,10 +381,10 @@ class _Checker:
                 self.fail(c.param, f"the {c.kind} curve's parameter must be a constant number", "a number")
             param = sig.value
             if c.kind == "exp" and not -50 <= param <= 50:
-                self.fail(c.param, f"exp curvature must be between -50 and 50, got {_fmt(param)}",
+                self.fail(c.param, f"exp curvature must be between -50 and 50, got {format_number(param)}",
                           "a curvature -50..50")
             if c.kind == "step" and (not param.is_integer() or not 1 <= param <= 1000):
-                self.fail(c.param, f"step count must be a whole number 1..1000, got {_fmt(param)}", "a count of stairs")
+                self.fail(c.param, f"step count must be a whole number 1..1000, got {format_number(param)}", "a count of stairs")
         return S.Curve(c.kind, param)
 
     def v_Ramp(self, n: ast.Ramp):
@@ -590,8 +399,8 @@ class _Checker:
         for bp in n.points:
             t = self.time_const(bp.time, "an envelope breakpoint")
             if times and t < times[-1]:
-                self.fail(bp.time, f"envelope breakpoints must not go back in time ({_fmt(t)}s after "
-                                   f"{_fmt(times[-1])}s)", "breakpoint times in order")
+                self.fail(bp.time, f"envelope breakpoints must not go back in time ({format_number(t)}s after "
+                                   f"{format_number(times[-1])}s)", "breakpoint times in order")
             sig, dim = self.val(bp.level)
             times.append(t)
             levels.append(sig)
@@ -604,7 +413,7 @@ class _Checker:
             return None
         v = self.time_const(e.time, "every", allow_after_end=True)
         if v < 1e-3:
-            self.fail(e.time, f"every must be at least 1ms, got {_fmt(v)}s", "a span of 1ms or more, or event")
+            self.fail(e.time, f"every must be at least 1ms, got {format_number(v)}s", "a span of 1ms or more, or event")
         return v
 
     def v_Seq(self, n: ast.Seq):
@@ -625,7 +434,7 @@ class _Checker:
         hi, dh = self.val(hi_node)
         dim = self.unify(rng, [(lo_node, dl), (hi_node, dh)], what)
         if isinstance(lo, S.Const) and isinstance(hi, S.Const) and hi.value < lo.value:
-            self.fail(rng, f"{what}'s range goes down ({_fmt(lo.value)}..{_fmt(hi.value)})", "low..high")
+            self.fail(rng, f"{what}'s range goes down ({format_number(lo.value)}..{format_number(hi.value)})", "low..high")
         return lo, hi, dim
 
     def v_Uniform(self, n: ast.Uniform):
@@ -659,7 +468,7 @@ class _Checker:
             self.unify(n.start, [(n.range, dim), (n.start, d)], "brown's start")
             if not isinstance(s, S.Const) or not lo.value <= s.value <= hi.value:
                 self.fail(n.start, "brown's start must be a constant inside its range",
-                          f"a value between {_fmt(lo.value)} and {_fmt(hi.value)}")
+                          f"a value between {format_number(lo.value)} and {format_number(hi.value)}")
             start = s.value
         return S.Brown(lo.value, hi.value, step, start, self.every(n.every)), dim
 
@@ -668,7 +477,7 @@ class _Checker:
         if dr not in (RATE, NUM) or not isinstance(rate, S.Const):
             self.fail(n.rate, "lfo's rate must be a constant rate", "a rate such as 0.5/s or 2/beat")
         if not 0 < rate.value <= 1000:
-            self.fail(n.rate, f"lfo's rate must be greater than 0 and at most 1000/s, got {_fmt(rate.value)}",
+            self.fail(n.rate, f"lfo's rate must be greater than 0 and at most 1000/s, got {format_number(rate.value)}",
                       "a rate 0..1000/s")
         lo, hi, dim = self.range_vals(n.range, "lfo")
         phase = 0.0
@@ -682,10 +491,10 @@ class _Checker:
     def v_Midi(self, n: ast.Midi):
         cc = n.cc.value
         if not cc.is_integer() or not 0 <= cc <= 127:
-            self.fail(n.cc, f"a controller number must be a whole number 0..127, got {_fmt(cc)}", "cc 0..127")
+            self.fail(n.cc, f"a controller number must be a whole number 0..127, got {format_number(cc)}", "cc 0..127")
         ch = 1.0 if n.channel is None else n.channel.value
         if not ch.is_integer() or not 1 <= ch <= 16:
-            self.fail(n.channel, f"a MIDI channel must be a whole number 1..16, got {_fmt(ch)}", "ch 1..16")
+            self.fail(n.channel, f"a MIDI channel must be a whole number 1..16, got {format_number(ch)}", "ch 1..16")
         lo_node, hi_node = _range_ends(n.range)
         lo, dl = self.val(lo_node)
         hi, dh = self.val(hi_node)
@@ -698,8 +507,8 @@ class _Checker:
             self.unify(n.default, [(n.range, dim), (n.default, dd)], "the controller's default")
             a, b = sorted((lo.value, hi.value))
             if not a - 1e-12 <= d.value <= b + 1e-12:
-                self.fail(n.default, f"the default {_fmt(d.value)} is outside the controller's range "
-                                     f"{_fmt(lo.value)}..{_fmt(hi.value)}", "a default inside the range")
+                self.fail(n.default, f"the default {format_number(d.value)} is outside the controller's range "
+                                     f"{format_number(lo.value)}..{format_number(hi.value)}", "a default inside the range")
             default = d.value
         return S.Midi(int(ch), int(cc), lo.value, hi.value, self.curve(n.curve), default), dim
 
@@ -820,7 +629,7 @@ class _Checker:
             source = P.OffsetSource(source, amount) if amount is not None else None
         self.edges[qual] = ctx.edges
         # rate of events
-        rate_setting = next((layer_[k] for layer_ in layers for k in _RATE_KEYS if k in layer_), None)
+        rate_setting = next((layer_[k] for layer_ in layers for k in RATE_KEYS if k in layer_), None)
         if rate_setting is None:
             rate_from = "default"
             density = S.Const(DEFAULT_OVERLAP / grain_seconds) if grain_seconds else S.Const(1.0)
@@ -837,7 +646,7 @@ class _Checker:
                 g = grain_seconds or 1.0
                 density = S.Const(sig.value / g) if isinstance(sig, S.Const) else S.BinOp("*", sig, S.Const(1.0 / g))
                 if isinstance(density, S.Const) and density.value > 1000:
-                    self.error(rate_setting.value, f"overlap {_fmt(sig.value)} makes {_fmt(density.value)} grains "
+                    self.error(rate_setting.value, f"overlap {format_number(sig.value)} makes {format_number(density.value)} grains "
                                "per second, more than 1000", "a smaller overlap")
         jitter = self.param_setting(layers, "jitter", S.Const(0.0))
         gain = self.param_setting(layers, "gain", S.Const(1.0))
@@ -870,7 +679,7 @@ class _Checker:
                 params[name] = S.Const(p.default)
                 continue
             hi = p.high if math.isfinite(p.high) else 1e6
-            param = _Param(f"{w.family}'s {name}", NUM, p.low, hi, p.low_open, p.high_open and math.isfinite(p.high),
+            param = Param(f"{w.family}'s {name}", NUM, p.low, hi, p.low_open, p.high_open and math.isfinite(p.high),
                            clip=(p.low + (1e-3 if p.low_open else 0.0), hi - (1e-3 if p.high_open else 0.0)))
             sig = self.value(given[name], param)
             params[name] = sig if sig is not None else S.Const(p.default)
@@ -936,11 +745,11 @@ class _Checker:
             else:
                 start, end = 0.0, take.duration
             if end <= start:
-                self.fail(node.span, f"the take range ends ({_fmt(end)}s) before it starts ({_fmt(start)}s)",
+                self.fail(node.span, f"the take range ends ({format_number(end)}s) before it starts ({format_number(start)}s)",
                           "start..end with start < end")
             if ctx.grain_seconds is not None and end - start < ctx.grain_seconds - 1e-9:
-                self.fail(node.span or node, f"the take range is {_fmt(end - start)}s, shorter than one grain of "
-                          f"scale {ctx.scale.name} ({_fmt(ctx.grain_seconds)}s)", "a longer range")
+                self.fail(node.span or node, f"the take range is {format_number(end - start)}s, shorter than one grain of "
+                          f"scale {ctx.scale.name} ({format_number(ctx.grain_seconds)}s)", "a longer range")
             rate = S.Const(1.0) if node.rate is None else self.value(node.rate, PARAMS["rate"])
             at = 0.0 if node.at is None else self.time_const(node.at, "at")
             if rate is None:
@@ -1000,8 +809,8 @@ class _Checker:
             self.fail(node, f"{what} must be a constant time", "a time such as 12s")
         v = sig.value
         if not 0 <= v <= take.duration + 1e-9:
-            self.fail(node, f"{what} {_fmt(v)}s is outside take {take.name} (0s..{_fmt(round(take.duration, 3))}s)",
-                      f"a time between 0s and {_fmt(round(take.duration, 3))}s")
+            self.fail(node, f"{what} {format_number(v)}s is outside take {take.name} (0s..{format_number(round(take.duration, 3))}s)",
+                      f"a time between 0s and {format_number(round(take.duration, 3))}s")
         return v
 
     def ref(self, node: ast.Ref, ctx: _VoiceCtx, unused_let: bool):

@@ -1,7 +1,7 @@
 """Regenerate the golden renders: ``python tests/golden/regenerate.py``.
 
 Renders the first GOLDEN_SECONDS of every shipped score on the embedded default corpus and
-writes ``tests/golden/<score>.npz`` (engine.output's .npz layout). Review before committing:
+writes ``tests/golden/<score>.npz`` (engine.rendering.output's .npz layout). Review before committing:
 ``python tests/golden/regenerate.py --diff`` prints, per score and dancer, how far the new
 render is from the committed golden (max geodesic degrees, max root offset / figure height),
 and writes nothing.
@@ -26,7 +26,7 @@ def render_short(score: Path):
     from engine.api import load_score, render
 
     program = load_score(score)
-    return render(program, duration=GOLDEN_SECONDS).dancers
+    return render(program, duration=GOLDEN_SECONDS)
 
 
 def differences(new: dict, old: dict, height: float) -> dict[str, tuple[float, float]]:
@@ -47,7 +47,7 @@ def differences(new: dict, old: dict, height: float) -> dict[str, tuple[float, f
 
 def main(argv: list[str] | None = None) -> int:
     from corpus.fk import figure_height
-    from engine.output import read_dancers_npz, write_dancers_npz
+    from engine.rendering.output import read_dancers_npz, write_dancers_npz
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--diff", action="store_true", help="compare with the committed goldens, write nothing")

@@ -22,7 +22,8 @@ import math
 
 import numpy as np
 
-__all__ = ["WALK_MODES", "random_walk", "random_walk_chunk", "offset_trajectory", "interpolate", "sample_trajectory"]
+__all__ = ["WALK_MODES", "random_walk", "random_walk_chunk", "offset_trajectory", "interpolate", "sample_trajectory",
+           "unit_directions", "noise_gain", "limited_walk"]
 
 #: Smoothing modes of :func:`random_walk`.
 WALK_MODES = ("position", "velocity", "acceleration")
@@ -37,14 +38,14 @@ def _vector(name: str, v) -> np.ndarray:
     return a
 
 
-def _unit_directions(rng: np.random.Generator, n: int, d: int) -> np.ndarray:
+def unit_directions(rng: np.random.Generator, n: int, d: int) -> np.ndarray:
     """``(n, d)`` independent directions, uniform on the unit sphere."""
     u = rng.standard_normal((n, d))
     norm = np.linalg.norm(u, axis=1, keepdims=True)
     return u / np.where(norm > 0, norm, 1.0)
 
 
-def _noise_gain(mode: str, smoothing: float) -> float:
+def noise_gain(mode: str, smoothing: float) -> float:
     """Gain on unit noise that gives a stationary RMS move of 1 per step."""
     s = smoothing
     if mode == "position":
@@ -114,10 +115,10 @@ def random_walk(
         raise TypeError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
 
     d = s.size
-    noise = _unit_directions(rng, steps - 1, d) * (step_arr[1:, None] * _noise_gain(mode, smoothing))
+    noise = unit_directions(rng, steps - 1, d) * (step_arr[1:, None] * noise_gain(mode, smoothing))
     if lim_arr is None or np.all(np.isinf(lim_arr)):
         return _free_walk(s, noise, mode, smoothing)
-    return _limited_walk(s, noise, mode, smoothing, lim_arr[1:])
+    return limited_walk(s, noise, mode, smoothing, lim_arr[1:])
 
 
 def _leaky(x: np.ndarray, s: float) -> np.ndarray:
@@ -142,7 +143,7 @@ def _free_walk(s: np.ndarray, noise: np.ndarray, mode: str, smoothing: float) ->
     return out
 
 
-def _limited_walk(s: np.ndarray, noise: np.ndarray, mode: str, smoothing: float, limits: np.ndarray) -> np.ndarray:
+def limited_walk(s: np.ndarray, noise: np.ndarray, mode: str, smoothing: float, limits: np.ndarray) -> np.ndarray:
     """The reflected walk; ``limits[t]`` (or one number) is the limit for the move into row ``t + 1``."""
     n = noise.shape[0]
     limits = np.broadcast_to(np.asarray(limits, dtype=np.float64), (n,))
@@ -183,7 +184,7 @@ def random_walk_chunk(state: dict, steps: int, step, rng: np.random.Generator, d
     if n == 0:
         state.setdefault("x", np.zeros(dim)); state.setdefault("v", np.zeros(dim)); state.setdefault("a", np.zeros(dim))
         return out
-    noise = _unit_directions(rng, n, dim) * (step_arr[skip:, None] * _noise_gain(mode, smoothing))
+    noise = unit_directions(rng, n, dim) * (step_arr[skip:, None] * noise_gain(mode, smoothing))
     x = state.get("x", np.zeros(dim))
     v = state.get("v", np.zeros(dim))
     a = state.get("a", np.zeros(dim))

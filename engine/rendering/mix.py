@@ -109,7 +109,7 @@ class GrainEvent:
     rotations : ``(L, J, 4)`` heading-free local rotations (unit quaternions).
     root_height : ``(L,)``; root_velocity : ``(L, 3)`` heading frame, units/s; yaw_rate :
         ``(L,)`` rad/s -- the fields of :class:`corpus.grains.Features`.
-    window : ``(L,)`` amounts in [0, 1] (:func:`engine.windows.window`).
+    window : ``(L,)`` amounts in [0, 1] (:func:`engine.score.windows.window`).
     gain : scales the window, ``>= 0`` (a voice weight). Amounts above 1 are allowed and weigh
         the grain more against other grains; they hide the base like an amount of 1.
     """

@@ -11,7 +11,7 @@ own takes, so every number has a reference:
   of each foot joint (:func:`foot_joints`) on the frames where it is at floor height (the
   lowest height the foot reaches, plus :data:`CONTACT_TOLERANCE` figure heights).
 * **Novelty** -- is it new movement or a replay? The rendered motion is cut into grains the
-  way the corpus was (:func:`encode_motion`) and :func:`nearest_distances` gives each
+  way the corpus was (:func:`~engine.views.encoding.encode_motion`) and :func:`nearest_distances` gives each
   grain's latent distance to its nearest corpus grain: ~0 for a replay of a take.
 
 A rendered BVH or ``.npz`` does not record which grains were looked up or decoded, so the
@@ -31,9 +31,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from corpus.errors import CorpusError, GdanceError
+from corpus.errors import GdanceError
 from corpus.fk import figure_height, fk_motion
 from corpus.motion import Motion
+from engine.rendering.output import read_render
+from engine.views.encoding import encode_motion
 
 if TYPE_CHECKING:
     from corpus.store import Corpus
@@ -44,12 +46,10 @@ __all__ = [
     "Report",
     "SkateStats",
     "build_report",
-    "encode_motion",
     "foot_joints",
     "foot_skating",
     "joint_speeds",
     "nearest_distances",
-    "read_render",
     "report_html",
     "speed_percentiles",
     "write_report",
@@ -162,44 +162,6 @@ def nearest_distances(queries: np.ndarray, corpus_latents: np.ndarray | None = N
     return out
 
 
-def read_render(path: str | os.PathLike) -> dict[str, Motion]:
-    """The dancers of a rendered ``.bvh`` (or any BVH) or ``.npz`` file: name -> Motion."""
-    from engine.output import read_dancers_bvh, read_dancers_npz
-
-    suffix = Path(path).suffix.lower()
-    if suffix == ".npz":
-        return read_dancers_npz(path)
-    if suffix == ".bvh":
-        if not Path(path).is_file():
-            raise GdanceError("file not found", str(path))
-        return read_dancers_bvh(path)
-    raise GdanceError(f"a render is a .bvh or .npz file (found '{suffix or 'no extension'}')", str(path))
-
-
-def encode_motion(corpus: Corpus, motion: Motion, scale: str | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Cut ``motion`` into grains as the corpus cut its takes and encode them.
-
-    The motion is resampled to the corpus frame rate if needed (no trim: a render has no
-    blend-in), turned into heading-free features (:func:`corpus.grains.motion_features`),
-    cut into the scale's grain length every ``hop`` frames and encoded with the scale's
-    model. Returns latents ``(N, D)`` float32 and each grain's start time ``(N,)`` in
-    seconds. The skeleton must have the corpus's joints (a dancer of a render from it).
-    """
-    from corpus.grains import cut_grains, motion_features
-    from corpus.resample import resample
-
-    s = corpus.scale(scale)
-    if tuple(motion.skeleton.names) != tuple(corpus.skeleton.names):
-        raise CorpusError(f"dancer {motion.name!r} has {motion.skeleton.num_joints} joints that are not the "
-                          f"corpus's {corpus.skeleton.num_joints} (render it from this corpus)", path=corpus._src)
-    m = motion if abs(motion.fps - corpus.fps) < 1e-9 else resample(motion, corpus.fps)
-    grains = cut_grains(motion_features(m), s.length, s.hop)
-    if len(grains) == 0:
-        return np.zeros((0, s.latent_dim), np.float32), np.zeros(0)
-    return corpus.model(s.name).encode(grains), grains.starts / float(corpus.fps)
-
-
-# --- the report ---------------------------------------------------------------------------
 @dataclass
 class DancerReport:
     """The numbers of one dancer (see :func:`build_report`)."""
@@ -295,7 +257,7 @@ def _figures(rep: Report, corpus: Corpus) -> list[tuple[str, str, str]]:
     """(title, caption, data URI) of each figure."""
     from matplotlib.figure import Figure
 
-    from engine.preview import DANCER_COLORS
+    from engine.views.figures import DANCER_COLORS
 
     figs = []
     # 1. Joint speed distribution vs the corpus.
@@ -347,7 +309,7 @@ def _figures(rep: Report, corpus: Corpus) -> list[tuple[str, str, str]]:
     figs.append(("Novelty", (f"Latent distance (scale {rep.scale}) of each rendered grain to its nearest corpus "
                  "grain: 0 is a replay of recorded movement."), _png_data_uri(fig)))
     # 4. Where in the corpus: the map with the render's grains.
-    from engine.views import draw_map
+    from engine.views.maps import draw_map
 
     fig = draw_map(corpus, rep.scale, method="pca", color="take",
                    render={d.name: d.latents for d in rep.dancers}, width=1000, height=720)

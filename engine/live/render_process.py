@@ -1,13 +1,13 @@
 """A performance rendered in a child process: the live loop keeps a core and the GIL to itself.
 
-:meth:`engine.performance.Performance.start` with ``process=True`` (what ``gdance live``
+:meth:`engine.live.performance.Performance.start` with ``process=True`` (what ``gdance live``
 uses) renders in a child process instead of on a thread of the loop's process. Why: the
 block renderer is mostly Python (scheduling, signals, mixing: many small numpy calls), and a
 render thread shares the interpreter lock with the frame loop. On a fast machine the thread
-keeps up anyway; on a 2.0 GHz server core (AMD EPYC Zen 1, session 9) it could not -- the loop
-must have the lock to compute every frame on time, the renderer pauses around the deadlines
-to let it, and what remained of the core rendered the duet with its density on a MIDI knob
-at 0.7x real time. A process has its own interpreter and core.
+keeps up anyway; on a 2.0 GHz server core (AMD EPYC Zen 1) it does not -- the loop must have
+the lock to compute every frame on time, the renderer pauses around the deadlines to let it,
+and what remains of the core renders the duet with its density on a MIDI knob at 0.7x real
+time. A process has its own interpreter and core.
 
 Protocol (one duplex pipe; messages are tuples, in order on each side):
 
@@ -20,7 +20,7 @@ child -> parent
     ``k0 .. k0 + n - 1`` rendered with the changes up to ``gen``; ``("started",)`` once it
     caught up with the parent; ``("error", is_gdance_error, type_name, message)``.
 
-The child runs an ordinary stepped :class:`~engine.performance.Performance` of the same
+The child runs an ordinary stepped :class:`~engine.live.performance.Performance` of the same
 program, corpus, seed and changes, so its frames are the frames the parent would render
 (tests compare them with the offline render). Each side invalidates frames the same way: a
 change at score time ``t`` drops the output frames that read timeline frames at or after
@@ -40,7 +40,7 @@ import numpy as np
 
 from corpus.errors import GdanceError
 
-__all__ = ["RenderProcess"]
+__all__ = ["RenderProcess", "RenderChild"]
 
 #: Timeline frames of the child's urgent blocks (fewer than URGENT frames ready; the render
 #: thread's are 1). A block costs ~6 ms plus ~2 ms a frame on a 2 GHz core: one-frame blocks
@@ -63,17 +63,15 @@ def _serve(conn, spec: dict) -> None:
         # real-time process that renders without pause would take a core from everything else.
         if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        from engine.performance import Performance
-
-        perf = Performance(spec["program"], spec["corpus"], seed=spec["seed"], duration=spec["duration"],
-                           block=spec["block"], control_delay=spec["control_delay"], ahead=spec["live_ahead"],
-                           live_ahead=spec["live_ahead"])
+        perf = spec["performance"](spec["program"], spec["corpus"], seed=spec["seed"], duration=spec["duration"],
+                                   block=spec["block"], control_delay=spec["control_delay"],
+                                   ahead=spec["live_ahead"], live_ahead=spec["live_ahead"])
         for t, ch, cc, v in spec["changes"]:
             perf.set_controller(ch, cc, v, t)
         while perf.frame < spec["frame"]:
             perf.next_frame()
         perf.prepare()
-        _Child(conn, perf, spec["gen"]).run()
+        RenderChild(conn, perf, spec["gen"]).run()
     except BaseException as e:  # noqa: BLE001 -- reported to the parent, which raises it
         try:
             conn.send(("error", isinstance(e, GdanceError), type(e).__name__, str(e)))
@@ -84,10 +82,13 @@ def _serve(conn, spec: dict) -> None:
 
 
 class _Superseded(Exception):
-    """Raised between the stages of a block that a change has made useless (:meth:`_Child.between_stages`)."""
+    """Raised between the stages of a block that a change has made useless (:meth:`RenderChild.between_stages`)."""
 
 
-class _Child:
+class RenderChild:
+    """The child's side: steps ``perf`` ahead of the parent, sends its frames, applies the parent's
+    changes between the stages of a block (module docstring)."""
+
     def __init__(self, conn, perf, gen: int):
         self.conn, self.perf, self.gen = conn, perf, gen
         self.sent = perf.frame  # frames perf.frame .. sent - 1 were sent with the current changes
@@ -96,7 +97,7 @@ class _Child:
         self.stopping = False
         self.aborted = 0          # blocks given up because a change reached them
         self.catching_up = False  # a block rendered inside catch_up is never given up
-        perf._stream.pause = self.between_stages
+        perf.stream.pause = self.between_stages
         perf.urgent_block = URGENT_BLOCK
 
     def between_stages(self) -> None:
@@ -105,31 +106,31 @@ class _Child:
         and finishing it first -- a block with a decode takes 30 ms on a 2 GHz core -- would
         leave the frame the change reaches too little of the control delay to be re-rendered."""
         self.receive(0.0, in_block=True)
-        first = self.perf._pending
-        if first is not None and first < self.perf._block_span[1] and not self.catching_up:
+        first = self.perf.pending
+        if first is not None and first < self.perf.block_span[1] and not self.catching_up:
             raise _Superseded
 
     def run(self) -> None:
         perf = self.perf
         while True:
             self.send_frames()
-            busy = perf._pending is not None or (not perf._stream.done and len(perf._ready) < perf.live_ahead)
+            busy = perf.pending is not None or (not perf.stream.done and len(perf.ready) < perf.live_ahead)
             if not self.started and not busy:
                 self.conn.send(("started",))
                 self.started = True
             # Wait for the parent only when there is nothing to render.
             if not self.receive(0.0 if busy else None):
                 return
-            if perf._stream.done and perf._finished_after_changes():
+            if perf.stream.done and perf.finished_after_changes():
                 continue
-            if perf._pending is not None or len(perf._ready) < perf.live_ahead:
+            if perf.pending is not None or len(perf.ready) < perf.live_ahead:
                 try:
-                    perf._render_block(None)
+                    perf.render_block(None)
                 except _Superseded:
                     # Back to the block's start (its snapshot); the next block takes the change
                     # and goes back as far as it reaches.
-                    _, _, state = perf._snaps.pop()
-                    perf._stream.restore(state)
+                    _, _, state = perf.snapshots.pop()
+                    perf.stream.restore(state)
                     self.aborted += 1
                 self.catch_up()
             if self.stopping:
@@ -154,7 +155,7 @@ class _Child:
                 perf.set_controller(ch, cc, v, t)
                 self.gen = gen
                 k = perf.frame
-                while k in perf._ready:
+                while k in perf.ready:
                     k += 1
                 self.sent = min(self.sent, k)
             elif kind == "pulled":
@@ -180,11 +181,11 @@ class _Child:
     def send_frames(self) -> None:
         perf = self.perf
         k = self.sent = max(self.sent, perf.frame)
-        while k in perf._ready:
+        while k in perf.ready:
             k += 1
         if k == self.sent:
             return
-        poses = [perf._ready[i] for i in range(self.sent, k)]
+        poses = [perf.ready[i] for i in range(self.sent, k)]
         roots = np.stack([np.stack([p[0] for p in pose]) for pose in poses])
         rots = np.stack([np.stack([p[1] for p in pose]) for pose in poses])
         counters = (perf.renders, perf.blocks, perf.frames_rendered, perf.frames_rerendered, self.aborted)
@@ -201,8 +202,8 @@ def _child_error(msg: tuple) -> BaseException:
 class RenderProcess:
     """The parent's end of a performance rendered in a child process (module docstring).
 
-    Owned by a :class:`~engine.performance.Performance` (``perf``): frames arrive in
-    ``perf._ready``; ``perf``'s own stream only maps times to frames here.
+    Owned by a :class:`~engine.live.performance.Performance` (``perf``): frames arrive in
+    ``perf.ready``; ``perf``'s own stream only maps times to frames here.
     """
 
     def __init__(self, perf):
@@ -222,14 +223,16 @@ class RenderProcess:
             raise GdanceError("rendering in a process needs a corpus file (this corpus was built in memory)")
         ctx = multiprocessing.get_context("spawn")  # fork would copy torch's and the loop's threads
         parent, child = ctx.Pipe()
-        spec = {"program": perf.program, "corpus": str(path), "seed": perf.seed, "duration": perf.duration,
+        # The child builds the same kind of Performance: the class travels by reference (its
+        # module is imported in the child), so this module, used by that class, needs no import of it.
+        spec = {"performance": type(perf), "program": perf.program, "corpus": str(path), "seed": perf.seed, "duration": perf.duration,
                 "block": perf.block, "control_delay": perf.control_delay, "live_ahead": perf.live_ahead,
-                "changes": list(perf._timeline), "frame": perf.frame, "gen": self.gen}
+                "changes": list(perf.timeline), "frame": perf.frame, "gen": self.gen}
         self.proc = ctx.Process(target=_serve, args=(child, spec), name="gdance-render", daemon=True)
         self.proc.start()
         child.close()
         self.conn = parent
-        perf._ready.clear()  # the child sends every frame from the next one on
+        perf.ready.clear()  # the child sends every frame from the next one on
         if wait:
             end = _time.monotonic() + START_TIMEOUT_S
             try:
@@ -277,9 +280,9 @@ class RenderProcess:
                     reach = min(later) if later else None
                     for i in range(roots.shape[0]):
                         k = k0 + i
-                        if k < perf.frame or (reach is not None and perf._last_timeline_frame(k) >= reach):
+                        if k < perf.frame or (reach is not None and perf.last_timeline_frame(k) >= reach):
                             continue
-                        perf._ready[k] = [(roots[i, d], rots[i, d]) for d in range(roots.shape[1])]
+                        perf.ready[k] = [(roots[i, d], rots[i, d]) for d in range(roots.shape[1])]
                     # Changes the child has read no longer decide about frames in flight.
                     self.reaches = [(g, f) for g, f in self.reaches if g > gen]
                 elif kind == "started":
@@ -315,11 +318,11 @@ class RenderProcess:
     def wait_for(self, k: int) -> None:
         """Receive until output frame ``k`` is ready (raises if the child failed or died)."""
         perf = self.perf
-        while k not in perf._ready:
+        while k not in perf.ready:
             if self.error is not None:
                 self._raise()
             self.receive(0.5)
-            if k not in perf._ready and not self.proc.is_alive():
+            if k not in perf.ready and not self.proc.is_alive():
                 self.receive(0.0)
                 self._died()
 

@@ -6,7 +6,7 @@ gives one latent vector per event, ``(E, D)``:
 * ``follow take T a..b`` reads the take's latent trajectory -- the codes of its consecutive
   grains -- at take time ``a + integral of rate`` (linear between neighbouring grains);
 * ``take T @ t`` is one grain's code; ``origin`` the zero vector;
-* ``walk`` is a random walk (:func:`engine.navigate.random_walk`) around its origin, one step
+* ``walk`` is a random walk (:func:`engine.rendering.navigate.random_walk`) around its origin, one step
   per event, step and limit evaluated per event, reflected at ``limit``;
 * ``offset`` adds a value (every dimension) or a vector; ``interpolate``/``extrapolate`` mix two
   sources event by event;
@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 
 from corpus.errors import GdanceError
-from engine import navigate
+from engine.rendering import navigate
 from engine.score import program as P
 
 __all__ = ["VoiceTrajectory", "LatentContext", "evaluate_source", "take_time", "signal_values"]
@@ -33,10 +33,10 @@ __all__ = ["VoiceTrajectory", "LatentContext", "evaluate_source", "take_time", "
 
 def signal_values(sig, times: np.ndarray, rng, controllers, state: dict | None = None) -> np.ndarray:
     """``sig`` evaluated at ``times`` as float64, with a recorded controller timeline
-    (:class:`engine.midi.ControllerTimeline`) bound to those times; mappings pass through.
-    ``state``: see :mod:`engine.signals` (consecutive chunks of times continue each other)."""
+    (:class:`engine.rendering.controllers.ControllerTimeline`) bound to those times; mappings pass through.
+    ``state``: see :mod:`engine.score.signals` (consecutive chunks of times continue each other)."""
     t = np.asarray(times, dtype=np.float64)
-    if hasattr(controllers, "controllers"):  # an engine.midi.ControllerTimeline
+    if hasattr(controllers, "controllers"):  # an engine.rendering.controllers.ControllerTimeline
         controllers = controllers.controllers(t)
     return np.asarray(sig.evaluate(t, rng, controllers, state), dtype=np.float64)
 
@@ -69,7 +69,7 @@ class LatentContext:
     take_trajectory(take, scale) -> (grain start times (N,) seconds, latents (N, D)).
     point(take, time, scale) -> (D,) latent of the grain of ``take`` starting nearest ``time``.
     voices : targets of the voices computed so far, by qualified name.
-    rngs : the voice's random streams, ``rngs(purpose) -> Generator`` (engine.render.VoiceRandom);
+    rngs : the voice's random streams, ``rngs(purpose) -> Generator`` (engine.rendering.offline.VoiceRandom);
         every random part of a source tree draws from its own stream, named by its place in the tree.
     controllers : MIDI controller values for signals.
     fps, num_frames : the timeline.

@@ -18,7 +18,7 @@ One BVH holds every dancer (:func:`write_dancers_bvh`), laid out so that Blender
   dancer's world root position (the stage sits at the origin, unrotated).
 * Joint names are ``"<dancer>:<joint>"``; Blender keeps ``:`` in bone names (checked by
   tests/test_output_blender.py), as do this project's reader and its preview
-  (:func:`engine.preview.find_dancers`). Bone names are limited to 63 bytes in Blender.
+  (:func:`engine.views.figures.find_dancers`). Bone names are limited to 63 bytes in Blender.
 
 :func:`read_dancers_bvh` / :func:`split_dancers` take such a file apart again. With
 ``split=True`` each dancer goes to its own file (``out.bvh`` -> ``out_lead.bvh``,
@@ -54,6 +54,7 @@ from corpus.errors import GdanceError
 from corpus.motion import EndSite, Motion, Skeleton
 
 __all__ = [
+    "read_render",
     "Dancers",
     "STAGE_JOINT",
     "SEPARATOR",
@@ -149,7 +150,7 @@ def split_dancers(motion: Motion, default_name: str = "") -> dict[str, Motion]:
     """The dancers of a (possibly multi-dancer) motion, in joint order: name -> Motion.
 
     A dancer is the subtree under a joint with position channels that has no ancestor with
-    position channels (as in :func:`engine.preview.find_dancers`); joints above (the static
+    position channels (as in :func:`engine.views.figures.find_dancers`); joints above (the static
     stage) belong to nobody, and their transform is folded into each dancer's root. The name
     is the root joint's prefix before ``:``, which is stripped from the dancer's joint names.
     A motion without such a prefix is one dancer named ``default_name`` (default: the
@@ -352,3 +353,15 @@ def _atomic_files(paths: list[Path]):
     with contextlib.ExitStack() as stack:
         tmps = [stack.enter_context(atomic_path(p)) for p in paths]
         yield tmps
+
+
+def read_render(path: str | os.PathLike) -> dict[str, Motion]:
+    """The dancers of a rendered ``.bvh`` (or any BVH) or ``.npz`` file: name -> Motion."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".npz":
+        return read_dancers_npz(path)
+    if suffix == ".bvh":
+        if not Path(path).is_file():
+            raise GdanceError("file not found", str(path))
+        return read_dancers_bvh(path)
+    raise GdanceError(f"a render is a .bvh or .npz file (found '{suffix or 'no extension'}')", str(path))

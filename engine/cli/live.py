@@ -2,22 +2,10 @@
 
 from __future__ import annotations
 
+from engine.cli.args import duration
+
 import argparse
-import importlib
-import importlib.util
-import re
 import sys
-
-_DURATION = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?)\s*(ms|s|min|h)?\s*$")
-_UNIT = {None: 1.0, "s": 1.0, "ms": 1e-3, "min": 60.0, "h": 3600.0}
-
-
-def _duration(text: str) -> float:
-    m = _DURATION.match(text)
-    if not m or float(m.group(1)) <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive time such as 30, 30s, 2min; got {text!r}")
-    return float(m.group(1)) * _UNIT[m.group(2)]
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -38,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="play the controller changes of a MIDI file (e.g. a --record'ed take) instead of a port")
     p.add_argument("--osc", metavar="HOST[:PORT]",
                    help="send every frame as an OSC bundle to HOST:PORT over UDP (port default 9004)")
-    p.add_argument("--duration", type=_duration, metavar="T",
+    p.add_argument("--duration", type=duration, metavar="T",
                    help="stop after T (seconds, or 90s, 2min; default: the score's duration)")
     p.add_argument("-o", "--output", metavar="TAKE.bvh", help="write the take here (.bvh or .npz)")
     p.add_argument("--record", metavar="TAKE.mid", help="write the applied controller changes to this MIDI file")
@@ -68,7 +56,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                         help="listen to the first input port whose name contains NAME "
                              "(default: a virtual port named gdance-learn)")
     mlearn.add_argument("--virtual", action="store_true", help="open a virtual port named NAME instead")
-    mlearn.add_argument("--duration", type=_duration, metavar="T", help="stop after T")
+    mlearn.add_argument("--duration", type=duration, metavar="T", help="stop after T")
     mlearn.set_defaults(func=cmd_midi_learn)
     m.set_defaults(func=lambda args: (m.print_help(), 2)[1])
 
@@ -76,23 +64,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 # ---- gdance live ---------------------------------------------------------------------------------
 
 def _score_source(score: str, corpus: str | None, seed: int | None):
-    """The renderer's live source: ``engine.render.make_live_source(score_path, corpus, seed)``."""
-    from corpus.errors import GdanceError
+    """The source ``gdance live`` plays: :func:`engine.live.performance.live_performance`."""
+    from engine.live.performance import live_performance
 
-    if importlib.util.find_spec("engine.render") is None:
-        raise GdanceError("playing a score live needs the renderer (engine/render.py), which this build does "
-                          "not have yet")
-    render = importlib.import_module("engine.render")
-    make = getattr(render, "make_live_source", None)
-    if make is None:
-        raise GdanceError("playing a score live needs the renderer's live source "
-                          "(engine.render.make_live_source), which this build does not have yet")
-    return make(score, corpus, seed)
+    return live_performance(score, corpus, seed)
 
 
 def cmd_live(args: argparse.Namespace) -> int:
     from corpus.errors import GdanceError
-    from engine import live, midi
+    from engine.live import loop as live, midi_ports as midi
 
     if args.virtual and not args.midi_in:
         raise GdanceError("--virtual needs --midi-in NAME: the name of the port to open")
@@ -102,7 +82,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         raise GdanceError("give either SCORE or --replay-bvh, not both")
     osc = None
     if args.osc:
-        from engine.osc import parse_host_port
+        from engine.live.osc import parse_host_port
 
         try:
             osc = parse_host_port(args.osc)
@@ -135,7 +115,7 @@ def cmd_live(args: argparse.Namespace) -> int:
         if duration is None and source.duration is None and args.offline:
             raise GdanceError("--offline needs --duration (or --midi-file, whose length it takes)")
         if args.rt:
-            from engine.clock import request_realtime_priority
+            from engine.live.clock import request_realtime_priority
 
             why = request_realtime_priority()
             if why:
@@ -163,7 +143,7 @@ def _announce(source, midi_in, osc, args) -> None:
 # ---- gdance midi -------------------------------------------------------------------------------------
 
 def cmd_midi_list(args: argparse.Namespace) -> int:
-    from engine import midi
+    from engine.live import midi_ports as midi
 
     inputs, outputs = midi.list_ports()
     print(f"backend: {midi.backend_name()}")
@@ -180,7 +160,7 @@ def cmd_midi_learn(args: argparse.Namespace) -> int:
     import time
 
     from corpus.errors import GdanceError
-    from engine import midi
+    from engine.live import midi_ports as midi
 
     if args.virtual and not args.midi_in:
         raise GdanceError("--virtual needs --midi-in NAME: the name of the port to open")

@@ -1,18 +1,18 @@
 """The live loop: frames in real time, MIDI controllers in, OSC out, the take recorded.
 
-:func:`run_live` drives any :class:`LiveSource` -- the score renderer (``engine.render``'s
+:func:`run_live` drives any :class:`LiveSource` -- the score renderer (``engine.rendering.offline``'s
 ``make_live_source``) or the :class:`ReplaySource` the tests use -- at its frame rate::
 
     source.start()                                 if the source has it (real time only): render in its own process
     for frame k = 0, 1, ...:                      (until --duration, the source's end, or Ctrl-C)
-        wait until start + k / fps                 engine.clock.FrameClock (absolute deadlines)
+        wait until start + k / fps                 engine.live.clock.FrameClock (absolute deadlines)
         t = k / fps                                the frame's score time
         t' = (k + d) / fps                         d = the source's control_delay (0 if it has none)
         for each MIDI message queued since frame k-1:
             bound control change -> source.set_controller(ch, cc, value, t'); record (t', ch, cc, value)
             anything else        -> ignored and counted (unbound / other / malformed)
         poses = source.next_frame()                one (root_position, rotations) per dancer
-        send poses over OSC                        engine.osc (one bundle per frame)
+        send poses over OSC                        engine.live.osc (one bundle per frame)
         source.work(next deadline - margin)        if the source has it: render ahead while waiting
     source.stop()                                  stops the renderer (its error, if any, is raised)
     write the take (-o, atomically) and the recorded controllers (--record, a .mid)
@@ -20,14 +20,14 @@
 A message therefore takes effect at the score time of the ``d``-th frame after the first frame
 computed after it arrived (``d`` = 0: that frame; the score renderer uses ``d`` = 2, so that
 its render process re-renders after a change while the frames before it play), and it is
-recorded with exactly that time. Offline, a :class:`~engine.midi.ControllerTimeline` read from the ``.mid``
+recorded with exactly that time. Offline, a :class:`~engine.rendering.controllers.ControllerTimeline` read from the ``.mid``
 gives the same values at the same score times, so the take replays to the same frames: a
 source only has to evaluate its controllers *as of score time* ``t`` -- from the values set by
 :meth:`LiveSource.set_controller`, or by appending them to its own ``ControllerTimeline`` and
 evaluating that, as the offline renderer does.
 
 Frames are never skipped: when a frame runs late the loop catches up on the next deadlines and
-counts a missed deadline (engine.clock), so the take always holds every frame.
+counts a missed deadline (engine.live.clock), so the take always holds every frame.
 """
 
 from __future__ import annotations
@@ -48,8 +48,8 @@ import numpy as np
 from corpus import quat
 from corpus.errors import GdanceError
 from corpus.motion import Motion, Skeleton
-from engine.clock import ClockStats, FrameClock
-from engine.midi import (
+from engine.live.clock import ClockStats, FrameClock
+from engine.rendering.controllers import (
     ControllerTimeline,
     MessageCounts,
     classify_message,
@@ -94,7 +94,7 @@ class LiveSource(Protocol):
         Called before :meth:`next_frame` computes the frame at score time ``time`` (or, for a
         source with ``control_delay = d`` -- optional, default 0 -- the frame ``d`` frames
         before it); the change must affect the frames from ``time`` on exactly as an offline
-        render with the same :class:`~engine.midi.ControllerTimeline` would. An optional
+        render with the same :class:`~engine.rendering.controllers.ControllerTimeline` would. An optional
         ``work(deadline)`` is called after each frame with the next frame's deadline
         (``time.monotonic()``) minus a margin: the source may prepare frames until then.
         """
@@ -122,7 +122,7 @@ class ReplaySource:
     * ``turn``: channel 1 cc 2 -> turns the dancer about the vertical axis through the stage
       origin, -180..180 degrees (default 0).
 
-    The bindings are :class:`engine.signals.Midi` signals, mapped as a score's
+    The bindings are :class:`engine.score.signals.Midi` signals, mapped as a score's
     ``midi cc 1 ch 1 -> 0..2 default 1`` would be. Frames between recorded frames are
     interpolated (slerp, lerp); when playback passes the end it wraps to ``start``.
     Deterministic: the same controller changes at the same score times give the same frames.
@@ -136,7 +136,7 @@ class ReplaySource:
 
     def __init__(self, motion: Motion, fps: float | None = None, start: int = 0, name: str = "dancer",
                  duration: float | None = None):
-        from engine.signals import Midi
+        from engine.score.signals import Midi
 
         if motion.num_frames < 2 + start:
             raise GdanceError(f"a replayed take needs at least {start + 2} frames, {motion.name or 'it'} has "
@@ -203,7 +203,7 @@ class ReplaySource:
 # ---- a controller input that plays a recorded timeline ---------------------------------------------
 
 class TimelinePlayer:
-    """Feeds a :class:`~engine.midi.ControllerTimeline` into the live loop: each frame, the events
+    """Feeds a :class:`~engine.rendering.controllers.ControllerTimeline` into the live loop: each frame, the events
     whose time has come (``time <= t``) as raw control-change bytes -- a recorded take played
     back in place of a MIDI port."""
 
@@ -354,18 +354,18 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
     fps : frames per second (default ``source.fps``; must equal it -- a source renders at its rate).
     duration : seconds to run (default ``source.duration``; ``None`` for both: until Ctrl-C).
     midi_in : anything with ``drain(score_time) -> list of messages`` -- a
-        :class:`~engine.midi.MidiInput` (a port), a :class:`TimelinePlayer`, or ``None``.
-    osc_out : an :class:`~engine.osc.OscFrameSender`, ``(host, port)``, or ``None``.
-    record_path : ``.mid`` to write the applied controller changes to (:func:`~engine.midi.write_midi_file`).
-    take_path : ``.bvh`` or ``.npz`` to write the take to (:func:`engine.output.write_output`).
+        :class:`~engine.live.midi_ports.MidiInput` (a port), a :class:`TimelinePlayer`, or ``None``.
+    osc_out : an :class:`~engine.live.osc.OscFrameSender`, ``(host, port)``, or ``None``.
+    record_path : ``.mid`` to write the applied controller changes to (:func:`~engine.rendering.controllers.write_midi_file`).
+    take_path : ``.bvh`` or ``.npz`` to write the take to (:func:`engine.rendering.output.write_output`).
     status : a :class:`StatusLine`, True/False, or None (a status line when stderr is a terminal).
     realtime : False runs as fast as it can (same frames; used to re-render a recording).
-    clock : a prepared :class:`~engine.clock.FrameClock` (default: a new one at ``fps``).
+    clock : a prepared :class:`~engine.live.clock.FrameClock` (default: a new one at ``fps``).
 
     SIGINT / SIGTERM stop the run after the current frame; the take and the recording are
     written either way (also when the source raises, before the error propagates).
     """
-    from engine.osc import OscFrameSender
+    from engine.live.osc import OscFrameSender
 
     fps = float(source.fps if fps is None else fps)
     if not math.isclose(fps, float(source.fps)):
@@ -457,7 +457,7 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
     if k and (take_path is not None or record_path is not None):
         try:
             if take_path is not None:
-                from engine.output import write_output
+                from engine.rendering.output import write_output
 
                 names = [n for n, _ in dancers]
                 written += write_output(take_path, dict(zip(names, source.motions())))

@@ -1,4 +1,4 @@
-"""MIDI controllers over time: the :class:`ControllerTimeline`, MIDI files, and input ports.
+"""MIDI controllers over time: the :class:`ControllerTimeline`, incoming messages sorted, MIDI files.
 
 A score's ``midi cc N ch C -> lo..hi`` bindings read controller values (0..127). Live or offline,
 those values come from one place: a :class:`ControllerTimeline`, the sorted list of control
@@ -28,21 +28,12 @@ of any file; given ``fps`` it snaps each event to the first frame time at or aft
 this module wrote gives exactly the timeline that was written -- times bit-identical to
 ``frame / fps`` -- and the end of the take (its ``end_of_track``) as ``duration``.
 
-Input ports
------------
-:func:`open_input` chooses the backend the mido way (``MIDO_BACKEND``, e.g.
-``mido.backends.rtmidi/UNIX_JACK``). With an rtmidi backend it listens through python-rtmidi
-directly so that malformed byte sequences reach :func:`classify_message` and are counted (mido's
-rtmidi callback drops them silently); with any other backend it uses mido's own port. Incoming
-messages land in a thread-safe queue that the live loop drains once per frame
-(:meth:`MidiInput.drain`).
 """
 
 from __future__ import annotations
 
 import math
 import os
-import queue
 from collections.abc import Callable, Collection, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -55,8 +46,7 @@ from corpus.errors import GdanceError
 
 __all__ = [
     "ControllerTimeline", "MessageCounts", "classify_message", "read_midi_file", "write_midi_file",
-    "midi_ticks_per_beat", "snap_to_frames", "MidiInput", "open_input", "choose_port", "list_ports",
-    "backend_name", "DEFAULT_CLIENT_NAME", "RECORD_TEMPO",
+    "midi_ticks_per_beat", "snap_to_frames", "RECORD_TEMPO",
 ]
 
 #: Tempo of files written by :func:`write_midi_file`, microseconds per beat (120 bpm).
@@ -65,9 +55,6 @@ RECORD_TEMPO = 500_000
 _FALLBACK_TPB = 30_000
 #: Snapping tolerance in frames (absorbs tick rounding; see the module docstring).
 _SNAP_TOLERANCE = 0.01
-#: JACK/ALSA client name of gdance's ports. Never "gdance": a JACK client named like the server
-#: (``jackd -n gdance``) removes the server's socket when it closes.
-DEFAULT_CLIENT_NAME = "gdance-live"
 _TEXT_PREFIX = "gdance controllers fps="
 
 
@@ -204,7 +191,7 @@ class ControllerTimeline:
         return np.where(i >= 0, vs[np.maximum(i, 0)], np.nan)
 
     def controllers(self, times) -> Callable[[int, int], np.ndarray | None]:
-        """The ``controllers`` argument of :meth:`engine.signals.Signal.evaluate` for ``times``.
+        """The ``controllers`` argument of :meth:`engine.score.signals.Signal.evaluate` for ``times``.
 
         ``f(channel, cc)`` gives :meth:`value_at` (an array shaped like ``times``), or ``None``
         when the controller has no value at any of those times, so the binding's default
@@ -448,160 +435,3 @@ def _ticks_to_seconds(ticks: np.ndarray, tempo_ticks: list[int], tempos: list[in
     starts = np.concatenate([[0.0], np.cumsum(np.diff(tt) * sec_per_tick[:-1])])
     seg = np.searchsorted(tt, ticks, side="right") - 1
     return starts[seg] + (ticks - tt[seg]) * sec_per_tick[seg]
-
-
-# ---- input ports -----------------------------------------------------------------------------------
-
-def backend_name() -> str:
-    """The mido backend in use, as ``MIDO_BACKEND`` spells it (module, ``/API`` if one is set)."""
-    import mido
-
-    b = mido.Backend()  # reads MIDO_BACKEND, as mido itself does
-    return b.name + (f"/{b.api}" if b.api else "")
-
-
-def _backend_error(e: BaseException, what: str) -> GdanceError:
-    return GdanceError(
-        f"cannot {what} with MIDI backend {backend_name()} ({str(e).strip() or type(e).__name__}); "
-        "without ALSA (no /dev/snd) start a JACK server and set "
-        "MIDO_BACKEND=mido.backends.rtmidi/UNIX_JACK (see docs/live.md)")
-
-
-def list_ports() -> tuple[list[str], list[str]]:
-    """``(input port names, output port names)`` of the mido backend (:class:`GdanceError` if it
-    cannot be opened)."""
-    import mido
-
-    try:
-        b = mido.Backend()
-        return list(b.get_input_names()), list(b.get_output_names())
-    except ImportError as e:
-        raise GdanceError(f"MIDO_BACKEND names a backend that cannot be loaded ({e})") from None
-    except Exception as e:  # rtmidi raises its own SystemError (an OSError) without a sequencer
-        raise _backend_error(e, "list ports") from None
-
-
-def choose_port(names: list[str], wanted: str) -> str:
-    """The first of ``names`` that contains ``wanted`` (case-sensitive, then case-insensitive).
-
-    Raises :class:`GdanceError` whose detail lists every available port.
-    """
-    for n in names:
-        if wanted in n:
-            return n
-    for n in names:
-        if wanted.lower() in n.lower():
-            return n
-    listing = "\n".join(f"  {n}" for n in names) if names else "  (none)"
-    hint = "" if names else "\nstart the controller's software, or pass --virtual to open a port named NAME"
-    raise GdanceError(f"no MIDI input port matches {wanted!r}", detail=f"available input ports:\n{listing}{hint}")
-
-
-class MidiInput:
-    """Incoming MIDI in a thread-safe queue: the port's thread pushes, the live loop drains.
-
-    ``name`` is the port's full name (as other programs see it for a virtual port). Items are
-    ``mido.Message`` objects or raw byte tuples (see :func:`classify_message`). Also usable
-    without a port (``MidiInput("test")``) with :meth:`push` feeding it.
-    """
-
-    def __init__(self, name: str, closer: Callable[[], None] | None = None):
-        self.name = name
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
-        self._closer = closer
-
-    def push(self, item: Any) -> None:
-        """Queue one message (any thread)."""
-        self._queue.put(item)
-
-    def drain(self, time: float | None = None) -> list[Any]:
-        """Every message queued so far, oldest first (``time`` is ignored: a port delivers now)."""
-        out = []
-        while True:
-            try:
-                out.append(self._queue.get_nowait())
-            except queue.Empty:
-                return out
-
-    def close(self) -> None:
-        if self._closer is not None:
-            closer, self._closer = self._closer, None
-            closer()
-
-    def __enter__(self) -> "MidiInput":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-def open_input(name: str, virtual: bool = False, client_name: str = DEFAULT_CLIENT_NAME) -> MidiInput:
-    """Open the MIDI input to listen to.
-
-    ``virtual=False``: connect to the first input port whose name contains ``name``
-    (:func:`choose_port`; :class:`GdanceError` listing the ports if none does).
-    ``virtual=True``: open a new port called ``name`` for controllers to connect to (it shows as
-    ``<client_name>:<name>`` under JACK). The backend is mido's (``MIDO_BACKEND``).
-    """
-    import mido
-
-    try:
-        backend = mido.Backend()
-        backend.module  # noqa: B018 -- loads it: a bad MIDO_BACKEND fails here
-    except ImportError as e:
-        raise GdanceError(f"MIDO_BACKEND names a backend that cannot be loaded ({e})") from None
-    if backend.name == "mido.backends.rtmidi":
-        return _open_rtmidi(backend.api, name, virtual, client_name)
-    try:
-        if virtual:
-            port = backend.open_input(name, virtual=True)
-            inp = MidiInput(name, port.close)
-        else:
-            chosen = choose_port(list(backend.get_input_names()), name)
-            port = backend.open_input(chosen)
-            inp = MidiInput(chosen, port.close)
-    except GdanceError:
-        raise
-    except Exception as e:
-        raise _backend_error(e, "open a MIDI input") from None
-    port.callback = inp.push
-    return inp
-
-
-def _open_rtmidi(api: str | None, name: str, virtual: bool, client_name: str) -> MidiInput:
-    import rtmidi
-
-    rtapi = rtmidi.API_UNSPECIFIED
-    if api:
-        rtapi = getattr(rtmidi, "API_" + api.upper(), None)
-        if rtapi is None:
-            raise GdanceError(f"unknown rtmidi API {api!r} in MIDO_BACKEND (try UNIX_JACK or LINUX_ALSA)")
-    try:
-        rt = rtmidi.MidiIn(rtapi, name=client_name)
-    except Exception as e:  # rtmidi.SystemError without a sequencer / server
-        raise _backend_error(e, "open a MIDI input") from None
-    try:
-        if virtual:
-            rt.open_virtual_port(name)
-            full = name
-        else:
-            ports = rt.get_ports()
-            full = choose_port(ports, name)
-            rt.open_port(ports.index(full))
-    except GdanceError:
-        rt.delete()
-        raise
-    except Exception as e:
-        rt.delete()
-        raise _backend_error(e, f"open MIDI input {name!r}") from None
-    inp = MidiInput(full)
-
-    def close() -> None:
-        rt.cancel_callback()
-        rt.close_port()
-        rt.delete()
-
-    inp._closer = close
-    # python-rtmidi calls back from its own thread with (bytes list, delta seconds).
-    rt.set_callback(lambda event, _data: inp.push(tuple(event[0])))
-    return inp

@@ -3,31 +3,31 @@
 :class:`StreamRender` advances the timeline block by block (:meth:`StreamRender.advance`).
 Rendering a score in one block, or in any partition into blocks -- one frame at a time, seven
 at a time, random sizes, with controller changes arriving between blocks -- gives bit-identical
-frames. :func:`engine.render.render_program` renders in one block; a live
-:class:`engine.performance.Performance` renders a few frames ahead of the frame it plays and,
+frames. :func:`engine.rendering.offline.render_program` renders in one block; a live
+:class:`engine.live.performance.Performance` renders a few frames ahead of the frame it plays and,
 when a controller changes, goes back to the last block state (:meth:`StreamRender.snapshot`)
 at or before the change and renders again from there.
 
 What is carried from block to block, stage by stage (``_VoiceState``, ``_DancerState``):
 
 * scheduling: each voice's phase accumulator and the number of its next event
-  (:class:`engine.scheduler.SchedulerState`), and the onsets that jitter delayed past the
+  (:class:`engine.rendering.scheduler.SchedulerState`), and the onsets that jitter delayed past the
   block's end (they are emitted in the block they land in);
 * random numbers: one ``numpy.random.Generator`` per voice and purpose
-  (:class:`engine.render.VoiceRandom`), created once and carried; numpy's PCG64 draws in
+  (:class:`engine.rendering.events.VoiceRandom`), created once and carried; numpy's PCG64 draws in
   pieces equal one long draw for every distribution the signals use (``random``,
   ``uniform``, ``standard_normal``, ``integers``; tested);
-* signals: one ``state`` dict per voice and purpose (:mod:`engine.signals`: per-event step
+* signals: one ``state`` dict per voice and purpose (:mod:`engine.score.signals`: per-event step
   counts, per-span draws, drunk-walk positions, the generator of each random node);
 * latent sources: distance travelled along each followed take, each random walk's position,
-  velocity and acceleration (:func:`engine.navigate.random_walk_chunk`), and each voice's
+  velocity and acceleration (:func:`engine.rendering.navigate.random_walk_chunk`), and each voice's
   latest event (what a voice that follows or interpolates it reads);
 * match: the voice's previous grain and its frame (join cost) and its recent events' frames
   and choices (taboo), trimmed to the longest taboo the score allows
-  (:func:`engine.resolve.match_events`);
+  (:func:`engine.rendering.resolve.match_events`);
 * mixing: each dancer's grains still sounding, the hemisphere chain's last event and sign,
-  the last frame's sign flips (:class:`engine.mix.MixStream`), the root's heading and
-  position sums (:class:`engine.mix.RootStream`);
+  the last frame's sign flips (:class:`engine.rendering.mix.MixStream`), the root's heading and
+  position sums (:class:`engine.rendering.mix.RootStream`);
 * resampling to the score's frame rate: the timeline frames the next output frame still needs.
 
 What keeps a block's arithmetic independent of the block's size: cumulative sums continue
@@ -35,7 +35,7 @@ from their carried totals (``np.cumsum`` adds sequentially); per-event values ar
 or row-wise; index search re-ranks every candidate with exact float64 distances computed per
 row and sorts by (distance, id), so an event's neighbours do not depend on which other events
 share its batch (BLAS or SIMD candidate search only proposes candidates, with a margin);
-decoding always runs at least :data:`engine.render.DECODE_MIN_ROWS` rows, where the decoder's
+decoding always runs at least :data:`engine.rendering.decode.DECODE_MIN_ROWS` rows, where the decoder's
 rows are bit-identical whatever their position and the other rows (measured; tested); the
 mixer sums each frame's contributions in one canonical order.
 """
@@ -48,22 +48,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-import engine.render  # noqa: F401  (the module; ``engine.render`` the attribute is the API function)
 from corpus.errors import GdanceError
 from corpus.quat import slerp
 from corpus.store import Corpus
-from engine.latent import LatentContext, VoiceTrajectory, evaluate_source, signal_values
-from engine.mix import BasePose, GrainBatch, MixStream, RootStream
-from engine.resolve import chosen_shifts, match_events
-from engine.scheduler import SchedulerState, jitter_delays, onsets_in_block
+from engine.rendering.latent import LatentContext, VoiceTrajectory, evaluate_source, signal_values
+from engine.rendering.decode import DECODE_MIN_ROWS, decode_latents, slice_grains
+from engine.rendering.events import RenderStats, VoiceEvents, VoiceRandom, event_windows, keep_events, match_request
+from engine.rendering.mix import BasePose, GrainBatch, MixStream, RootStream
+from engine.rendering.resolve import chosen_shifts, match_events
+from engine.rendering.scheduler import SchedulerState, jitter_delays, onsets_in_block
 from engine.score import program as P
-from engine.signals import assign_generators
+from engine.score.signals import assign_generators
 
 __all__ = ["BlockFrames", "StreamRender"]
 
-import sys as _sys
-
-R = _sys.modules["engine.render"]
 
 #: Frames per dancer of one block: ``{dancer: (root_positions (n, 3), rotations (n, J, 4))}`` float32.
 BlockFrames = dict
@@ -95,7 +93,7 @@ class _State:
     out: int = 0             # next output frame
     voices: dict = field(default_factory=dict)
     dancers: dict = field(default_factory=dict)
-    stats: R.RenderStats = field(default_factory=R.RenderStats)
+    stats: RenderStats = field(default_factory=RenderStats)
 
 
 
@@ -162,8 +160,8 @@ class StreamRender:
 
     Parameters
     ----------
-    program, corpus, seed, duration : as :func:`engine.render.render_program` (resolved).
-    controllers : ``None``, a mapping, or a :class:`engine.midi.ControllerTimeline`. A timeline
+    program, corpus, seed, duration : as :func:`engine.rendering.offline.render_program` (resolved).
+    controllers : ``None``, a mapping, or a :class:`engine.rendering.controllers.ControllerTimeline`. A timeline
         may grow while rendering (a live performance appends to it): a block only reads the
         controllers at its own frames' times.
     decode_cache : keep decoded grains by latent (what a performance re-rendering after a
@@ -172,7 +170,7 @@ class StreamRender:
         ``voices``; the offline render keeps them).
     small_decodes : decode a block's events in calls of as few rows as this machine keeps
         bit-exact (:meth:`corpus.model.GrainModel.invariant_rows`, measured once per process
-        and model, 0.1-0.6 s) instead of at least :data:`engine.render.DECODE_MIN_ROWS`: a
+        and model, 0.1-0.6 s) instead of at least :data:`engine.rendering.decode.DECODE_MIN_ROWS`: a
         live performance's blocks hold one or two decode events, an offline render's whole
         batches, where the measurement would cost more than it saves.
 
@@ -204,7 +202,7 @@ class StreamRender:
         self._cache_size = int(decode_cache)
         self.keep_events = keep_events
         self.small_decodes = bool(small_decodes)
-        self.events: dict[str, list[R.VoiceEvents]] = {}
+        self.events: dict[str, list[VoiceEvents]] = {}
         self._weights: dict[str, P.Signal | None] = {}
         self._dancer_of: dict[str, P.DancerProgram] = {}
         for d in program.dancers:
@@ -248,7 +246,7 @@ class StreamRender:
         return self.state.frame >= self.num_frames
 
     @property
-    def stats(self) -> R.RenderStats:
+    def stats(self) -> RenderStats:
         return self.state.stats
 
     def snapshot(self) -> _State:
@@ -283,7 +281,7 @@ class StreamRender:
     def _rng(self, vs: _VoiceState, qn: str, purpose: str) -> np.random.Generator:
         g = vs.gens.get(purpose)
         if g is None:
-            g = vs.gens[purpose] = R.VoiceRandom(self.seed, qn)(purpose)
+            g = vs.gens[purpose] = VoiceRandom(self.seed, qn)(purpose)
         return g
 
     def _sigstate(self, vs: _VoiceState, qn: str, purpose: str, sig) -> dict:
@@ -310,7 +308,7 @@ class StreamRender:
         if b <= a:
             return st.out, {d.name: self._empty() for d in self.program.dancers}
         trajectories: dict[str, VoiceTrajectory] = {}
-        events: dict[str, R.VoiceEvents] = {}
+        events: dict[str, VoiceEvents] = {}
         pause = self.pause
         for qn in self.program.voice_order:
             if pause is not None:
@@ -336,7 +334,7 @@ class StreamRender:
         j = self.corpus.skeleton.num_joints
         return np.zeros((0, 3), np.float32), np.zeros((0, j, 4), np.float32)
 
-    def _schedule(self, qn: str, a: int, b: int, trajectories: dict) -> R.VoiceEvents:
+    def _schedule(self, qn: str, a: int, b: int, trajectories: dict) -> VoiceEvents:
         voice = self.program.voice(qn)
         vs = self.state.voices[qn]
         fps = self.fps
@@ -360,20 +358,20 @@ class StreamRender:
         if t.size == 0:
             # Most blocks of a live performance (1-4 frames) hold no event of a voice. Only the
             # latent source still runs: a followed take moves on frame by frame (its carry);
-            # signals evaluated at no times change no state (engine.signals), so gains,
+            # signals evaluated at no times change no state (engine.score.signals), so gains,
             # windows and the rest are skipped -- they cost 0.7 of this voice's millisecond.
             evaluate_source(voice.source, t, scale.name, ctx, scale.latent_dim)
             trajectories[qn] = (VoiceTrajectory(np.array([vs.last[0]]), vs.last[1][None]) if vs.last is not None
                                 else VoiceTrajectory(t, np.zeros((0, scale.latent_dim))))
             none = np.zeros(0, np.int64)
-            return R.VoiceEvents(voice, frames, t, np.zeros(0), np.zeros((0, scale.length), np.float32),
+            return VoiceEvents(voice, frames, t, np.zeros(0), np.zeros((0, scale.length), np.float32),
                                  np.zeros((0, scale.latent_dim)), none, none.copy(), np.zeros(0))
         gains = self._ev(vs, qn, "gain", voice.gain, t)
         weight = self._weights[qn]
         gains = gains * self._ev(vs, qn, "mix", weight, t) if weight is not None else np.zeros_like(gains)
         z, follow = evaluate_source(voice.source, t, scale.name, ctx, scale.latent_dim)
         z = np.asarray(z, dtype=np.float64).reshape(t.size, scale.latent_dim)
-        win = R._windows(voice.window, scale.length, t,
+        win = event_windows(voice.window, scale.length, t,
                          lambda p, sig, times: self._ev(vs, qn, p, sig, times))
         exact = np.full(t.size, -1, np.int64)
         exact_shift = np.zeros(t.size, np.int64)
@@ -400,16 +398,16 @@ class StreamRender:
         trajectories[qn] = tr
         if t.size:
             vs.last = (float(t[-1]), z[-1].copy())
-        return R.VoiceEvents(voice, frames, t, gains, np.asarray(win, np.float32), z, exact, exact_shift, exact_dist)
+        return VoiceEvents(voice, frames, t, gains, np.asarray(win, np.float32), z, exact, exact_shift, exact_dist)
 
-    def _resolve(self, events: dict[str, R.VoiceEvents]) -> None:
+    def _resolve(self, events: dict[str, VoiceEvents]) -> None:
         stats = self.state.stats
         decode_jobs: dict[str, list[str]] = {}
         for qn, ev in events.items():
-            R._keep(ev, ev.gains > 0)  # only events that are heard need frames
+            keep_events(ev, ev.gains > 0)  # only events that are heard need frames
             if isinstance(ev.voice.resolve, P.MatchSpec):
                 vs = self.state.voices[qn]
-                req = R.match_request(self.corpus, ev, lambda p, sig, times, vs=vs, qn=qn: self._ev(vs, qn, p, sig, times))
+                req = match_request(self.corpus, ev, lambda p, sig, times, vs=vs, qn=qn: self._ev(vs, qn, p, sig, times))
                 vs.match["keep_frames"] = self._taboo_keep[qn]
                 ids = match_events(self.corpus, ev.voice.scale, req, vs.match)
                 shifts = chosen_shifts(req, ids)
@@ -417,7 +415,7 @@ class StreamRender:
                     self.pause()
                 found = ids >= 0
                 stats.dropped += int(np.count_nonzero(~found))
-                R._keep(ev, found)
+                keep_events(ev, found)
                 ev.grains, ev.grain_shift = ids[found], shifts[found]
                 stats.lookups += int(found.sum())
             else:
@@ -434,7 +432,7 @@ class StreamRender:
                 self.pause()
             start = 0
             for qn, n in zip(qns, sizes):
-                events[qn].decoded = R._slice_grains(got, start, start + n) if n else None
+                events[qn].decoded = slice_grains(got, start, start + n) if n else None
                 start += n
         stats.events = stats.lookups + stats.decodes
         if self.keep_events:
@@ -442,16 +440,16 @@ class StreamRender:
                 self.events.setdefault(qn, []).append(ev)
 
     def _decode(self, model, scale: str, z: np.ndarray):
-        least = model.invariant_rows(R.DECODE_MIN_ROWS) if self.small_decodes else R.DECODE_MIN_ROWS
+        least = model.invariant_rows(DECODE_MIN_ROWS) if self.small_decodes else DECODE_MIN_ROWS
         if self._cache is None:
-            return R._decode(model, z, full=self._full_decode(model), least=least)
+            return decode_latents(model, z, full=self._full_decode(model), least=least)
         z32 = np.ascontiguousarray(z, dtype=np.float32)
         keys = [(scale, row.tobytes()) for row in z32]
         missing = [i for i, k in enumerate(keys) if k not in self._cache]
         if missing:
-            got = R._decode(model, z32[missing], full=self._full_decode(model), least=least)
+            got = decode_latents(model, z32[missing], full=self._full_decode(model), least=least)
             for n, i in enumerate(missing):
-                self._cache[keys[i]] = R._slice_grains(got, n, n + 1)
+                self._cache[keys[i]] = slice_grains(got, n, n + 1)
             while len(self._cache) > self._cache_size:
                 self._cache.popitem(last=False)
         rows = [self._cache[k] for k in keys]
@@ -473,7 +471,7 @@ class StreamRender:
         rot = grains.rotations
         return rot if rot.shape[2] == self._anim.size else rot[:, :, self._anim]
 
-    def _full_pose(self, ev: R.VoiceEvents, grains) -> np.ndarray:
+    def _full_pose(self, ev: VoiceEvents, grains) -> np.ndarray:
         """``(J, 4)`` every joint of the first frame of the first grain of ``ev``."""
         rot = grains.rotations[0, 0]
         if rot.shape[0] == self.corpus.skeleton.num_joints:
@@ -486,7 +484,7 @@ class StreamRender:
         full[np.asarray(model.config.joint_indices)] = rot
         return full
 
-    def _mix(self, dancer: P.DancerProgram, voices: list[R.VoiceEvents], a: int, b: int):
+    def _mix(self, dancer: P.DancerProgram, voices: list[VoiceEvents], a: int, b: int):
         ds = self.state.dancers[dancer.name]
         sources = []
         for ev in voices:

@@ -23,8 +23,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_render(args: argparse.Namespace) -> int:
     from engine.api import load_score, open_corpus_for
-    from engine.output import check_output_path, write_output
-    from engine.render import render_program
+    from engine.rendering.output import check_output_path, write_output
+    from engine.rendering.offline import render_program
 
     check_output_path(args.output, args.split)
     program = load_score(args.score, corpus=args.corpus)
@@ -32,7 +32,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     controllers = None
     duration = args.duration
     if args.midi_file:
-        from engine.midi import read_midi_file
+        from engine.rendering.controllers import read_midi_file
 
         bound = [(b.channel, b.cc) for b in program.midi_bindings()]
         controllers = read_midi_file(args.midi_file, fps=program.fps, bound=bound)

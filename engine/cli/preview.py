@@ -40,7 +40,8 @@ def cmd_preview(args: argparse.Namespace) -> int:
     from corpus.errors import GdanceError
 
     try:
-        from engine.preview import DEFAULT_AZIMUTH, output_format, preview
+        from engine.views.figures import DEFAULT_AZIMUTH
+        from engine.views.preview import output_format, preview
     except ImportError as e:  # matplotlib missing
         raise GdanceError(f"preview needs matplotlib and imageio-ffmpeg: pip install 'gdance[preview]' ({e})") from None
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from engine.cli.args import check_positive
+
 import argparse
 import json
 import os
@@ -49,13 +51,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_evaluate)
 
 
-def _positive(value, flag: str) -> None:
-    from corpus.errors import GdanceError
-
-    if value is not None and not value > 0:
-        raise GdanceError(f"{flag} must be a positive number, got {value:g}")
-
-
 def cmd_train(args: argparse.Namespace) -> int:
     import torch
     import torch.distributed as dist
@@ -64,9 +59,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     from corpus.model import preset, save_model
     from corpus.train import load_takes, train
 
-    _positive(args.source_fps, "--source-fps")
-    _positive(args.fps, "--fps")
-    _positive(args.epochs, "--epochs")
+    check_positive(args.source_fps, "--source-fps")
+    check_positive(args.fps, "--fps")
+    check_positive(args.epochs, "--epochs")
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
@@ -171,7 +166,7 @@ def evaluate_takes(models: dict, inputs: list[str], source_fps: float | None,
 def cmd_evaluate(args: argparse.Namespace) -> int:
     import torch
 
-    _positive(args.source_fps, "--source-fps")
+    check_positive(args.source_fps, "--source-fps")
     torch.set_num_threads(min(torch.get_num_threads(), 2))
     if args.refine_steps is not None and args.refine_steps < 0:
         from corpus.errors import GdanceError

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from engine.cli.args import check_positive
+
 import argparse
 import json
 
@@ -24,19 +26,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_convert)
 
 
-def _positive(value: float | None, flag: str) -> None:
-    import math
-
-    from corpus.errors import GdanceError
-
-    if value is not None and not (value > 0 and math.isfinite(value)):
-        raise GdanceError(f"{flag} must be a positive number, got {value:g}")
-
-
 def cmd_inspect(args: argparse.Namespace) -> int:
     from corpus import figure_height, read_bvh
 
-    _positive(args.source_fps, "--source-fps")
+    check_positive(args.source_fps, "--source-fps")
     m = read_bvh(args.file, fps=args.source_fps)
     sk = m.skeleton
     animated = [sk.names[j] for j in m.animated_joints()]
@@ -73,8 +66,8 @@ def cmd_convert(args: argparse.Namespace) -> int:
     from corpus.errors import GdanceError
     from corpus.resample import resample, trim
 
-    _positive(args.source_fps, "--source-fps")
-    _positive(args.fps, "--fps")
+    check_positive(args.source_fps, "--source-fps")
+    check_positive(args.fps, "--fps")
     m = read_bvh(args.input, fps=args.source_fps)
     if not 0 <= args.trim_start < max(m.num_frames, 1):
         raise GdanceError(f"--trim-start {args.trim_start} must be between 0 and {m.num_frames - 1}")

@@ -1,4 +1,4 @@
-"""Shared helpers for the score-language tests (no tests here).
+"""Shared helpers for the score-language tests.
 
 ``salsa_catalog()`` is the catalog the default corpus will have, built by hand: 50 fps, scales
 "8" and "64", and the twelve CMU salsa takes of tests/data/cmu_salsa with their real frame
@@ -47,14 +47,14 @@ def shipped_scores() -> list[Path]:
 _RUNNER = r'''
 import os, sys, types
 sys.path.insert(0, {tests!r})
-from test_score_support import salsa_catalog
+from score_support import salsa_catalog
 import corpus
 store = types.ModuleType("corpus.store")
 store.DEFAULT_CORPUS = {default!r}
 store.read_catalog = lambda path: salsa_catalog()
 sys.modules["corpus.store"] = store
 corpus.store = store
-from engine.cli import main
+from engine.cli.main import main
 try:
     rc = main(sys.argv[1:])
 finally:

@@ -4,7 +4,7 @@
   t-SNE or UMAP), one dot per grain, consecutive grains of a take joined by thin lines,
   coloured by take or by a descriptor; optionally the grains of a render on top, joined in
   time. A render does not record grain ids, so its motion is cut into grains and encoded
-  with the corpus's model (:func:`engine.report.encode_motion`) and projected with the
+  with the corpus's model (:func:`engine.views.encoding.encode_motion`) and projected with the
   corpus.
 * :func:`draw_vary` / :func:`render_vary`: the latent code of one grain, swept along single
   dimensions through negative and positive offsets, each offset decoded by the scale's model
@@ -209,7 +209,8 @@ def render_map(corpus: Corpus, path: str | os.PathLike, scale: str | None = None
                width: int = 1400, height: int = 1000, quiet: bool = False) -> dict:
     """Write :func:`draw_map` as a PNG at ``path``; ``render_path`` (``.bvh``/``.npz``) is
     encoded and highlighted. Returns a summary (grains, rendered grains per dancer, method)."""
-    from engine.report import encode_motion, read_render
+    from engine.rendering.output import read_render
+    from engine.views.encoding import encode_motion
 
     s = corpus.scale(scale)
     render = {}
@@ -266,7 +267,7 @@ def draw_vary(corpus: Corpus, take: str, time: float, dims: Sequence[int], *, st
     from matplotlib.figure import Figure
 
     from corpus.fk import end_site_positions, figure_height, forward_kinematics
-    from engine.preview import _drawing, find_dancers, project
+    from engine.views.figures import find_dancers, project, stick_figure
 
     s = corpus.scale(scale)
     if steps < 3 or steps % 2 == 0:
@@ -289,7 +290,7 @@ def draw_vary(corpus: Corpus, take: str, time: float, dims: Sequence[int], *, st
     pts = np.concatenate([pos, end_site_positions(sk, pos, wr)], axis=1)  # (n, P, 3)
     xy = project(pts, azimuth, 0.0)                                        # (n, P, 2)
     fig_h = figure_height(sk)
-    dr = _drawing(sk, find_dancers(sk)[0])
+    dr = stick_figure(sk, find_dancers(sk)[0])
     # Lay the poses out in a grid: cell width = the widest pose, row height = the tallest.
     cx = (xy[..., 0].min(axis=1) + xy[..., 0].max(axis=1)) / 2
     pose_w = float((xy[..., 0].max(axis=1) - xy[..., 0].min(axis=1)).max())

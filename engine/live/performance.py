@@ -9,17 +9,17 @@
         poses = perf.next_frame()                           # one (root (3,), rotations (J, 4)) per dancer
     take = perf.motions()                                   # every frame so far, one Motion per dancer
 
-A :class:`Performance` is a :class:`engine.live.LiveSource`, so :func:`engine.live.run_live`
+A :class:`Performance` is a :class:`engine.live.loop.LiveSource`, so :func:`engine.live.loop.run_live`
 plays it in real time too (MIDI in, OSC out); without MIDI it is driven by :meth:`set` /
 :meth:`set_controller` and :meth:`next_frame`.
 
 How it works, and what it costs
 -------------------------------
-The score is rendered by a block renderer (:class:`engine.stream.StreamRender`) that carries
+The score is rendered by a block renderer (:class:`engine.rendering.stream.StreamRender`) that carries
 every stage's state from block to block, so rendering block by block gives the same bits as
 one offline render. The performance renders blocks of timeline frames ahead of the frame it
 plays and keeps a snapshot of the renderer's state at the start of every block not yet
-played. Every controller change is appended to a :class:`~engine.midi.ControllerTimeline` at
+played. Every controller change is appended to a :class:`~engine.rendering.controllers.ControllerTimeline` at
 the score time it takes effect (``frame / fps``), exactly as the live loop records it. A change
 at time ``t`` drops the rendered frames from ``t`` on and makes the renderer go back to the
 last snapshot at or before ``t`` and render again from there -- a few frames plus what was
@@ -43,14 +43,14 @@ Two ways to run
 *Stepped* (the default, what a Python loop gets): :meth:`next_frame` renders what it needs
 when it needs it, on the caller's thread; :meth:`work` renders ahead in a caller's idle time.
 
-*In the background* (:meth:`start` ... :meth:`stop`; :func:`engine.live.run_live` does it for
+*In the background* (:meth:`start` ... :meth:`stop`; :func:`engine.live.loop.run_live` does it for
 a real-time run): a render thread keeps up to :attr:`live_ahead` frames ready ahead of the
 next frame and :meth:`next_frame` only takes a ready frame, so the frame loop never waits for
 a block -- a block holding a decoded 64-frame grain costs 10-40 ms on one core, one to two
 frame periods. torch and numpy release the GIL while they compute, so the decoder runs on the
 second core. While the loop computes a frame the renderer stays out of its way: from
 :data:`QUIET_LEAD_S` before a frame is due until the loop's next :meth:`work` call it waits
-between the stages of a block (:attr:`engine.stream.StreamRender.pause`), the interpreter's
+between the stages of a block (:attr:`engine.rendering.stream.StreamRender.pause`), the interpreter's
 switch interval is :data:`SWITCH_INTERVAL_S` while the thread runs (the loop gets the GIL soon
 after it wakes), and :meth:`start` freezes the objects alive then (``gc.freeze``) so that no
 full garbage collection stops both threads for tens of milliseconds during the run. After
@@ -76,14 +76,15 @@ import numpy as np
 
 from corpus.errors import GdanceError
 from corpus.motion import Motion, Skeleton
-from engine.midi import ControllerTimeline
+from engine.rendering.controllers import ControllerTimeline
+from engine.rendering.inputs import as_program, open_corpus_for
 from engine.score import ScoreProgram
 
 if TYPE_CHECKING:
     from corpus.store import Corpus
-    from engine.signals import Midi
+    from engine.score.signals import Midi
 
-__all__ = ["Performance", "LIVE_CONTROL_DELAY"]
+__all__ = ["Performance", "LIVE_CONTROL_DELAY", "live_performance"]
 
 #: Timeline frames a performance renders at a time (corpus fps) when nothing presses.
 BLOCK = 4
@@ -100,7 +101,7 @@ LIVE_AHEAD = 12
 URGENT = 4
 URGENT_BLOCK = 1
 #: Frames between a change's arrival and the frame it takes effect from, for ``gdance live``
-#: (engine.render.make_live_source): the render thread then has this many frame periods to
+#: (:func:`live_performance`): the render thread then has this many frame periods to
 #: finish the block it is in and render the one the change alters (docs/live.md, "Timing").
 LIVE_CONTROL_DELAY = 2
 #: The interpreter's switch interval while the render thread runs (seconds; Python's default
@@ -136,7 +137,7 @@ class Performance:
     ahead : output frames :meth:`work` renders ahead of the next frame (stepped mode).
     live_ahead : output frames the render thread keeps ready (background mode, :meth:`start`).
     process : background mode renders in a child process instead of on a thread
-        (:mod:`engine.render_process`; what ``gdance live`` does): the frame loop then shares
+        (:mod:`engine.live.render_process`; what ``gdance live`` does): the frame loop then shares
         neither a core nor the interpreter lock with the renderer. Needs a corpus file.
 
     Attributes
@@ -150,17 +151,14 @@ class Performance:
         frames_rerendered were rendered again after a controller change.
     waits : frames :meth:`next_frame` had to wait for in background mode (not ready when asked).
     superseded : blocks the render process (``process=True``) gave up mid-way because a change
-        arrived that reached them (:mod:`engine.render_process`).
+        arrived that reached them (:mod:`engine.live.render_process`).
     """
 
     def __init__(self, program: ScoreProgram | str | os.PathLike, corpus: str | Corpus | None = None,
                  seed: int | None = None, duration: float | None = None, block: int | None = None,
                  control_delay: int = 0, ahead: int = AHEAD, live_ahead: int = LIVE_AHEAD,
                  process: bool = False):
-        import engine
-        from engine.api import open_corpus_for
-
-        self.program: ScoreProgram = engine._program(program, corpus)
+        self.program: ScoreProgram = as_program(program, corpus)
         self.corpus: Corpus = open_corpus_for(self.program, corpus)
         self.seed: int = self.program.seed if seed is None else int(seed)
         self.fps: float = float(self.program.fps)
@@ -173,7 +171,7 @@ class Performance:
         self.ahead: int = max(1, int(ahead))
         self.live_ahead: int = max(1, int(live_ahead))
         self.process: bool = bool(process)
-        self._proc = None  # engine.render_process.RenderProcess while a render process runs
+        self._proc = None  # engine.live.render_process.RenderProcess while a render process runs
         self._block_cost = 0.0  # seconds, a running estimate of one block's render time
         self.renders: int = 0
         self.blocks: int = 0
@@ -190,16 +188,18 @@ class Performance:
         self._inbox: list[tuple[float, int, int, int]] = []  # changes the renderer has not read yet
         self._values: dict[Binding, int] = {}
         self._frame = 0
-        self._stream = None
-        self._ready: dict[int, list[Pose]] = {}     # rendered output frames not yet pulled
-        self._snaps: list[tuple[int, int, object]] = []  # (timeline frame, output frame, state) per block start
+        # Public for the render process (engine.live.render_process), which steps a Performance
+        # in the child and files the frames it receives in the parent's:
+        self.stream = None                          # the StreamRender (engine.rendering.stream)
+        self.ready: dict[int, list[Pose]] = {}     # rendered output frames not yet pulled
+        self.snapshots: list[tuple[int, int, object]] = []  # (timeline frame, output frame, state) per block start
         self._rerender_until = 0                    # timeline frames below this are rendered again
-        self._block_span = (0, 0)                   # the block in flight: timeline frames a .. b - 1
-        self._pending: int | None = None            # first timeline frame a change invalidated
+        self.block_span = (0, 0)                   # the block in flight: timeline frames a .. b - 1
+        self.pending: int | None = None            # first timeline frame a change invalidated
         self._names = [d.name for d in self.program.dancers]
         self._roots: list[list[np.ndarray]] = [[] for _ in self._names]
         self._rots: list[list[np.ndarray]] = [[] for _ in self._names]
-        # Background mode: the condition guards _inbox, _pending, _ready, _frame, _roots, _rots,
+        # Background mode: the condition guards _inbox, pending, ready, _frame, _roots, _rots,
         # _error and _stop; the renderer's state (_stream, _snaps, _render_timeline) belongs to
         # whoever renders -- the render thread while it runs, else the caller.
         self._cond = threading.Condition()
@@ -238,7 +238,7 @@ class Performance:
     def timeline(self) -> ControllerTimeline:
         """The controller changes applied so far (a copy): render it offline with
         ``engine.render(score, controllers=perf.timeline)`` or save it with
-        :func:`engine.midi.write_midi_file`."""
+        :func:`engine.rendering.controllers.write_midi_file`."""
         with self._cond:
             return ControllerTimeline(list(self._timeline), duration=self.time)
 
@@ -277,7 +277,7 @@ class Performance:
             self._values[key] = v
             if self._proc is not None:  # the child renders it; this side only dropped frames
                 self._inbox.clear()
-                self._pending = None
+                self.pending = None
                 self._proc.change(t, key[0], key[1], v, first)
 
     def _invalidate(self, t: float) -> int | None:
@@ -285,15 +285,15 @@ class Performance:
         back to the last block snapshot before them when rendering next (so a change costs
         its frame nothing but this bookkeeping; the renderer does the rest). Holds the lock.
         Returns the first timeline frame the change reaches (None before the first render)."""
-        if self._stream is None:
+        if self.stream is None:
             return None
         first = self._first_timeline_frame(t)
         # Always marked pending, even if the renderer has not reached `first`: a block in
         # flight on the render thread may be rendering it from the timeline before the change.
-        self._pending = first if self._pending is None else min(self._pending, first)
+        self.pending = first if self.pending is None else min(self.pending, first)
         # Output frames made only of timeline frames before `first` stay (the render is causal).
-        for k in [k for k in self._ready if self._last_timeline_frame(k) >= first]:
-            del self._ready[k]
+        for k in [k for k in self.ready if self.last_timeline_frame(k) >= first]:
+            del self.ready[k]
         return first
 
     def _take_changes(self) -> int | None:
@@ -302,49 +302,49 @@ class Performance:
         for ev in self._inbox:
             self._render_timeline.append(*ev)
         self._inbox.clear()
-        first, self._pending = self._pending, None
+        first, self.pending = self.pending, None
         return first
 
     def _go_back(self, first: int) -> None:
         """Restore the last snapshot at or before timeline frame ``first`` (if frames from
         there were rendered)."""
-        st = self._stream
+        st = self.stream
         if st.frame <= first:
             return  # nothing rendered there yet
-        usable = [n for n, (f, _, _) in enumerate(self._snaps) if f <= first]
+        usable = [n for n, (f, _, _) in enumerate(self.snapshots) if f <= first]
         if not usable:  # cannot happen: the snapshot before the next frame's time is kept
             raise AssertionError(f"no block snapshot at or before timeline frame {first}")
         i = usable[-1]
-        _, _, state = self._snaps[i]
-        del self._snaps[i + 1:]
+        _, _, state = self.snapshots[i]
+        del self.snapshots[i + 1:]
         self._rerender_until = max(self._rerender_until, st.frame)
         st.restore(state)  # a copy: the snapshot stays as it was
         self.renders += 1
 
     def _first_timeline_frame(self, t: float) -> int:
         """The first timeline frame at or after score time ``t`` (a controller set at ``t``
-        holds from there: :class:`~engine.midi.ControllerTimeline`'s rule)."""
-        fps = self._stream.fps
+        holds from there: :class:`~engine.rendering.controllers.ControllerTimeline`'s rule)."""
+        fps = self.stream.fps
         first = max(0, math.floor(t * fps) - 1)
         while first / fps < t:
             first += 1
         return first
 
-    def _last_timeline_frame(self, k: int) -> int:
+    def last_timeline_frame(self, k: int) -> int:
         """The last timeline frame output frame ``k`` is made of (resampling reads two)."""
-        st = self._stream
+        st = self.stream
         if not st.resampled:
             return k
         return min(int(np.floor(k * (st.fps / st.out_fps))) + 1, st.num_frames - 1)
 
     def _timeline_frames_until(self, k: int) -> int:
         """Timeline frames to render from the renderer's position so output frame ``k`` is done."""
-        return max(1, self._last_timeline_frame(k) + 1 - self._stream.frame)
+        return max(1, self.last_timeline_frame(k) + 1 - self.stream.frame)
 
     def _make_stream(self) -> None:
-        from engine.stream import StreamRender
+        from engine.rendering.stream import StreamRender
 
-        self._stream = StreamRender(self.program, self.corpus, self.seed, self.duration, self._render_timeline,
+        self.stream = StreamRender(self.program, self.corpus, self.seed, self.duration, self._render_timeline,
                                     decode_cache=DECODE_CACHE, small_decodes=True)
         self.renders = 1
 
@@ -352,7 +352,7 @@ class Performance:
         """Load now what the first event of each voice would load in the middle of a live run:
         each scale's model and the decode batch size it needs (a measurement, up to 0.6 s:
         :meth:`corpus.model.GrainModel.invariant_rows`), and the index of each matched scale."""
-        from engine.render import DECODE_MIN_ROWS
+        from engine.rendering.decode import DECODE_MIN_ROWS
         from engine.score import program as P
 
         for qn in self.program.voice_order:
@@ -365,13 +365,13 @@ class Performance:
     def prepare(self) -> None:
         """Render now what the next frames need (a live loop calls this before its clock starts,
         so the first render is not a missed deadline)."""
-        if self._stream is None:
+        if self.stream is None:
             self._make_stream()
             self._warm_up()
         if self._thread is not None or self._proc is not None:
             return
-        while self._frame not in self._ready and not self.done:
-            self._render_block(self.block)
+        while self._frame not in self.ready and not self.done:
+            self.render_block(self.block)
 
     def work(self, deadline: float, now=None) -> int:
         """Render blocks ahead of the next frame while there is time: until :attr:`ahead` frames
@@ -385,7 +385,7 @@ class Performance:
         if self._thread is not None:
             # The loop is idle until `deadline` (+ its margin): the renderer pauses from a
             # moment before the next frame is due until the loop calls this again (_pause).
-            from engine.live import WORK_MARGIN_S
+            from engine.live.loop import WORK_MARGIN_S
 
             with self._cond:
                 self._quiet_from = deadline + WORK_MARGIN_S - QUIET_LEAD_S
@@ -394,19 +394,19 @@ class Performance:
             self._raise_error()
             return 0
         now = now or _time.monotonic
-        if self._stream is None:
+        if self.stream is None:
             self.prepare()
         n = 0
-        while (not self._stream.done or self._pending is not None) and len(self._ready) < self.ahead:
+        while (not self.stream.done or self.pending is not None) and len(self.ready) < self.ahead:
             # The next frame's block is needed anyway: render it now rather than in the frame.
-            needed = self._frame not in self._ready and not self.done
+            needed = self._frame not in self.ready and not self.done
             if not needed and now() + self._block_cost * 1.2 >= deadline:
                 break
-            self._render_block(self.block)
+            self.render_block(self.block)
             n += 1
         return n
 
-    def _render_block(self, size: int | None = None) -> None:
+    def render_block(self, size: int | None = None) -> None:
         """Render one block (``size`` timeline frames, or up to the next needed frame in
         background mode) and file its frames. Runs on the rendering thread."""
         started = _time.perf_counter()
@@ -414,21 +414,21 @@ class Performance:
             first = self._take_changes()
         if first is not None:
             self._go_back(first)
-        st = self._stream
+        st = self.stream
         if st.done:
             raise AssertionError(f"frame {self._frame} is not rendered and the score is")
         if size is None:  # background: how much is ready decides the size
             with self._cond:
                 k = max(st.out, self._frame)
-                while k in self._ready:
+                while k in self.ready:
                     k += 1
                 urgent = k < self._frame + URGENT
             # Few frames ready: the loop will soon wait for frame k, so render up to it and no
             # further, in one block (a small block holds few events, so it is ready soonest).
             size = max(self.urgent_block, self._timeline_frames_until(k)) if urgent else self.block
         a = st.frame
-        self._snaps.append((a, st.out, st.snapshot()))
-        self._block_span = (a, a + size)  # timeline frames this block renders (engine.render_process)
+        self.snapshots.append((a, st.out, st.snapshot()))
+        self.block_span = (a, a + size)  # timeline frames this block renders (engine.live.render_process)
         k0, frames = st.advance(size)
         n = st.frame - a
         self.blocks += 1
@@ -439,7 +439,7 @@ class Performance:
         with self._cond:
             # A change set while this block rendered reads from `_pending` on: the block's frames
             # from there were rendered without it and are dropped (rendered again next block).
-            stale = self._pending
+            stale = self.pending
             for i in range(m):
                 k = k0 + i
                 pose = [(p[0][i], p[1][i]) for p in per]
@@ -448,23 +448,23 @@ class Performance:
                         if not (np.array_equal(root, self._roots[d][k]) and np.array_equal(rot, self._rots[d][k])):
                             raise AssertionError(f"re-rendering changed frame {k}, which was already played")
                     continue
-                if stale is not None and self._last_timeline_frame(k) >= stale:
+                if stale is not None and self.last_timeline_frame(k) >= stale:
                     continue
-                kept = self._ready.get(k)
+                kept = self.ready.get(k)
                 if kept is not None:  # rendered before the change and kept: it must come out the same
                     for (root, rot), (r0, q0) in zip(pose, kept):
                         if not (np.array_equal(root, r0) and np.array_equal(rot, q0)):
                             raise AssertionError(f"re-rendering changed frame {k}, which a change at a later time kept")
-                self._ready[k] = pose
+                self.ready[k] = pose
             # A change comes at the next frame's time or later: the snapshots before the last
             # one at or before that time are never needed again.
             limit = self._first_timeline_frame(self._frame / self.fps)
             self._cond.notify_all()
         keep = 0
-        for n_, (f, _, _) in enumerate(self._snaps):
+        for n_, (f, _, _) in enumerate(self.snapshots):
             if f <= limit:
                 keep = n_
-        del self._snaps[:keep]
+        del self.snapshots[:keep]
         cost = _time.perf_counter() - started
         self._block_cost = cost if self._block_cost == 0 else 0.8 * self._block_cost + 0.2 * cost
 
@@ -472,13 +472,13 @@ class Performance:
     def start(self, wait: bool = True) -> None:
         """Render on a background thread from now on (module docstring); with ``wait``, return
         once :attr:`live_ahead` frames (or all there are) are ready. Idempotent. With
-        :attr:`process`, the render runs in a child process (:mod:`engine.render_process`)."""
+        :attr:`process`, the render runs in a child process (:mod:`engine.live.render_process`)."""
         if self._thread is not None or self._proc is not None:
             return
         if self.process:
-            from engine.render_process import RenderProcess
+            from engine.live.render_process import RenderProcess
 
-            if self._stream is None:
+            if self.stream is None:
                 self._make_stream()  # maps times to frames here; the child renders
             proc = RenderProcess(self)
             proc.start(wait)
@@ -494,13 +494,13 @@ class Performance:
         self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(min(self._switch_interval, SWITCH_INTERVAL_S))
         self._quiet_from = None
-        self._stream.pause = self._pause
+        self.stream.pause = self._pause
         self._thread = threading.Thread(target=self._run, name="gdance-render", daemon=True)
         self._thread.start()
         if wait:
             with self._cond:
-                while (self._error is None and not self._stream.done
-                       and self._stream.out - self._frame < self.live_ahead):
+                while (self._error is None and not self.stream.done
+                       and self.stream.out - self._frame < self.live_ahead):
                     self._cond.wait(0.1)
             self._raise_error()
         # A full garbage collection stops every thread while it scans the heap -- 30-70 ms with
@@ -525,7 +525,7 @@ class Performance:
             self._cond.notify_all()
         thread.join()
         self._thread = None
-        self._stream.pause = None
+        self.stream.pause = None
         self._quiet_from = None
         if self._frozen:
             gc.unfreeze()
@@ -543,12 +543,12 @@ class Performance:
         if self._frozen:
             gc.unfreeze()
             self._frozen = False
-        self._stream = None
-        self._snaps = []
-        self._ready = {}
+        self.stream = None
+        self.snapshots = []
+        self.ready = {}
         self._render_timeline = ControllerTimeline(list(self._timeline))
         self._inbox = []
-        self._pending = None
+        self.pending = None
         self._rerender_until = 0
         if proc.error is not None and not proc.error_raised:
             proc.error_raised = True
@@ -572,9 +572,9 @@ class Performance:
 
     def _wanted(self) -> bool:
         """Holding the lock: is there rendering to do?"""
-        if self._pending is not None:
+        if self.pending is not None:
             return True
-        st = self._stream
+        st = self.stream
         return not st.done and st.out - self._frame < self.live_ahead
 
     def _run(self) -> None:
@@ -590,22 +590,22 @@ class Performance:
                         self._cond.wait()
                     if self._stop:
                         return
-                if self._stream.done and self._finished_after_changes():
+                if self.stream.done and self.finished_after_changes():
                     continue
-                self._render_block(None)
+                self.render_block(None)
         except BaseException as e:  # noqa: BLE001 -- handed to the loop thread
             with self._cond:
                 self._error = e
                 self._cond.notify_all()
 
-    def _finished_after_changes(self) -> bool:
+    def finished_after_changes(self) -> bool:
         """The render is finished: take the changes (one reaches back into it: go back there);
         is it still finished? Background mode's renderer, between blocks."""
         with self._cond:
             first = self._take_changes()
         if first is not None:
             self._go_back(first)
-        return self._stream.done
+        return self.stream.done
 
     def _raise_error(self) -> None:
         """Raise the render thread's error in the caller's thread (once: later calls do not)."""
@@ -632,15 +632,15 @@ class Performance:
             self.prepare()
         with self._cond:
             k = self._frame
-            if k not in self._ready and self._thread is not None:
+            if k not in self.ready and self._thread is not None:
                 self.waits += 1
                 self._quiet_from = None  # the renderer must not pause for this frame: it waits for it
                 self._cond.notify_all()
-                while k not in self._ready:
+                while k not in self.ready:
                     if self._error is not None or not self._thread.is_alive():
                         break
                     self._cond.wait(0.5)
-            if k not in self._ready:
+            if k not in self.ready:
                 if self._error is not None:
                     self._error_raised = False  # raised here, whatever was raised before
                 self._raise_error()
@@ -653,7 +653,7 @@ class Performance:
     def _play(self, k: int) -> list[Pose]:
         """Take ready frame ``k`` (the next one) and add it to the take (copies)."""
         poses: list[Pose] = []
-        for i, (root, rot) in enumerate(self._ready.pop(k)):
+        for i, (root, rot) in enumerate(self.ready.pop(k)):
             pose = (root.copy(), rot.copy())
             self._roots[i].append(pose[0])
             self._rots[i].append(pose[1])
@@ -664,7 +664,7 @@ class Performance:
     def _next_from_process(self) -> list[Pose]:
         k = self._frame
         self._proc.receive(0.0)
-        if k not in self._ready:
+        if k not in self.ready:
             self.waits += 1
             self._proc.wait_for(k)
         poses = self._play(k)
@@ -723,3 +723,18 @@ class Performance:
     def __repr__(self) -> str:
         return (f"Performance({self.program.path or '<text>'}, frame {self._frame}/{self.num_frames} at "
                 f"{self.fps:g} fps, {len(self._timeline)} controller changes, {self.renders} renders)")
+
+
+def live_performance(score: ScoreProgram | str | os.PathLike, corpus: str | Corpus | None = None,
+                     seed: int | None = None) -> Performance:
+    """The source ``gdance live`` plays: an :class:`Performance` of ``score``.
+
+    Frames equal an offline render of the controller changes so far (the render is causal).
+    In a real-time run it renders block by block in a child process of its own
+    (:mod:`engine.live.render_process`), a few frames ahead of the frame the loop plays, and a
+    controller change takes effect
+    :data:`LIVE_CONTROL_DELAY` frames after it arrives (2 frames, 40 ms at
+    50 fps), which leaves the renderer time to re-render the frames the change reaches.
+    """
+    # In real time (Performance.start) it renders in a child process: engine.live.render_process.
+    return Performance(score, corpus, seed, control_delay=LIVE_CONTROL_DELAY, process=True)

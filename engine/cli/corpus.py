@@ -7,6 +7,8 @@ expected. Heavy modules (torch, FAISS) are imported only by the commands that ne
 
 from __future__ import annotations
 
+from engine.cli.args import check_positive, parse_take_time
+
 import argparse
 import json
 import re
@@ -64,19 +66,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="only neighbours from this take (repeatable)")
     q.add_argument("--json", action="store_true", help="print a JSON object")
     q.set_defaults(func=cmd_query)
-    __import__("engine.cli_views", fromlist=["_"]).register_corpus_views(csub)  # corpus map, corpus vary
+    __import__("engine.cli.views", fromlist=["_"]).register_corpus_views(csub)  # corpus map, corpus vary
 
 
 def _help(p: argparse.ArgumentParser) -> int:
     p.print_help()
     return 2
-
-
-def _positive(value, flag: str) -> None:
-    from corpus.errors import GdanceError
-
-    if value is not None and not value > 0:
-        raise GdanceError(f"{flag} must be a positive number, got {value:g}")
 
 
 def _hops(items: list[str]) -> dict[str, int]:
@@ -113,8 +108,8 @@ def cmd_build(args: argparse.Namespace) -> int:
     from corpus.grains import DEFAULT_TRIM_START
     from corpus.store import build_corpus, load_scale_sources, resolve_corpus
 
-    _positive(args.source_fps, "--source-fps")
-    _positive(args.fps, "--fps")
+    check_positive(args.source_fps, "--source-fps")
+    check_positive(args.fps, "--fps")
     trim = DEFAULT_TRIM_START if args.trim_start is None else args.trim_start
     if trim < 0:
         raise GdanceError(f"--trim-start must be >= 0, got {trim}")
@@ -130,7 +125,7 @@ def cmd_build(args: argparse.Namespace) -> int:
 def cmd_add(args: argparse.Namespace) -> int:
     from corpus.store import add_takes, read_catalog, resolve_corpus
 
-    _positive(args.source_fps, "--source-fps")
+    check_positive(args.source_fps, "--source-fps")
     t0 = time.perf_counter()
     path = resolve_corpus(args.corpus)
     before = len(read_catalog(path).takes)
@@ -157,20 +152,6 @@ def cmd_info(args: argparse.Namespace) -> int:
         for t in info["take_list"]:
             print(f"  {t['name']:<12} {t['frames']:>7,} frames  {t['frames'] / info['fps']:8.2f} s  {t['source_file']}")
     return 0
-
-
-def parse_take_time(text: str, flag: str = "--near") -> tuple[str, float]:
-    """``TAKE@TIME`` (``61_03@10s``, ``61_03@1:05``) as (take, seconds); ``flag`` names the option in errors."""
-    from corpus.errors import GdanceError
-
-    take, sep, when = text.rpartition("@")
-    if not sep or not take:
-        raise GdanceError(f"{flag} expects TAKE@TIME (e.g. 61_03@10s), got {text!r}")
-    w = when.strip().lower().removesuffix("s")
-    m = re.fullmatch(r"(?:(\d+):)?(\d+(?:\.\d*)?|\.\d+)", w)
-    if not m:
-        raise GdanceError(f"{flag}: cannot read the time {when!r} (seconds, '12.5s' or 'm:ss')")
-    return take, float(m.group(2)) + (60.0 * int(m.group(1)) if m.group(1) else 0.0)
 
 
 def cmd_query(args: argparse.Namespace) -> int:

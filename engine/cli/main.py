@@ -19,14 +19,14 @@ from corpus.errors import GdanceError
 
 #: Modules that contribute subcommands, in the order ``gdance --help`` lists them.
 COMMAND_MODULES = [
-    "engine.cli_motion",
-    "engine.cli_train",
-    "engine.cli_preview",
-    "engine.cli_score",
-    "engine.cli_corpus",
-    "engine.cli_render",
-    "engine.cli_live",
-    "engine.cli_views",
+    "engine.cli.motion",
+    "engine.cli.train",
+    "engine.cli.preview",
+    "engine.cli.score",
+    "engine.cli.corpus",
+    "engine.cli.render",
+    "engine.cli.live",
+    "engine.cli.views",
 ]
 
 

@@ -1,8 +1,8 @@
 """``gdance corpus map``, ``gdance corpus vary`` and ``gdance report``: pictures and numbers.
 
 ``corpus map`` and ``corpus vary`` are subcommands of the ``corpus`` group:
-:mod:`engine.cli_corpus` calls :func:`register_corpus_views` with its sub-parser action.
-``report`` is a top-level command (:func:`register`, listed in ``engine.cli.COMMAND_MODULES``).
+:mod:`engine.cli.corpus` calls :func:`register_corpus_views` with its sub-parser action.
+``report`` is a top-level command (:func:`register`, listed in ``engine.cli.main.COMMAND_MODULES``).
 Heavy modules (torch, matplotlib, scikit-learn) are imported only when a command runs.
 """
 
@@ -87,7 +87,7 @@ def cmd_map(args: argparse.Namespace) -> int:
     _output(args.output, ".png")
     _need_matplotlib()
     from corpus.store import Corpus
-    from engine.views import render_map
+    from engine.views.maps import render_map
 
     corpus = Corpus.open(args.corpus)
     info = render_map(corpus, args.output, args.scale, method=args.method, color=args.color,
@@ -99,12 +99,12 @@ def cmd_map(args: argparse.Namespace) -> int:
 
 def cmd_vary(args: argparse.Namespace) -> int:
     _output(args.output, ".png")
-    from engine.cli_corpus import parse_take_time
+    from engine.cli.args import parse_take_time
 
     take, time = parse_take_time(args.take, "--take")
     _need_matplotlib()
     from corpus.store import Corpus
-    from engine.views import render_vary
+    from engine.views.maps import render_vary
 
     corpus = Corpus.open(args.corpus)
     info = render_vary(corpus, args.output, take, time, args.dims, steps=args.steps, spread=args.spread,
@@ -120,7 +120,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     import numpy as np
 
     from corpus.store import Corpus
-    from engine.report import build_report, write_report
+    from engine.views.report import build_report, write_report
 
     corpus = Corpus.open(args.corpus)
     rep = build_report(args.file, corpus, args.scale)

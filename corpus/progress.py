@@ -1,0 +1,28 @@
+"""Progress bars: one way for every long job (corpus builds, training, renders, previews).
+
+A bar goes to stderr so that a command's own output on stdout stays clean, disappears when its
+job ends, and is a no-op when ``enabled`` is false (tqdm's ``disable``), so callers never
+branch on it.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterable
+from typing import Any
+
+__all__ = ["progress_bar"]
+
+
+def progress_bar(iterable: Iterable | None = None, *, total: int | None = None, desc: str = "",
+                 unit: str = "it", enabled: bool = True, **options: Any):
+    """A tqdm bar on stderr over ``iterable`` (or updated by hand with ``.update(n)``).
+
+    ``total``: the number of steps (taken from ``iterable`` when it has a length); ``desc``:
+    the label; ``unit``: what one step is (``"frame"``, ``"take"``); ``enabled=False``: a bar
+    that draws nothing. Other keyword options go to :class:`tqdm.tqdm` (``initial``, ...).
+    """
+    from tqdm import tqdm
+
+    return tqdm(iterable, total=total, desc=desc, unit=unit, disable=not enabled, file=sys.stderr,
+                leave=False, dynamic_ncols=True, **options)
