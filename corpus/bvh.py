@@ -407,7 +407,7 @@ def _channels_to_motion(values: np.ndarray, skel: Skeleton, fps: float, name: st
         elif order:  # 1 or 2 rotation channels (rare): multiply the axis rotations in order
             q = quat.identity((f,), np.float64)
             for c, axis in zip(rot_cols, order):
-                q = quat.multiply(q, quat.from_axis_angle(np.eye(3)[quat._AXIS[axis]], np.radians(values[:, c])))
+                q = quat.multiply(q, quat.from_axis_angle(np.eye(3)[quat.AXIS_INDEX[axis]], np.radians(values[:, c])))
             rotations[:, ji] = q
     for order, (joints, cols) in by_order.items():
         rad = np.radians(values[:, np.array(cols)])

@@ -34,7 +34,7 @@ __all__ = [
     "grain_positions",
     "reconstruction_metrics",
     "evaluate_model",
-    "joint_speeds",
+    "joint_turn_speeds",
     "random_latent_speeds",
     "random_latent_turns",
     "speed_ratios",
@@ -137,7 +137,7 @@ def evaluate_model(model, grains: Grains, refine_steps: int | None = None) -> di
     return out
 
 
-def joint_speeds(rotations: np.ndarray, fps: float) -> np.ndarray:
+def joint_turn_speeds(rotations: np.ndarray, fps: float) -> np.ndarray:
     """Angular speeds (rad/s) ``(..., T - 1, J)`` between consecutive frames of ``(..., T, J, 4)`` rotations."""
     r = quat.normalize(np.asarray(rotations, np.float64))
     return quat.angle_between(r[..., :-1, :, :], r[..., 1:, :, :]) * float(fps)
@@ -150,7 +150,7 @@ def random_latent_turns(model, draws: int = 1024, seed: int = 11) -> np.ndarray:
     z = np.random.default_rng(seed).standard_normal((int(draws), model.config.latent_dim)).astype(np.float32)
     out = model.decode(z)
     joints = np.asarray(model.config.joint_indices)
-    return joint_speeds(out.rotations[..., joints, :], out.fps).max(axis=1)
+    return joint_turn_speeds(out.rotations[..., joints, :], out.fps).max(axis=1)
 
 
 def speed_ratios(turns: np.ndarray, limit: np.ndarray) -> dict[str, float]:
@@ -165,9 +165,9 @@ def random_latent_speeds(model, limit: np.ndarray | None = None, draws: int = 10
     """``random_speed_ratio_max`` / ``_median`` of ``draws`` ``N(0, I)`` latents decoded by ``model``.
 
     ``limit``: ``(J,)`` fastest turn of every skeleton joint in reference recordings, rad/s
-    (e.g. the ``max`` over frames of :func:`joint_speeds` of each take); ``None``: the model's
-    training grains' (``model.stats.joint_speed_max``; ``ValueError`` for a model file too
-    old to carry it). See :func:`speed_ratios`.
+    (e.g. the ``max`` over frames of :func:`joint_turn_speeds` of each take); ``None``: the model's
+    training grains' (``model.stats.joint_speed_max``; ``ValueError`` for a model file that
+    does not record it). See :func:`speed_ratios`.
     """
     if limit is None:
         if model.stats.joint_speed_max is None:

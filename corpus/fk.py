@@ -9,7 +9,7 @@ import numpy as np
 from . import quat
 from .motion import Motion, Skeleton
 
-__all__ = ["global_rotations", "forward_kinematics", "fk_motion", "end_site_positions", "figure_height"]
+__all__ = ["depth_levels", "global_rotations", "forward_kinematics", "fk_motion", "end_site_positions", "figure_height"]
 
 
 @lru_cache(maxsize=64)
@@ -21,16 +21,17 @@ def _levels_of(parents: bytes) -> tuple[np.ndarray, ...]:
     return tuple(np.nonzero(depth == d)[0] for d in range(1, depth.max() + 1)) if len(p) > 1 else ()
 
 
-def _levels(parents: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Joints grouped by depth, so each level is one vectorized step (cached per hierarchy:
-    the live loop does the FK of one pose per frame, where this loop cost a tenth of it)."""
+def depth_levels(parents: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Joints grouped by depth below the root (depth 1, 2, ...; ``(J,)`` ``parents``, topologically
+    ordered), so that each level is one vectorized FK step. Cached per hierarchy: the live loop
+    does the FK of one pose per frame, and finding the levels would cost a tenth of it."""
     return _levels_of(np.ascontiguousarray(parents, dtype=np.int64).tobytes())
 
 
 def global_rotations(parents: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     """World rotations ``(..., J, 4)`` from local rotations ``(..., J, 4)``."""
     g = np.array(rotations, copy=True)
-    for lv in _levels(np.asarray(parents)):
+    for lv in depth_levels(np.asarray(parents)):
         g[..., lv, :] = quat.multiply(g[..., np.asarray(parents)[lv], :], rotations[..., lv, :])
     return g
 
@@ -59,8 +60,8 @@ def forward_kinematics(
     parents = np.asarray(parents)
     lead = rotations.shape[:-2]
     j = len(parents)
-    rotations = quat._float(rotations)
-    translations = quat._float(translations)
+    rotations = quat.as_float(rotations)
+    translations = quat.as_float(translations)
     dtype = np.result_type(rotations, translations)
     # Joint-major components (J, ...) per quaternion and vector coordinate: each level then
     # gathers whole contiguous blocks, and the products below are quat.multiply's and
@@ -79,7 +80,7 @@ def forward_kinematics(
         pos[c][0] = np.broadcast_to(tc[c][0], lead) if root_positions is None else np.asarray(root_positions)[..., c]
     gw, gx, gy, gz = rw.copy(), rx.copy(), ry.copy(), rz.copy()
     px, py, pz = pos
-    for lv in _levels(parents):
+    for lv in depth_levels(parents):
         p = parents[lv]
         w, x, y, z = gw[p], gx[p], gy[p], gz[p]
         a, b, c = tc[0][lv], tc[1][lv], tc[2][lv]

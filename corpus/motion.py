@@ -15,10 +15,6 @@ from . import quat
 
 __all__ = ["Skeleton", "Motion", "EndSite"]
 
-POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
-ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
-
-
 @dataclass(frozen=True)
 class EndSite:
     """A BVH ``End Site``: a leaf point ``offset`` away from joint ``parent``."""

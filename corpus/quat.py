@@ -22,6 +22,8 @@ import numpy as np
 
 __all__ = [
     "ORDERS",
+    "AXIS_INDEX",
+    "as_float",
     "identity",
     "normalize",
     "multiply",
@@ -47,10 +49,12 @@ __all__ = [
 #: The six Tait-Bryan orders BVH files use.
 ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 
-_AXIS = {"X": 0, "Y": 1, "Z": 2}
+#: Coordinate index of each axis letter (``"X"`` -> 0) in vectors and Euler orders.
+AXIS_INDEX = {"X": 0, "Y": 1, "Z": 2}
 
 
-def _float(a) -> np.ndarray:
+def as_float(a) -> np.ndarray:
+    """``a`` as an array of floats: a floating-point array as it is (no copy), anything else as float64."""
     a = np.asarray(a)
     if not np.issubdtype(a.dtype, np.floating):
         a = a.astype(np.float64)
@@ -66,7 +70,7 @@ def identity(shape: tuple[int, ...] = (), dtype=np.float32) -> np.ndarray:
 
 def normalize(q: np.ndarray) -> np.ndarray:
     """Scale quaternions to unit length. Zero quaternions become the identity."""
-    q = _float(q)
+    q = as_float(q)
     n = np.sqrt(np.sum(q * q, axis=-1, keepdims=True))
     out = np.where(n > 0, q / np.where(n > 0, n, 1), identity((), q.dtype))
     return out.astype(q.dtype, copy=False)
@@ -74,8 +78,8 @@ def normalize(q: np.ndarray) -> np.ndarray:
 
 def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a * b`` (apply ``b`` first, then ``a``). Broadcasts."""
-    a = _float(a)
-    b = _float(b)
+    a = as_float(a)
+    b = as_float(b)
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     # Written into one result array (no moveaxis/stack): small calls -- a live block, one
@@ -90,20 +94,20 @@ def multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def conjugate(q: np.ndarray) -> np.ndarray:
     """Conjugate ``(w, -x, -y, -z)``; the inverse of a unit quaternion."""
-    q = _float(q)
+    q = as_float(q)
     return q * np.array([1, -1, -1, -1], dtype=q.dtype)
 
 
 def inverse(q: np.ndarray) -> np.ndarray:
     """Inverse of any non-zero quaternion."""
-    q = _float(q)
+    q = as_float(q)
     return conjugate(q) / np.sum(q * q, axis=-1, keepdims=True)
 
 
 def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate vectors ``v`` ``(..., 3)`` by unit quaternions ``q`` ``(..., 4)``. Broadcasts."""
-    q = _float(q)
-    v = _float(v)
+    q = as_float(q)
+    v = as_float(v)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     a, b, c = v[..., 0], v[..., 1], v[..., 2]
     # v' = v + 2w (u x v) + 2 u x (u x v), with the cross products written out: fewer
@@ -120,7 +124,7 @@ def rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Quaternions from unit ``axis`` ``(..., 3)`` and ``angle`` ``(...)`` in radians."""
-    axis = _float(axis)
+    axis = as_float(axis)
     angle = np.asarray(angle, dtype=axis.dtype)
     half = 0.5 * angle
     return np.concatenate([np.cos(half)[..., None], axis * np.sin(half)[..., None]], axis=-1)
@@ -128,7 +132,7 @@ def from_axis_angle(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
 
 def to_axis_angle(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Axis ``(..., 3)`` and angle ``(...)`` in radians in ``[0, pi]`` of unit quaternions."""
-    q = _float(q)
+    q = as_float(q)
     q = np.where(q[..., :1] < 0, -q, q)
     s = np.linalg.norm(q[..., 1:], axis=-1)
     ang = 2.0 * np.arctan2(s, q[..., 0])
@@ -158,8 +162,8 @@ def from_euler(angles: np.ndarray, order: str) -> np.ndarray:
     the axis rotations in that order, e.g. ``"ZXY"`` gives ``Rz @ Rx @ Ry``.
     """
     order = _check_order(order)
-    angles = _float(angles)
-    i, j, k = (_AXIS[c] for c in order)
+    angles = as_float(angles)
+    i, j, k = (AXIS_INDEX[c] for c in order)
     p = 1.0 if (j - i) % 3 == 1 else -1.0  # e_i e_j = p e_k for quaternion units
     half = 0.5 * angles
     c = np.cos(half)
@@ -177,7 +181,7 @@ def from_euler(angles: np.ndarray, order: str) -> np.ndarray:
 
 def to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices ``(..., 3, 3)`` of unit quaternions ``(..., 4)``."""
-    q = _float(q)
+    q = as_float(q)
     w, x, y, z = np.moveaxis(q, -1, 0)
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z
@@ -198,7 +202,7 @@ def from_matrix(m: np.ndarray) -> np.ndarray:
 
     Uses the numerically stable branch per element (Shepperd's method), vectorized.
     """
-    m = _float(m)
+    m = as_float(m)
     m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
     trace = m00 + m11 + m22
     cands = np.stack(
@@ -219,7 +223,7 @@ def from_matrix(m: np.ndarray) -> np.ndarray:
 
 
 def _order_indices(order: str) -> tuple[int, int, int, float]:
-    i, j, k = (_AXIS[c] for c in _check_order(order))
+    i, j, k = (AXIS_INDEX[c] for c in _check_order(order))
     return i, j, k, (1.0 if (j - i) % 3 == 1 else -1.0)  # +1 for even permutations (XYZ, YZX, ZXY)
 
 
@@ -248,7 +252,7 @@ def to_euler(q: np.ndarray, order: str) -> np.ndarray:
     first, so the three angles reproduce the rotation to rounding even where the outer
     angles themselves are ill-determined.
     """
-    q = _float(q)
+    q = as_float(q)
     return _euler_from_matrix(to_matrix(normalize(q.astype(np.float64, copy=False))), order).astype(q.dtype, copy=False)
 
 
@@ -288,7 +292,7 @@ def euler_alternative(angles: np.ndarray) -> np.ndarray:
     ``from_euler(e, order)``; the middle angle of the alternative lies outside ``(-pi/2,
     pi/2)`` when that of ``e`` lies inside. ``angles``: ``(..., 3)`` radians.
     """
-    angles = _float(angles)
+    angles = as_float(angles)
     alt = np.stack([angles[..., 0] + np.pi, np.pi - angles[..., 1], angles[..., 2] + np.pi], axis=-1)
     return _wrap(alt).astype(angles.dtype, copy=False)
 
@@ -313,7 +317,7 @@ def to_euler_continuous(q: np.ndarray, order: str, axis: int = 0) -> np.ndarray:
     running XOR), valid because the two solutions form an involution with equal step
     lengths between either pair; the carried-over angle is a forward fill by index.
     """
-    q = _float(q)
+    q = as_float(q)
     m = to_matrix(normalize(np.moveaxis(q, axis, 0).astype(np.float64)))
     e1 = _euler_from_matrix(m, order)
     n = e1.shape[0]
@@ -338,7 +342,7 @@ def to_euler_continuous(q: np.ndarray, order: str, axis: int = 0) -> np.ndarray:
 
 def angle(q: np.ndarray) -> np.ndarray:
     """Rotation angle in radians, ``[0, pi]``, of unit quaternions ``(..., 4)``."""
-    q = _float(q)
+    q = as_float(q)
     w = np.clip(np.abs(q[..., 0]), 0.0, 1.0)
     v = np.linalg.norm(q[..., 1:], axis=-1)
     return 2.0 * np.arctan2(v, w)
@@ -356,7 +360,7 @@ def make_continuous(q: np.ndarray, axis: int = 0) -> np.ndarray:
     is not. The first element along ``axis`` keeps its sign; no rotation changes, and
     afterwards no consecutive pair has a negative dot product. Returns a new array.
     """
-    q = _float(q)
+    q = as_float(q)
     q = np.moveaxis(q, axis, 0)
     out = q.copy()
     if q.shape[0] >= 2:
@@ -390,8 +394,8 @@ def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     the first axis, on a few buffers that stay in cache; small ones (a frame of joints) take
     the same formula with the fewest numpy calls. See benchmarks/bench_motion.py for speed.
     """
-    q0 = _float(q0)
-    q1 = _float(q1)
+    q0 = as_float(q0)
+    q1 = as_float(q1)
     dt = np.result_type(q0, q1)
     t = np.asarray(t, dtype=dt)
     lead = np.broadcast_shapes(q0.shape[:-1], q1.shape[:-1], t.shape)
@@ -448,7 +452,7 @@ def _slerp_block(q0, q1, t, out, d, h, w0, w1, tmp) -> None:
 
 def from_yaw(yaw_angle: np.ndarray, up_axis: int = 1) -> np.ndarray:
     """Quaternions of a rotation by ``yaw_angle`` (radians) about the up axis (Y by default)."""
-    yaw_angle = _float(yaw_angle)
+    yaw_angle = as_float(yaw_angle)
     return _axis_quat(up_axis, yaw_angle)
 
 
@@ -459,7 +463,7 @@ def yaw(q: np.ndarray, up_axis: int = 1) -> np.ndarray:
     +Z for Y up) projected onto the floor, so ``yaw(from_yaw(a)) == a`` and
     ``from_yaw(yaw(q))`` is the swing-free heading part of ``q``.
     """
-    q = _float(q)
+    q = as_float(q)
     a, b = (up_axis + 1) % 3, (up_axis + 2) % 3
     forward = np.zeros(3, dtype=q.dtype)
     forward[a] = 1

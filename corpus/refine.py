@@ -59,7 +59,7 @@ class ReconstructionTarget:
         hc = 4 * len(model.config.joint_indices)
         self.positions = None
         if with_positions:
-            ht = target[..., hc] * model._std[hc] + model._mean[hc]
+            ht = target[..., hc] * model.channel_std[hc] + model.channel_mean[hc]
             self.positions = model.positions(model.full_rotations(qt), ht)
 
 
@@ -82,7 +82,7 @@ def grain_reconstruction_loss(model, y: torch.Tensor, target: "torch.Tensor | Re
     loss = angle.mean(dim=(1, 2))
     hc = 4 * len(model.config.joint_indices)
     if w_pos:
-        h = y[..., hc] * model._std[hc] + model._mean[hc]
+        h = y[..., hc] * model.channel_std[hc] + model.channel_mean[hc]
         p = model.positions(model.full_rotations(qn), h)
         loss = loss + w_pos * (p - target.positions).norm(dim=-1).mean(dim=(1, 2))
     if w_root:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .fk import _levels
+from .fk import depth_levels
 
 __all__ = ["qmul", "qrot", "forward_kinematics", "TorchFK"]
 
@@ -78,7 +78,7 @@ class TorchFK(torch.nn.Module):
         self.register_buffer("offsets", torch.as_tensor(np.asarray(offsets, dtype=np.float32)), persistent=False)
         self._levels = [
             (torch.as_tensor(lv, dtype=torch.long), torch.as_tensor(parents[lv], dtype=torch.long))
-            for lv in _levels(parents)
+            for lv in depth_levels(parents)
         ]
 
     def forward(self, rotations: torch.Tensor, root_positions: torch.Tensor | None = None) -> torch.Tensor:

@@ -265,7 +265,7 @@ class Trainer:
         total = cfg.w_norm * terms["norm"] + cfg.w_quat * terms["quat"] + cfg.w_pos * terms["pos"] \
             + cfg.w_root * terms["root"]
         if z_p is not None:
-            excess = F.relu(model.joint_speeds(y_p) / self.speed_limit - cfg.speed_margin)
+            excess = F.relu(model.joint_turn_speeds(y_p) / self.speed_limit - cfg.speed_margin)
             terms["speed"] = (excess ** 2).mean()
             total = total + cfg.w_speed * terms["speed"]
         if use_prior:
@@ -358,7 +358,7 @@ class Trainer:
     def load_state_dict(self, ck: dict) -> None:
         if ck.get("format") != "gdance-train-checkpoint-1":
             raise GdanceError("not a gdance training checkpoint")
-        saved = ModelConfig.from_dict(ck["config"]).to_dict()  # fields added since: defaults
+        saved = ModelConfig.from_dict(ck["config"]).to_dict()  # fields it lacks: their defaults
         if saved != self.cfg.to_dict():
             diff = sorted(k for k in saved if saved[k] != self.cfg.to_dict().get(k))
             raise GdanceError(f"checkpoint was made with a different configuration ({', '.join(diff)})")

@@ -105,9 +105,9 @@ def test_query_lists_the_grain_itself_first(built, capsys):
 
 
 def test_default_names_the_embedded_corpus(built, capsys, monkeypatch):
-    import corpus.store as store
+    import corpus.store.paths as paths  # what resolve_corpus reads
 
-    monkeypatch.setattr(store, "DEFAULT_CORPUS", built)
+    monkeypatch.setattr(paths, "DEFAULT_CORPUS", built)
     rc, out, _ = run(capsys, "info", "default", "--json")
     assert rc == 0 and json.loads(out)["file"] == str(built)
     rc, out, _ = run(capsys, "query", "default", "--near", "61_10@1", "-k", "2")

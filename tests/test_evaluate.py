@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from corpus import quat, read_bvh
-from corpus.evaluate import (angle_error_deg, evaluate_model, joint_speeds, latent_stats, mpjpe_rel,
+from corpus.evaluate import (angle_error_deg, evaluate_model, joint_turn_speeds, latent_stats, mpjpe_rel,
                              random_latent_speeds, reconstruction_metrics)
 from corpus.fk import figure_height
 from corpus.grains import Grains, cut_grains, motion_features, prepare_take
@@ -123,7 +123,7 @@ def test_cli_evaluate_json(real, tmp_path, capsys):
     # ... and against the given recording's fastest turns, computed by hand
     f = motion_features(m)
     assert s["random_speed_ratio_inputs_max"] == pytest.approx(
-        random_latent_speeds(model, joint_speeds(f.rotations, f.fps).max(axis=0))["random_speed_ratio_max"])
+        random_latent_speeds(model, joint_turn_speeds(f.rotations, f.fps).max(axis=0))["random_speed_ratio_max"])
     assert s["random_speed_ratio_max"] > 1.05 * s["random_speed_ratio_inputs_max"]
 
 
@@ -178,12 +178,12 @@ def test_cli_evaluate_refine_steps(real, tmp_path, capsys):
     assert "--refine-steps must be 0 or more" in capsys.readouterr().err
 
 
-def test_joint_speeds_of_a_constant_turn():
+def test_joint_turn_speeds_of_a_constant_turn():
     """A joint turning 2 rad/s about y at 50 fps, the other still: speeds 2 and 0 in every frame pair."""
     t = np.arange(10) / 50.0
     turning = quat.from_axis_angle(np.array([0.0, 1.0, 0.0]), 2.0 * t)
     still = np.broadcast_to(np.array([1.0, 0.0, 0.0, 0.0]), turning.shape)
-    sp = joint_speeds(np.stack([turning, still], axis=1), 50.0)
+    sp = joint_turn_speeds(np.stack([turning, still], axis=1), 50.0)
     assert sp.shape == (9, 2)
     np.testing.assert_allclose(sp[:, 0], 2.0, rtol=1e-9)
     np.testing.assert_allclose(sp[:, 1], 0.0, atol=1e-6)
@@ -194,7 +194,7 @@ def test_random_latent_speeds_against_their_own_maximum(real):
     m, g = real
     model = GrainModel.from_training_grains(TINY, m.skeleton, g, seed=0)
     z = np.random.default_rng(11).standard_normal((64, TINY.latent_dim)).astype(np.float32)
-    own = joint_speeds(model.decode(z).rotations, model.config.fps).max(axis=(0, 1))
+    own = joint_turn_speeds(model.decode(z).rotations, model.config.fps).max(axis=(0, 1))
     r = random_latent_speeds(model, own, draws=64, seed=11)
     assert r["random_speed_ratio_max"] == pytest.approx(1.0, abs=1e-9)
     assert 0 < r["random_speed_ratio_median"] < 1

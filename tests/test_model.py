@@ -11,7 +11,7 @@ import torch
 
 from corpus import read_bvh
 from corpus.errors import CorpusError
-from corpus.evaluate import joint_speeds, random_latent_speeds
+from corpus.evaluate import joint_turn_speeds, random_latent_speeds
 from corpus.fk import forward_kinematics
 from corpus.grains import cut_grains, motion_features, prepare_take
 from corpus.model import (DEFAULT_MODELS, GrainModel, ModelConfig, detect_animated_joints, load_model,
@@ -135,13 +135,13 @@ def test_model_records_how_fast_its_training_grains_turn(take, fitted, tmp_path)
     loads with ``None``, decodes the same, and asking it for its own record is an error."""
     from safetensors.torch import load, save
 
-    from corpus.evaluate import joint_speeds, random_latent_speeds
+    from corpus.evaluate import joint_turn_speeds, random_latent_speeds
 
     model, g = fitted
     joints = model.config.joint_indices
     lim = model.stats.joint_speed_max
     assert lim.shape == (len(joints),) and lim.dtype == np.float32
-    np.testing.assert_allclose(lim, joint_speeds(g.rotations[:, :, joints], g.fps).max(axis=(0, 1)), rtol=1e-4)
+    np.testing.assert_allclose(lim, joint_turn_speeds(g.rotations[:, :, joints], g.fps).max(axis=(0, 1)), rtol=1e-4)
     assert lim.max() > 5.0  # a dancing take: some joint turns faster than 5 rad/s
     path = tmp_path / "m.safetensors"
     save_model(model, path)
@@ -186,11 +186,11 @@ def test_random_latents_decode_to_plausible_motion(take, fitted):
     models = [load_model(p) for p in DEFAULT_MODELS.values() if p.exists()]
     if models:
         feats = [motion_features(prepare_take(read_bvh(p, fps=60), 50)) for p in sorted(DATA.glob("*.bvh"))]
-        limit_all = np.max([joint_speeds(f.rotations, f.fps).max(axis=0) for f in feats], axis=0)
+        limit_all = np.max([joint_turn_speeds(f.rotations, f.fps).max(axis=0) for f in feats], axis=0)
     else:
         models = [fitted[0]]
         _, f = take
-        limit_all = joint_speeds(f.rotations, f.fps).max(axis=0)
+        limit_all = joint_turn_speeds(f.rotations, f.fps).max(axis=0)
     for model in models:
         z = np.random.default_rng(11).standard_normal((1024, model.config.latent_dim)).astype(np.float32)
         np.testing.assert_allclose(np.linalg.norm(model.decode(z).rotations, axis=-1), 1, atol=1e-5)
@@ -260,7 +260,7 @@ def test_refinement_lowers_the_error_deterministically(take, fitted):
 
 def test_refined_encode_does_not_depend_on_threads(take, fitted, monkeypatch):
     """Chunks refined on 1 thread or spread over 3 give the same bytes; thread count restored."""
-    import corpus.model as cm
+    import corpus.model.threads as threads_module  # where encode looks the worker count up
 
     model, _ = fitted
     _, f = take
@@ -268,9 +268,9 @@ def test_refined_encode_does_not_depend_on_threads(take, fitted, monkeypatch):
     g = cut_grains(f, 8, 2)  # several chunks of 128 grains
     assert len(g) > 3 * 128
     threads = torch.get_num_threads()
-    monkeypatch.setattr(cm, "decode_workers", lambda: 1)
+    monkeypatch.setattr(threads_module, "decode_workers", lambda: 1)
     one = refined.encode(g)
-    monkeypatch.setattr(cm, "decode_workers", lambda: 3)
+    monkeypatch.setattr(threads_module, "decode_workers", lambda: 3)
     three = refined.encode(g)
     np.testing.assert_array_equal(one, three)
     assert torch.get_num_threads() == threads
@@ -417,7 +417,7 @@ def test_torso_context_reaches_the_limbs_and_nothing_else_crosses_parts(take):
     np.testing.assert_allclose(model.decode(model.encode(g)).rotations, model.pca_reconstruct(g).rotations, atol=2e-4)
     dec = model.autoencoder.decoder
     assert dec.context.out_features == 3 and dec.context.in_features == 2 * 8  # the torso LSTM, both ways
-    assert all(lstm.input_size == len(idx) + 3 for idx, lstm in zip(dec._index[1:], dec.lstms[1:]))
+    assert all(lstm.input_size == len(idx) + 3 for idx, lstm in zip(dec.part_channels[1:], dec.lstms[1:]))
     parts = np.repeat(np.asarray(model.config.parts), 4)
     parts = torch.as_tensor(np.concatenate([parts, np.zeros(5, np.int64)]))  # root channels: torso
     moved = _moved_by_bump(model, "chest")

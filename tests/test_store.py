@@ -157,9 +157,9 @@ def test_default_names_the_embedded_corpus(monkeypatch, corpus_file):
     assert resolve_corpus("default") == DEFAULT_CORPUS
     assert DEFAULT_CORPUS.parent.name == "data" and DEFAULT_CORPUS.name == "default.h5"
     assert resolve_corpus("other.h5") == Path("other.h5")
-    import corpus.store as store
+    import corpus.store.paths as paths  # what resolve_corpus reads
 
-    monkeypatch.setattr(store, "DEFAULT_CORPUS", corpus_file)
+    monkeypatch.setattr(paths, "DEFAULT_CORPUS", corpus_file)
     assert read_catalog("default").source == str(corpus_file)
     assert Corpus.open("default").take_names == ["61_10", "61_05"]
 

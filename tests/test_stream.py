@@ -339,7 +339,7 @@ def test_a_render_process_that_cannot_open_its_corpus_says_why(corpus, tmp_path)
     from corpus.errors import GdanceError
 
     path = tmp_path / "mine.h5"
-    shutil.copy(corpus._src, path)
+    shutil.copy(corpus.source, path)
     program = engine.load_score(ROOT / "tests" / "data" / "live.gds")
     perf = engine.Performance(program, str(path), duration=1, process=True)
     path.write_bytes(b"not a corpus")  # broken after this side opened it: the child cannot

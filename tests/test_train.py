@@ -187,7 +187,7 @@ def test_cli_all_takes_needs_epochs_and_resumes_only_as_all_takes(tmp_path, caps
     assert "--all-takes" in capsys.readouterr().err
 
 
-def test_joint_speeds_of_a_constant_turn(takes):
+def test_joint_turn_speeds_of_a_constant_turn(takes):
     """A joint turning at a constant 3 rad/s about one axis has speed 3 in every frame pair."""
     tr = build_trainer(takes, TINY, seed=0)
     model = tr.model
@@ -196,12 +196,12 @@ def test_joint_speeds_of_a_constant_turn(takes):
     t = torch.arange(L, dtype=torch.float32) / fps
     q = raw[..., :4 * ja].unflatten(-1, (ja, 4))
     q[:, :, 3] = torch.stack([torch.cos(1.5 * t), torch.sin(1.5 * t), torch.zeros(L), torch.zeros(L)], -1)
-    speeds = model.joint_speeds(model.normalize(torch.cat([q.flatten(-2), raw[..., 4 * ja:]], -1)))
+    speeds = model.joint_turn_speeds(model.normalize(torch.cat([q.flatten(-2), raw[..., 4 * ja:]], -1)))
     assert speeds.shape == (2, L - 1, ja)
     np.testing.assert_allclose(speeds[:, :, 3].numpy(), 3.0, rtol=1e-3)
     # the training limit is the fastest turn of the training grains, per joint
     tr2 = build_trainer(takes, TINY.replace(w_speed=1.0), seed=0)
-    assert torch.allclose(tr2.speed_limit, model.joint_speeds(tr.train_x).amax(dim=(0, 1)))
+    assert torch.allclose(tr2.speed_limit, model.joint_turn_speeds(tr.train_x).amax(dim=(0, 1)))
     # ... and it is what the model records of its training grains (saved with it)
     np.testing.assert_array_equal(tr2.model.stats.joint_speed_max, tr2.speed_limit.numpy())
 
@@ -213,7 +213,7 @@ def test_speed_term_slows_random_latents(takes):
         ae.eval()
         with torch.no_grad():
             z = torch.randn(256, TINY.latent_dim, generator=torch.Generator().manual_seed(3))
-            ratio = tr.model.joint_speeds(ae.decoder(z)) / tr2_limit
+            ratio = tr.model.joint_turn_speeds(ae.decoder(z)) / tr2_limit
             return float(torch.quantile(ratio.amax(dim=(1, 2)), 0.99))
 
     tr2_limit = build_trainer(takes, TINY.replace(w_speed=1.0), seed=4).speed_limit

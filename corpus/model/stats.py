@@ -1,0 +1,114 @@
+"""A grain as model channels, and the statistics a model fits to its training grains.
+
+One feature frame is ``[q_j (w,x,y,z) for j in joint_indices] + [root_height, vx, vy, vz,
+yaw_rate]``; :class:`ModelStats` holds the per-channel normalization, the constant rotation
+of every joint, the PCA of the normalized grains and how fast each joint turns in them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import MISSING, asdict, dataclass, fields
+
+import numpy as np
+import torch
+
+from .. import quat
+from ..grains import Grains
+from .config import ModelConfig
+
+__all__ = ["STD_FLOOR", "detect_animated_joints", "grain_channels", "ModelStats", "fit_stats"]
+
+#: Floor for a channel's standard deviation (a near-constant channel is not blown up).
+STD_FLOOR = 1e-3
+
+
+def detect_animated_joints(rotations: list[np.ndarray] | np.ndarray, tol_deg: float = 0.01) -> list[int]:
+    """Joints whose rotation varies by more than ``tol_deg`` degrees.
+
+    ``rotations``: one ``(F, J, 4)`` array per take (or a single one). A joint counts as
+    animated when, in any take, some frame differs from the take's first frame by more
+    than the tolerance. The root (joint 0) is always included.
+    """
+    arrs = [rotations] if isinstance(rotations, np.ndarray) else list(rotations)
+    j = arrs[0].shape[-2]
+    dev = np.zeros(j)
+    for r in arrs:
+        r = r.reshape(-1, j, 4)
+        dev = np.maximum(dev, quat.angle_between(r[:1], r).max(axis=0))
+    idx = set(np.nonzero(np.degrees(dev) > tol_deg)[0].tolist()) | {0}
+    return sorted(int(i) for i in idx)
+
+
+def grain_channels(grains: Grains, joint_indices: list[int]) -> np.ndarray:
+    """``(N, L, C)`` float32 raw (unnormalized) model channels of ``grains`` (see module doc)."""
+    n, length = grains.rotations.shape[:2]
+    q = grains.rotations[:, :, joint_indices].reshape(n, length, -1)
+    return np.concatenate(
+        [q, grains.root_height[..., None], grains.root_velocity, grains.yaw_rate[..., None]], axis=-1
+    ).astype(np.float32)
+
+
+@dataclass
+class ModelStats:
+    """Training statistics a model carries.
+
+    ``mean``/``std`` ``(C,)``: per-channel normalization. ``constant_rotations`` ``(J, 4)``:
+    the rotation of every joint (used for the joints that are not modelled).
+    ``pca_mean`` ``(L*C,)``, ``pca_components`` ``(D, L*C)`` (orthonormal rows) and
+    ``pca_scale`` ``(D,)`` (std of each coefficient): PCA of the normalized, flattened
+    training grains, kept for the linear baseline and to initialize the skip path.
+    ``joint_speed_max`` ``(Ja,)``: the fastest each modelled joint (``config.joint_indices``)
+    turns between two frames of the training grains, rad/s -- the yardstick for how fast
+    decoded random latents may move (:func:`corpus.evaluate.random_latent_speeds`) and the
+    bound of the training's ``w_speed`` term; ``None`` for a model file that does not record it.
+    """
+
+    mean: np.ndarray
+    std: np.ndarray
+    constant_rotations: np.ndarray
+    pca_mean: np.ndarray
+    pca_components: np.ndarray
+    pca_scale: np.ndarray
+    joint_speed_max: np.ndarray | None = None
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        return {f"stats.{k}": torch.as_tensor(np.ascontiguousarray(v, dtype=np.float32))
+                for k, v in asdict(self).items() if v is not None}
+
+    @classmethod
+    def from_tensors(cls, t: dict[str, torch.Tensor]) -> "ModelStats":
+        # A field with a default may be missing from a file: it then takes its default.
+        return cls(**{f.name: t[f"stats.{f.name}"].float().numpy() for f in fields(cls)
+                      if f"stats.{f.name}" in t or f.default is MISSING})
+
+
+def fit_stats(config: ModelConfig, grains: Grains, constant_rotations: np.ndarray | None = None) -> ModelStats:
+    """Normalization and PCA statistics of training ``grains`` for ``config``.
+
+    PCA is exact (eigendecomposition of the covariance of the normalized, flattened grains,
+    float64). ``constant_rotations`` defaults to the first frame of the first grain.
+    """
+    x = grain_channels(grains, config.joint_indices).astype(np.float64)
+    c = x.shape[-1]
+    mean = x.reshape(-1, c).mean(axis=0)
+    std = np.maximum(x.reshape(-1, c).std(axis=0), STD_FLOOR)
+    flat = ((x - mean) / std).reshape(len(x), -1)
+    pmean = flat.mean(axis=0)
+    centered = flat - pmean
+    cov = centered.T @ centered / max(len(flat) - 1, 1)
+    dim = cov.shape[0]
+    k = min(config.latent_dim, dim)
+    from scipy.linalg import eigh  # only the top-k eigenpairs: much faster for long grains
+
+    evals, evecs = eigh(cov, subset_by_index=[dim - k, dim - 1])
+    order = np.argsort(evals)[::-1]
+    comps = evecs[:, order].T
+    # Deterministic sign: the largest-magnitude entry of each component is positive.
+    sign = np.sign(comps[np.arange(len(comps)), np.abs(comps).argmax(axis=1)])
+    comps *= sign[:, None]
+    scale = np.sqrt(np.maximum(evals[order], 1e-12))
+    if constant_rotations is None:
+        constant_rotations = grains.rotations[0, 0]
+    return ModelStats(mean.astype(np.float32), std.astype(np.float32),
+                      np.asarray(constant_rotations, np.float32), pmean.astype(np.float32),
+                      comps.astype(np.float32), scale.astype(np.float32))
