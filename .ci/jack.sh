@@ -1,7 +1,7 @@
 # .ci/jack.sh -- source this file (bash): a JACK server with the dummy driver for the MIDI tests.
 #
 # This machine (and CI) has no /dev/snd, so ALSA MIDI cannot open ports; a JACK server with the
-# dummy audio driver gives python-rtmidi's UNIX_JACK API real MIDI ports (../shared/ENVIRONMENT.md).
+# dummy audio driver gives python-rtmidi's UNIX_JACK API real MIDI ports; see CONTRIBUTING.md.
 #   * installs jackd2 if `jackd` is missing (non-interactive: it asks about realtime priority otherwise)
 #   * starts `jackd -n gdance -d dummy -r 48000 -p 1024` in the background unless it already runs
 #   * waits (up to 20 s) until the server answers

@@ -1,8 +1,8 @@
 """Progress bars: one way for every long job (corpus builds, training, renders, previews).
 
-A bar goes to stderr so that a command's own output on stdout stays clean, disappears when its
-job ends, and is a no-op when ``enabled`` is false (tqdm's ``disable``), so callers never
-branch on it.
+A bar goes to stderr so that a command's own output on stdout stays clean, is drawn only when
+stderr is a terminal (none in logs or pipes), disappears when its job ends, and is a no-op when
+``enabled`` is false, so callers never branch on it.
 """
 
 from __future__ import annotations
@@ -20,9 +20,9 @@ def progress_bar(iterable: Iterable | None = None, *, total: int | None = None, 
 
     ``total``: the number of steps (taken from ``iterable`` when it has a length); ``desc``:
     the label; ``unit``: what one step is (``"frame"``, ``"take"``); ``enabled=False``: a bar
-    that draws nothing. Other keyword options go to :class:`tqdm.tqdm` (``initial``, ...).
+    that draws nothing (with ``enabled=True`` it draws when stderr is a terminal). Other keyword options go to :class:`tqdm.tqdm` (``initial``, ...).
     """
     from tqdm import tqdm
 
-    return tqdm(iterable, total=total, desc=desc, unit=unit, disable=not enabled, file=sys.stderr,
+    return tqdm(iterable, total=total, desc=desc, unit=unit, disable=None if enabled else True, file=sys.stderr,
                 leave=False, dynamic_ncols=True, **options)

@@ -42,10 +42,10 @@ from .atomic import atomic_path
 from .bvh import read_bvh
 from .errors import GdanceError
 from .evaluate import evaluate_model
-from .store import expand_inputs  # noqa: F401  (re-exported: the one way to name inputs)
 from .grains import Features, Grains, cut_grains, motion_features, prepare_take
 from .model import GrainModel, ModelConfig, detect_animated_joints, grain_channels
 from .motion import Motion, Skeleton
+from .store import expand_inputs  # noqa: F401  (re-exported: the one way to name inputs)
 
 __all__ = ["Take", "load_takes", "expand_inputs", "split_takes", "mirror_features", "mirror_map",
            "concat_grains", "take_grains", "speed_variant", "Trainer", "build_trainer", "load_checkpoint", "train"]
@@ -393,14 +393,14 @@ class Trainer:
 
         Ctrl-C saves a checkpoint (when ``checkpoint`` is given) and re-raises.
         """
-        from tqdm import tqdm
+        from corpus.progress import progress_bar
 
         steps_this_call = 0
         try:
             while self.epoch < epochs and not self.done:
                 spe = self.steps_per_epoch
-                bar = tqdm(total=spe, initial=self.step, desc=f"epoch {self.epoch + 1}/{epochs}",
-                           disable=not progress or self.rank != 0, mininterval=2.0, leave=False)
+                bar = progress_bar(total=spe, initial=self.step, desc=f"epoch {self.epoch + 1}/{epochs}",
+                                   unit="step", enabled=progress and self.rank == 0, mininterval=2.0)
                 sums: dict[str, float] = {}
                 t0 = time.perf_counter()
                 while self.step < spe:

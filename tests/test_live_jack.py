@@ -1,6 +1,6 @@
 """``gdance live`` with a real MIDI port: JACK (dummy driver) + python-rtmidi's UNIX_JACK API.
 
-This machine has no ALSA sequencer; a JACK server gives real ports (../shared/ENVIRONMENT.md).
+This machine has no ALSA sequencer; a JACK server gives real ports; see CONTRIBUTING.md.
 `source .ci/jack.sh` installs and starts one (server ``gdance``) and exports
 ``JACK_DEFAULT_SERVER`` / ``MIDO_BACKEND``. Without a reachable server these tests are skipped
 with a message, unless ``GDANCE_REQUIRE_JACK=1`` (CI), where that is a failure.

@@ -10,7 +10,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -22,6 +21,7 @@ from ..catalog import DESCRIPTOR_NAMES
 from ..errors import CorpusError
 from ..grains import DEFAULT_TRIM_START, Features, grain_starts
 from ..motion import Skeleton
+from ..progress import progress_bar
 from .corpus import Corpus
 from .paths import expand_inputs, resolve_corpus, take_name
 from .records import Scale, ScaleSource, Take
@@ -43,16 +43,6 @@ class _NewTake:
     root_position: np.ndarray
     root_heading: np.ndarray
     constants: np.ndarray  # (J, 4)
-
-
-def _progress(iterable, desc: str, total: int | None, enabled: bool):
-    if not enabled:
-        return iterable
-    from tqdm import tqdm
-
-    # disable=None: bars only when stderr is a terminal (not in logs or pipes).
-    return tqdm(iterable, desc=desc, total=total, unit="take", file=sys.stderr, leave=False, dynamic_ncols=True,
-                disable=None)
 
 
 def _load_take(path: Path, skeleton: Skeleton | None, source_fps: float | None, fps: float,
@@ -142,7 +132,7 @@ def _encode_takes(model, feats: list[Features], length: int, hop: int, desc: str
     from ..grains import cut_grains
 
     starts, latents = [], []
-    for f in _progress(feats, desc, len(feats), progress):
+    for f in progress_bar(feats, desc=desc, total=len(feats), unit="take", enabled=progress):
         st = grain_starts(f.num_frames, length, hop)
         starts.append(st)
         if st.size:
@@ -240,7 +230,7 @@ def _scale_generator(corpus: Corpus, old: Corpus | None, sources: dict[str, Scal
         # body joints changed (a new take animates a joint no earlier take did).
         todo = range(len(corpus.takes)) if recompute_all or prev is None else range(first_new, len(corpus.takes))
         desc_parts = [] if (recompute_all or prev is None) else [prev.descriptors]
-        for t in _progress(todo, f"descriptors {name}", len(todo), progress):
+        for t in progress_bar(todo, desc=f"descriptors {name}", total=len(todo), unit="take", enabled=progress):
             st = start[take == t]
             desc_parts.append(take_descriptors(corpus.motion(t), st, length, parts, corpus.takes[t].floor))
         desc = np.concatenate(desc_parts or [np.zeros((0, len(DESCRIPTOR_NAMES)), np.float32)]).astype(np.float32)
@@ -293,7 +283,7 @@ def build_corpus(
     if not paths:
         raise CorpusError("no recordings given")
     skeleton, new = None, []
-    for p in _progress(paths, "read", len(paths), progress):
+    for p in progress_bar(paths, desc="read", total=len(paths), unit="take", enabled=progress):
         skeleton, nt = _load_take(p, skeleton, source_fps, fps, trim_start)
         new.append(nt)
     _check_duplicates(new, [], paths)
@@ -336,7 +326,7 @@ def add_takes(
     if not paths:
         raise CorpusError("no recordings given")
     new = []
-    for p in _progress(paths, "read", len(paths), progress):
+    for p in progress_bar(paths, desc="read", total=len(paths), unit="take", enabled=progress):
         _, nt = _load_take(p, old.skeleton, source_fps, old.fps, old.trim_start)
         new.append(nt)
     _check_duplicates(new, old.takes, paths)

@@ -1,6 +1,6 @@
 """Draw docs/figures/learning-curve-64.png: the long scale's held-out ratio against minutes of training takes.
 
-The points are the session-7 runs of docs/models.md ("How much recording the long scale
+The points are the learning-curve runs of docs/models.md ("How much recording the long scale
 needs"): the shipped scale-64 recipe trained on subsets of a split's training takes and
 validated on its two held-out takes with 20 refinement steps, best epoch of each run. Run from the
 repository root: ``python docs/figures/learning_curve.py``.

@@ -136,7 +136,7 @@ def evaluate_takes(models: dict, inputs: list[str], source_fps: float | None,
     """
     import numpy as np
 
-    from corpus.evaluate import evaluate_model, joint_speeds, random_latent_turns, speed_ratios
+    from corpus.evaluate import evaluate_model, joint_turn_speeds, random_latent_turns, speed_ratios
     from corpus.train import load_takes, take_grains
 
     out = {}
@@ -153,7 +153,7 @@ def evaluate_takes(models: dict, inputs: list[str], source_fps: float | None,
                               path=inputs[0])
         grains = take_grains(takes, model.config.grain_length, model.config.hop)
         out[name] = evaluate_model(model, grains, refine_steps)
-        seen = np.max([joint_speeds(t.features.rotations, t.features.fps).max(axis=0) for t in takes], axis=0)
+        seen = np.max([joint_turn_speeds(t.features.rotations, t.features.fps).max(axis=0) for t in takes], axis=0)
         seen = seen[np.asarray(model.config.joint_indices)]
         own = model.stats.joint_speed_max
         turns = random_latent_turns(model)

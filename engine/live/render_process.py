@@ -218,7 +218,7 @@ class RenderProcess:
 
     def start(self, wait: bool = True) -> None:
         perf = self.perf
-        path = getattr(perf.corpus, "_src", None)
+        path = getattr(perf.corpus, "source", None)
         if not path or not os.path.exists(str(path)):
             raise GdanceError("rendering in a process needs a corpus file (this corpus was built in memory)")
         ctx = multiprocessing.get_context("spawn")  # fork would copy torch's and the loop's threads

@@ -21,8 +21,8 @@ DECODE_BATCH = 256
 #: row's output is bit-identical whatever its position in the batch, the batch's size (up to
 #: 256) and the other rows (tests/test_stream.py checks it). A live performance decodes its
 #: few events per block in smaller calls, as small as
-#: :meth:`corpus.model.GrainModel.invariant_rows` measures on the machine (1 on the AMD EPYC
-#: of session 9, where padding one grain to 16 made a live block's decode 5x dearer). So an
+#: :meth:`corpus.model.GrainModel.invariant_rows` measures on the machine (1 on a 2.0 GHz
+#: AMD EPYC, where padding one grain to 16 made a live block's decode 5x dearer). So an
 #: event decodes to the same frames in a block of one event as in the whole render's batches.
 DECODE_MIN_ROWS = 16
 

@@ -30,10 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from corpus import fk
 from corpus.store import Corpus
 
-__all__ = ["MatchRequest", "chosen_shifts", "match_events", "pose_positions"]
+__all__ = ["MatchRequest", "chosen_shifts", "match_events"]
 
 
 @dataclass
@@ -63,32 +62,6 @@ class MatchRequest:
     exact: np.ndarray
     exact_shift: np.ndarray | None = None
     exact_dist: np.ndarray | None = None
-
-
-def pose_positions(corpus: Corpus) -> np.ndarray:
-    """``(F, J, 3)`` float32 heading-free joint positions of every corpus frame, in figure heights.
-
-    The root sits at (0, height, 0) facing +Z, so positions compare poses, not places. Computed
-    once per corpus object and kept on it (about 10 MB for the default corpus)."""
-    cached = getattr(corpus, "_pose_positions", None)
-    if cached is None:
-        sk = corpus.skeleton
-        root = np.zeros((corpus.num_frames, 3), np.float32)
-        root[:, 1] = corpus.root_height
-        pos, _ = fk.forward_kinematics(sk.parents, corpus.full_rotations(), sk.offsets, root)
-        cached = (pos / fk.figure_height(sk)).astype(np.float32)
-        corpus._pose_positions = cached
-    return cached
-
-
-def _animated_pose_positions(corpus: Corpus) -> np.ndarray:
-    """:func:`pose_positions` of the animated joints only ``(F, A, 3)``, contiguous (kept on the
-    corpus: the join cost reads it for every block of a live performance)."""
-    cached = getattr(corpus, "_animated_pose_positions", None)
-    if cached is None:
-        cached = np.ascontiguousarray(pose_positions(corpus)[:, corpus.animated_joints])
-        corpus._animated_pose_positions = cached
-    return cached
 
 
 def match_events(corpus: Corpus, scale: str, req: MatchRequest, state: dict | None = None) -> np.ndarray:
@@ -199,7 +172,7 @@ def _sequential_choice(corpus: Corpus, s, ids: np.ndarray, cost: np.ndarray, req
     e = ids.shape[0]
     pose = None
     if np.any(req.join > 0):
-        pose = _animated_pose_positions(corpus)
+        pose = corpus.animated_pose_positions()
     offsets = np.array([t.frame_offset for t in corpus.takes], dtype=np.int64)
     first_frame = offsets[s.take] + s.start  # corpus frame of each grain's frame 0
     h = history.size

@@ -26,7 +26,7 @@ def encode_motion(corpus: Corpus, motion: Motion, scale: str | None = None) -> t
     s = corpus.scale(scale)
     if tuple(motion.skeleton.names) != tuple(corpus.skeleton.names):
         raise CorpusError(f"dancer {motion.name!r} has {motion.skeleton.num_joints} joints that are not the "
-                          f"corpus's {corpus.skeleton.num_joints} (render it from this corpus)", path=corpus._src)
+                          f"corpus's {corpus.skeleton.num_joints} (render it from this corpus)", path=corpus.source)
     m = motion if abs(motion.fps - corpus.fps) < 1e-9 else resample(motion, corpus.fps)
     grains = cut_grains(motion_features(m), s.length, s.hop)
     if len(grains) == 0:
