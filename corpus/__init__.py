@@ -19,10 +19,9 @@ helpers import them only when called, so ``gdance check`` never pays for torch.
 
 from __future__ import annotations
 
-import importlib
 import os
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -39,6 +38,7 @@ from .grains import (
     motion_features,
     prepare_take,
 )
+from .lazy import lazy_names
 from .motion import EndSite, Motion, Skeleton
 from .store import Corpus, add_takes, build_corpus, load_scale_sources, read_catalog
 
@@ -92,20 +92,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    """Load a heavy public name (torch / FAISS) the first time it is used."""
-    if name in _LAZY:
-        module, attr = _LAZY[name]
-        value = getattr(importlib.import_module(module), attr)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'corpus' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
-
-
+__getattr__, __dir__ = lazy_names(__name__, globals(), _LAZY)
 def open(path_or_default: str | os.PathLike = "default") -> Corpus:
     """Read a corpus file whole into memory (``"default"``: the embedded CMU salsa corpus).
 

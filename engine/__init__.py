@@ -19,11 +19,10 @@ below it (docs/architecture.md): ``cli`` > ``api`` > ``live`` | ``views`` > ``re
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from corpus.errors import GdanceError
-from corpus.motion import Motion
+from corpus.lazy import lazy_names
 
 from .score import ScoreError, ScoreProgram, format_score, parse
 
@@ -66,15 +65,4 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    """Load a public name that needs the renderer the first time it is used."""
-    if name in _LAZY:
-        module, attr = _LAZY[name]
-        value = getattr(importlib.import_module(module), attr)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'engine' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_names(__name__, globals(), _LAZY)
