@@ -131,7 +131,7 @@ def main() -> None:
     from pythonosc.osc_server import ThreadingOSCUDPServer
 
     if args.score:
-        from engine.live.performance import live_performance as _score_source
+        from engine.live.performance import live_performance
 
         score = args.score
         if args.bind_density:
@@ -139,7 +139,7 @@ def main() -> None:
             tmp = Path(tempfile.mkdtemp()) / Path(score).name
             tmp.write_text(text)
             score = str(tmp)
-        source = _score_source(score, None, None)
+        source = live_performance(score, None, None)
         if args.control_delay is not None:
             source.control_delay = args.control_delay
         if args.stepped:
