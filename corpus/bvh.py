@@ -8,7 +8,10 @@ order mark, and joint names containing spaces (joined with ``_``, as Blender doe
 MOTION block is parsed in one vectorized pass (``numpy.loadtxt``'s C parser); only when that
 fails does a slower scan run to name the offending line.
 
-Every problem raises :class:`~corpus.errors.BVHError` with the file and line number.
+Every problem raises :class:`~corpus.errors.BVHError` with the file and line number. Work is
+bounded (:mod:`corpus.limits`): at most 2 GiB of file, 10,000 joints, 64 KiB hierarchy lines,
+frame lines no longer than their values need, 0.01 to 10,000 fps; the hierarchy is read in
+time linear in its joints and a file is refused as soon as it passes a bound.
 
 The writer emits the layout Blender's importer needs (one statement per line, ``{`` on its
 own line, a ``CHANNELS`` line on every joint) with offsets that read back bit-exact as
@@ -19,6 +22,7 @@ float32 and Euler angles that are continuous along time (see
 from __future__ import annotations
 
 import io
+import math
 import os
 import re
 import warnings
@@ -29,6 +33,8 @@ import numpy as np
 from . import quat
 from .atomic import atomic_write_bytes
 from .errors import BVHError
+from .limits import (MAX_BVH_BYTES, MAX_BVH_LINE, MAX_BVH_VALUES, MAX_FPS, MAX_JOINT_FRAMES, MAX_JOINTS,
+                     MAX_VALUE_CHARS, MIN_FPS, check_fps, format_size, read_limited)
 from .motion import EndSite, Motion, Skeleton
 
 __all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh", "format_bvh_bytes", "motion_channels"]
@@ -60,7 +66,7 @@ def read_bvh(path: str | os.PathLike, fps: float | None = None, name: str | None
     """
     path = Path(path)
     try:
-        data = path.read_bytes()
+        data = read_limited(path, MAX_BVH_BYTES, "BVH file", BVHError, refuse_nul=True)
     except FileNotFoundError:
         raise BVHError("file not found", str(path)) from None
     except IsADirectoryError:
@@ -89,6 +95,8 @@ def parse_bvh(data: bytes | str, source: str = "<string>", fps: float | None = N
     ``source`` names the text in error messages.
     """
     raw = None
+    if len(data) > MAX_BVH_BYTES:
+        raise BVHError(f"BVH file is too large (more than {format_size(MAX_BVH_BYTES)})", source)
     if isinstance(data, (bytes, bytearray, memoryview)):
         raw = bytes(data)
         text = _decode(raw, source)
@@ -100,6 +108,7 @@ def parse_bvh(data: bytes | str, source: str = "<string>", fps: float | None = N
         raise BVHError("not a text file (contains NUL bytes)", source, text[: text.index("\x00")].count("\n") + 1)
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise BVHError(f"fps must be a positive number, got {fps}", source)
+    check_fps(fps, "the frame rate", BVHError, source)
     text = text.removeprefix("\ufeff")
     if "\r" in text and "\n" not in text:  # classic Mac line ends
         text = text.replace("\r", "\n")
@@ -122,25 +131,56 @@ def parse_bvh(data: bytes | str, source: str = "<string>", fps: float | None = N
 
 # --- hierarchy ----------------------------------------------------------------------------
 class _Tokens:
-    """Whitespace/brace tokens of the hierarchy, each with its line number."""
+    """Whitespace/brace tokens of the hierarchy, each with its line number, read a line at a
+    time as the parser asks for them (a file is refused at the first line or joint past a
+    bound, whatever follows it)."""
 
     def __init__(self, text: str, source: str):
         self.items: list[tuple[str, int]] = []
-        for lineno, line in enumerate(text.split("\n"), start=1):
-            for t in _TOKEN.findall(line):
-                self.items.append((t, lineno))
         self.pos = 0
         self.source = source
-        self.last_line = text.rstrip().count("\n") + 1  # the last line that has something on it
+        self._text = text
+        self._lines = self._read_lines(text)
+        self._last_line: int | None = None
+
+    def _read_lines(self, text: str):
+        n, pos, lineno = len(text), 0, 1
+        while pos <= n:
+            end = text.find("\n", pos)
+            end = n if end < 0 else end
+            if end - pos > MAX_BVH_LINE:
+                raise BVHError(f"line is too long for a BVH hierarchy ({end - pos:,} characters; at most "
+                               f"{MAX_BVH_LINE:,})", self.source, lineno)
+            yield lineno, text[pos:end]
+            pos, lineno = end + 1, lineno + 1
+
+    def _fill(self) -> bool:
+        """At least one token at ``pos`` (reading lines as needed); False at the end of the text."""
+        while self.pos >= len(self.items):
+            line = next(self._lines, None)
+            if line is None:
+                return False
+            lineno, s = line
+            toks = _TOKEN.findall(s)
+            if toks:
+                self.items.extend(zip(toks, [lineno] * len(toks)))
+        return True
+
+    @property
+    def last_line(self) -> int:
+        """The last line that has something on it."""
+        if self._last_line is None:
+            self._last_line = self._text.rstrip().count("\n") + 1
+        return self._last_line
 
     def peek(self) -> str | None:
-        return self.items[self.pos][0] if self.pos < len(self.items) else None
+        return self.items[self.pos][0] if self.pos < len(self.items) or self._fill() else None
 
     def line(self) -> int:
-        return self.items[self.pos][1] if self.pos < len(self.items) else self.last_line
+        return self.items[self.pos][1] if self.pos < len(self.items) or self._fill() else self.last_line
 
     def next(self, what: str, open_line: int | None = None) -> str:
-        if self.pos >= len(self.items):
+        if self.pos >= len(self.items) and not self._fill():
             where = f" (the '{{' on line {open_line} is never closed)" if open_line else ""
             raise BVHError(f"unexpected end of hierarchy, expected {what}{where}", self.source, self.last_line)
         t = self.items[self.pos][0]
@@ -156,7 +196,7 @@ class _Tokens:
     def rest_of_line(self, line: int) -> list[str]:
         """The next tokens that lie on line ``line``, up to a ``{``."""
         out = []
-        while self.pos < len(self.items) and self.items[self.pos][1] == line and self.items[self.pos][0] != "{":
+        while (self.pos < len(self.items) or self._fill()) and self.items[self.pos][1] == line and self.items[self.pos][0] != "{":
             out.append(self.items[self.pos][0])
             self.pos += 1
         return out
@@ -167,9 +207,14 @@ class _Tokens:
         if not _NUMBER.fullmatch(t):
             raise BVHError(f"expected a number for {what}, found '{t[:40]}'", self.source, line)
         v = float(t)
-        if not np.isfinite(v):
+        if not math.isfinite(v):
             raise BVHError(f"{what} is not finite ({t})", self.source, line)
         return v
+
+
+def _shown(name: str) -> str:
+    """A joint name as error messages quote it: at most 40 characters."""
+    return name if len(name) <= 40 else name[:37] + "..."
 
 
 def _parse_hierarchy(head: str, source: str) -> Skeleton:
@@ -181,6 +226,7 @@ def _parse_hierarchy(head: str, source: str) -> Skeleton:
     if t.upper() != "ROOT":
         raise BVHError(f"expected 'ROOT' after HIERARCHY, found '{t[:40]}'", source, line)
     names: list[str] = []
+    seen: set[str] = set()  # the names, for a membership test in constant time
     parents: list[int] = []
     offsets: list[tuple[float, ...]] = []
     channels: list[tuple[str, ...]] = []
@@ -194,30 +240,33 @@ def _parse_hierarchy(head: str, source: str) -> Skeleton:
         if not words:
             raise BVHError("expected a joint name", source, line)
         name = "_".join(words)  # Blender's rule for names with spaces
-        if name in names:
-            raise BVHError(f"duplicate joint name '{name}'", source, line)
+        if name in seen:
+            raise BVHError(f"duplicate joint name '{_shown(name)}'", source, line)
         index = len(names)
+        if index >= MAX_JOINTS:
+            raise BVHError(f"more than {MAX_JOINTS:,} joints (a bound no real skeleton reaches)", source, line)
+        seen.add(name)
         names.append(name)
         parents.append(parent)
         brace = tk.line()
         tk.keyword("{")
         tk.keyword("OFFSET", brace)
-        offsets.append(tuple(tk.number(f"OFFSET of '{name}'", brace) for _ in range(3)))
+        offsets.append(tuple(tk.number(f"OFFSET of '{_shown(name)}'", brace) for _ in range(3)))
         chans: tuple[str, ...] = ()
         if (tk.peek() or "").upper() == "CHANNELS":
             tk.next("CHANNELS")
             cline = tk.line()
-            n = tk.number(f"channel count of '{name}'", brace)
+            n = tk.number(f"channel count of '{_shown(name)}'", brace)
             if n != int(n) or not 0 <= n <= 6:
-                raise BVHError(f"channel count of '{name}' must be 0 to 6, found {n:g}", source, cline)
+                raise BVHError(f"channel count of '{_shown(name)}' must be 0 to 6, found {n:g}", source, cline)
             raw = [tk.next("a channel name", brace) for _ in range(int(n))]
             bad = [c for c in raw if c.lower() not in _CHANNEL_NAMES]
             if bad:
-                raise BVHError(f"unknown channel '{bad[0][:40]}' on '{name}' (expected X/Y/Z position or rotation; "
+                raise BVHError(f"unknown channel '{bad[0][:40]}' on '{_shown(name)}' (expected X/Y/Z position or rotation; "
                                f"is the channel count {int(n)} right?)", source, cline)
             chans = tuple(_CHANNEL_NAMES[c.lower()] for c in raw)
             if len(set(chans)) != len(chans):
-                raise BVHError(f"repeated channel on '{name}'", source, cline)
+                raise BVHError(f"repeated channel on '{_shown(name)}'", source, cline)
         channels.append(chans)
         stack.append((index, brace))
 
@@ -226,7 +275,7 @@ def _parse_hierarchy(head: str, source: str) -> Skeleton:
         index, brace = stack[-1]
         name = names[index]
         line = tk.line()
-        t = tk.next(f"'}}' closing joint '{name}'", brace)
+        t = tk.next(f"'}}' closing joint '{_shown(name)}'", brace)
         word = t.upper()
         if t == "}":
             stack.pop()
@@ -239,15 +288,17 @@ def _parse_hierarchy(head: str, source: str) -> Skeleton:
             end_brace = tk.line()
             tk.keyword("{", brace)
             tk.keyword("OFFSET", end_brace)
-            off = tuple(tk.number(f"End Site OFFSET under '{name}'", end_brace) for _ in range(3))
+            off = tuple(tk.number(f"End Site OFFSET under '{_shown(name)}'", end_brace) for _ in range(3))
             tk.keyword("}", end_brace)
+            if len(ends) >= MAX_JOINTS:
+                raise BVHError(f"more than {MAX_JOINTS:,} End Sites (a bound no real skeleton reaches)", source, line)
             ends.append(EndSite(index, off))
         elif word == "CHANNELS":
-            raise BVHError(f"CHANNELS of '{name}' must come right after its OFFSET", source, line)
+            raise BVHError(f"CHANNELS of '{_shown(name)}' must come right after its OFFSET", source, line)
         else:
-            raise BVHError(f"expected JOINT, End Site or '}}' inside '{name}', found '{t[:40]}'", source, line)
+            raise BVHError(f"expected JOINT, End Site or '}}' inside '{_shown(name)}', found '{t[:40]}'", source, line)
     if tk.peek() is not None:
-        raise BVHError(f"unexpected '{tk.peek()[:40]}' after the root joint's closing brace "
+        raise BVHError(f"unexpected '{_shown(tk.peek())}' after the root joint's closing brace "
                        "(a second ROOT is not supported)", source, tk.line())
     return Skeleton(tuple(names), np.array(parents), np.array(offsets, dtype=np.float32), tuple(channels), tuple(ends))
 
@@ -284,9 +335,16 @@ def _parse_motion(text: str, raw: bytes | None, pos: int, motion_line: int, skel
         raise BVHError(f"expected 'Frames:' after MOTION, found '{frames_s[:40]}'", source, frames_line)
     if not re.fullmatch(r"[+-]?[0-9]+", m.group(1)):
         raise BVHError(f"'Frames:' must be a whole number, found '{m.group(1)[:40]}'", source, frames_line)
-    nframes = int(m.group(1))
-    if nframes < 0:
-        raise BVHError(f"'Frames:' must not be negative, found {nframes}", source, frames_line)
+    digits = m.group(1).lstrip("+-").lstrip("0") or "0"
+    nframes = int(digits) if len(digits) < 20 else 10 ** 19  # int() of 5,000 digits raises
+    nframes = -nframes if m.group(1).startswith("-") else nframes
+    if nframes < 1:
+        raise BVHError(f"'Frames:' must be at least 1, found {m.group(1)[:40]}", source, frames_line)
+    nchan = sum(len(c) for c in skel.channels)
+    if nframes * nchan > MAX_BVH_VALUES or nframes * skel.num_joints > MAX_JOINT_FRAMES:
+        raise BVHError(f"'Frames: {m.group(1)[:20]}' of {skel.num_joints:,} joints ({nchan:,} channels) is more than "
+                       f"a BVH file may hold ({MAX_BVH_VALUES:,} values, {MAX_JOINT_FRAMES:,} joint poses)",
+                       source, frames_line)
     ft_s, ft_line, pos = _next_line(text, pos, frames_line + 1)
     if ft_s is None:
         raise BVHError("file ends before 'Frame Time:'", source, ft_line - 1)
@@ -297,8 +355,10 @@ def _parse_motion(text: str, raw: bytes | None, pos: int, motion_line: int, skel
         raise BVHError(f"'Frame Time:' must be a number, found '{m.group(1)[:40]}'", source, ft_line)
     frame_time = float(m.group(1))
     if not (np.isfinite(frame_time) and frame_time > 0):
-        raise BVHError(f"'Frame Time:' must be a positive number of seconds, found '{m.group(1)}'", source, ft_line)
-    nchan = sum(len(c) for c in skel.channels)
+        raise BVHError(f"'Frame Time:' must be a positive number of seconds, found '{m.group(1)[:40]}'", source, ft_line)
+    if not 1 / MAX_FPS <= frame_time <= 1 / MIN_FPS:
+        raise BVHError(f"'Frame Time: {m.group(1)[:40]}' is not a frame rate of {MIN_FPS:g} to {MAX_FPS:g} fps "
+                       f"(a Frame Time of {1 / MAX_FPS:g} to {1 / MIN_FPS:g} seconds)", source, ft_line)
     values = _parse_block(text[pos:], nframes, nchan, ft_line + 1, source, skel,
                           None if raw is None else memoryview(raw)[pos:])
     true_fps = float(fps) if fps is not None else 1.0 / frame_time
@@ -321,7 +381,8 @@ def _parse_block(block: str, nframes: int, nchan: int, first_line: int, source: 
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # "input contained no data" is handled below
                 src = io.StringIO(block) if raw_block is None else io.BytesIO(raw_block)
-                values = np.loadtxt(src, dtype=np.float64, comments=None, ndmin=2)
+                # One row more than 'Frames:' says is enough to know there are too many.
+                values = np.loadtxt(src, dtype=np.float64, comments=None, ndmin=2, max_rows=nframes + 1)
         except ValueError:
             values = None
         if values is not None and values.shape != (nframes, nchan):
@@ -331,9 +392,8 @@ def _parse_block(block: str, nframes: int, nchan: int, first_line: int, source: 
     bad = ~np.isfinite(values)
     if np.any(bad):
         row, col = (int(v) for v in np.argwhere(bad)[0])
-        data_lines = _data_line_numbers(block, first_line)
         raise BVHError(f"value '{values[row, col]}' is not finite (channel {col + 1}, {_channel_label(skel, col)})",
-                       source, int(data_lines[row]))
+                       source, _data_line_number(block, first_line, row))
     return values
 
 
@@ -345,35 +405,61 @@ def _channel_label(skel: Skeleton, col: int) -> str:
     return "?"  # pragma: no cover
 
 
-def _data_line_numbers(block: str, first_line: int) -> np.ndarray:
-    """File line numbers of the non-blank lines of ``block``."""
-    lines = block.split("\n")
-    return np.array([first_line + i for i, s in enumerate(lines) if s.strip()], dtype=np.int64)
+def _data_line_number(block: str, first_line: int, row: int) -> int:
+    """File line number of the ``row``-th (from 0) non-blank line of ``block``."""
+    n, pos, lineno = len(block), 0, first_line
+    while pos < n:
+        end = block.find("\n", pos)
+        end = n if end < 0 else end
+        if not block[pos:end].isspace() and end > pos:
+            if row == 0:
+                return lineno
+            row -= 1
+        pos, lineno = end + 1, lineno + 1
+    return lineno  # pragma: no cover -- the row exists
+
+
+_BLANK_REST = re.compile(r"\s*\Z")
 
 
 def _diagnose_block(block: str, nframes: int, nchan: int, first_line: int, source: str) -> np.ndarray:
-    """Slow path of :func:`_parse_block`: raise naming the first bad line, or return the values."""
-    lines = block.split("\n")
-    data = [(first_line + i, s.split()) for i, s in enumerate(lines) if s.strip()]
-    if not data and nframes > 0:
+    """Slow path of :func:`_parse_block`: raise naming the first bad line, or return the values.
+
+    Reads line by line and stops at the first defect; a line longer than a frame of ``nchan``
+    values can be (:data:`~corpus.limits.MAX_VALUE_CHARS` per value) is refused before it is split.
+    """
+    longest = nchan * (MAX_VALUE_CHARS + 1) + MAX_VALUE_CHARS
+    rows: list[list[str]] = []
+    n, pos, lineno, last = len(block), 0, first_line, first_line - 1
+    while pos < n:
+        end = block.find("\n", pos)
+        end = n if end < 0 else end
+        if end - pos > longest:
+            raise BVHError(f"line is too long for a frame of {nchan} values ({end - pos:,} characters; "
+                           f"at most {longest:,})", source, lineno)
+        toks = block[pos:end].split()
+        if toks:
+            k = len(rows)
+            if k >= nframes:
+                raise BVHError(f"more frame lines than 'Frames:' says ({nframes})", source, lineno)
+            for t in toks:
+                if not _NUMBER.fullmatch(t):
+                    raise BVHError(f"not a number: '{t[:30]}'", source, lineno)
+            if len(toks) != nchan:
+                if len(toks) < nchan and _BLANK_REST.match(block, end):  # the last line of the file
+                    raise BVHError(f"truncated: the file ends inside frame {k + 1} of {nframes} "
+                                   f"({len(toks)} of {nchan} values)", source, lineno)
+                raise BVHError(f"expected {nchan} values on a frame line, found {len(toks)}", source, lineno)
+            rows.append(toks)
+            last = lineno
+        pos, lineno = end + 1, lineno + 1
+    if not rows and nframes > 0:
         raise BVHError(f"no motion data: 'Frames:' says {nframes} but the file ends", source, first_line - 1)
-    for k, (lineno, toks) in enumerate(data[:nframes]):
-        for t in toks:
-            if not _NUMBER.fullmatch(t):
-                raise BVHError(f"not a number: '{t[:30]}'", source, lineno)
-        if len(toks) != nchan:
-            if k == len(data) - 1 and len(toks) < nchan and len(data) <= nframes:
-                raise BVHError(f"truncated: the file ends inside frame {k + 1} of {nframes} "
-                               f"({len(toks)} of {nchan} values)", source, lineno)
-            raise BVHError(f"expected {nchan} values on a frame line, found {len(toks)}", source, lineno)
-    if len(data) < nframes:
-        raise BVHError(f"truncated: 'Frames:' says {nframes} but only {len(data)} frame lines follow",
-                       source, data[-1][0])
-    if len(data) > nframes:
-        raise BVHError(f"more frame lines than 'Frames:' says ({nframes})", source, data[nframes][0])
+    if len(rows) < nframes:
+        raise BVHError(f"truncated: 'Frames:' says {nframes} but only {len(rows)} frame lines follow", source, last)
     if nchan == 0:
         return np.zeros((nframes, 0))
-    return np.array([float(t) for _, toks in data for t in toks], dtype=np.float64).reshape(nframes, nchan)
+    return np.array([float(t) for toks in rows for t in toks], dtype=np.float64).reshape(nframes, nchan)
 
 
 def _channels_to_motion(values: np.ndarray, skel: Skeleton, fps: float, name: str, frame_time: float) -> Motion:

@@ -7,7 +7,14 @@ import numpy as np
 from . import quat
 from .motion import Motion
 
-__all__ = ["resample", "trim", "resample_times"]
+__all__ = ["resample", "trim", "resample_times", "resample_frames"]
+
+
+def resample_frames(num_frames: int, src_fps: float, dst_fps: float) -> int:
+    """How many frames :func:`resample_times` (and :func:`resample`) makes, without making them."""
+    if num_frames == 0:
+        return 0
+    return int(np.floor((num_frames - 1) * dst_fps / src_fps + 1e-9)) + 1
 
 
 def resample_times(num_frames: int, src_fps: float, dst_fps: float) -> np.ndarray:
@@ -16,10 +23,7 @@ def resample_times(num_frames: int, src_fps: float, dst_fps: float) -> np.ndarra
     ``N = floor((num_frames - 1) * dst_fps / src_fps) + 1``: the new frames cover the same
     time span and never extrapolate past the last source frame.
     """
-    if num_frames == 0:
-        return np.zeros(0)
-    n = int(np.floor((num_frames - 1) * dst_fps / src_fps + 1e-9)) + 1
-    return np.arange(n) * (src_fps / dst_fps)
+    return np.arange(resample_frames(num_frames, src_fps, dst_fps)) * (src_fps / dst_fps)
 
 
 def _sample(motion: Motion, s: np.ndarray) -> Motion:

@@ -255,12 +255,19 @@ def test_blank_lines_and_spacing_in_the_motion_header():
     assert_same_motion(parse_bvh(MIXED), parse_bvh(text))
 
 
-def test_zero_frames_and_the_fps_override():
+def test_zero_frames_absurd_frame_times_and_the_fps_override():
     head = MIXED[: MIXED.index("Frames:")]
-    m = parse_bvh(head + "Frames: 0\nFrame Time: 0.01\n")
-    assert m.num_frames == 0 and m.fps == pytest.approx(100)
-    m2 = parse_bvh(format_bvh(m))
-    assert m2.num_frames == 0 and m2.skeleton == m.skeleton
+    line = head.count("\n") + 1
+    for frames, frame_time, message, at in [("0", "0.01", "'Frames:' must be at least 1", line),
+                                            ("-0", "0.01", "'Frames:' must be at least 1", line),
+                                            ("1", "1e-300", "is not a frame rate of 0.01 to 10000 fps", line + 1),
+                                            ("1", "1e300", "is not a frame rate of 0.01 to 10000 fps", line + 1),
+                                            ("9" * 5000, "0.01", "is more than a BVH file may hold", line)]:
+        with pytest.raises(BVHError, match=message) as e:
+            parse_bvh(head + f"Frames: {frames}\nFrame Time: {frame_time}\n" + "0 " * 20 + "\n")
+        assert e.value.line == at
+    with pytest.raises(BVHError, match="between 0.01 and 10000"):
+        parse_bvh(MIXED, fps=1e9)
     m = parse_bvh(MIXED, fps=60)
     assert m.fps == 60 and m.meta["header_frame_time"] == pytest.approx(0.0333333)
 

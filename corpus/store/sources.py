@@ -27,6 +27,7 @@ def load_corpus_models(path_or_default: str | os.PathLike) -> dict[str, "GrainMo
 def load_scale_sources(specs: Sequence[str], hops: dict[str, int] | None = None) -> list[ScaleSource]:
     """Models for a build from command-line values: ``"default"`` (every embedded default
     model) or a path to a model file; the file's bytes are embedded unchanged."""
+    from ..limits import MAX_MODEL_BYTES, read_limited
     from ..model import DEFAULT_MODELS, GrainModel
 
     hops = hops or {}
@@ -41,7 +42,7 @@ def load_scale_sources(specs: Sequence[str], hops: dict[str, int] | None = None)
             files = [Path(spec)]
         for p in files:
             try:
-                blob = p.read_bytes()
+                blob = read_limited(p, MAX_MODEL_BYTES, "model file", CorpusError)
             except FileNotFoundError:
                 raise CorpusError("model file not found", path=str(p)) from None
             except OSError as e:

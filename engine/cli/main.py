@@ -61,7 +61,9 @@ def main(argv: list[str] | None = None) -> int:
         rc = args.func(args)
         return 0 if rc is None else int(rc)
     except GdanceError as e:
-        print(f"gdance {args.command}: error: {e}", file=sys.stderr)
+        from engine.cli.args import printable  # messages quote names read from files: never raw escapes
+
+        print(f"gdance {args.command}: error: {printable(str(e))}", file=sys.stderr)
         if e.detail:
             print(e.detail, file=sys.stderr)
         return e.exit_code

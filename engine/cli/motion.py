@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from engine.cli.args import check_positive
+from engine.cli.args import check_rate, printable
 
 import argparse
 import json
@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_inspect(args: argparse.Namespace) -> int:
     from corpus import figure_height, read_bvh
 
-    check_positive(args.source_fps, "--source-fps")
+    check_rate(args.source_fps, "--source-fps")
     m = read_bvh(args.file, fps=args.source_fps)
     sk = m.skeleton
     animated = [sk.names[j] for j in m.animated_joints()]
@@ -51,13 +51,14 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
-    print(f"{args.file}")
+    print(printable(args.file))
     print(f"  joints      {info['joints']} ({info['animated_joints']} animated), {info['end_sites']} end sites, "
           f"{info['channels']} channels, orders {'/'.join(info['rotation_orders'])}")
     fps_note = "" if args.source_fps is None else f" (header says {info['header_fps']:g})"
     print(f"  frames      {info['frames']} at {info['fps']:g} fps{fps_note} = {info['duration_s']:.2f} s")
     print(f"  height      {info['height']:.4f} (rest pose, file units)")
-    print(f"  animated    {', '.join(animated)}")
+    # Names come from the file: escape codes in them are printed as escapes, never sent raw.
+    print(f"  animated    {', '.join(printable(n) for n in animated)}")
     return 0
 
 
@@ -66,14 +67,21 @@ def cmd_convert(args: argparse.Namespace) -> int:
     from corpus.errors import GdanceError
     from corpus.resample import resample, trim
 
-    check_positive(args.source_fps, "--source-fps")
-    check_positive(args.fps, "--fps")
+    check_rate(args.source_fps, "--source-fps")
+    check_rate(args.fps, "--fps")
     m = read_bvh(args.input, fps=args.source_fps)
     if not 0 <= args.trim_start < max(m.num_frames, 1):
         raise GdanceError(f"--trim-start {args.trim_start} must be between 0 and {m.num_frames - 1}")
     if args.trim_start:
         m = trim(m, args.trim_start)
     if args.fps is not None:
+        from corpus.limits import MAX_JOINT_FRAMES
+        from corpus.resample import resample_frames
+
+        n = resample_frames(m.num_frames, m.fps, args.fps)
+        if n * m.skeleton.num_joints > MAX_JOINT_FRAMES:
+            raise GdanceError(f"--fps {args.fps:g} would make {n:,} frames of {m.skeleton.num_joints} joints, more "
+                              f"than a BVH file may hold ({MAX_JOINT_FRAMES:,} joint poses)")
         m = resample(m, args.fps)
     try:
         write_bvh(m, args.output)
