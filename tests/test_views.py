@@ -2,15 +2,19 @@
 
 Known answers: a still pose has zero joint speed and zero foot skating; a pose sliding at a
 known speed skates at exactly that speed; a corpus take encoded again, and the reconstruction
-score (which replays take 61_01), have novelty ~0. Pictures are checked for what they say
-(PNG, size) and for being in frame (ink inside, none on the border).
+score (which replays take 61_01), have novelty ~0; a body pushed below the floor is counted
+there and not taken as foot contact; a render with a pop is TOO FAST in the command's verdicts.
+Pictures are checked for what they say (PNG, size) and for being in frame (ink inside, none on
+the border).
 """
 
 from __future__ import annotations
 
 import base64
 import io
+import json
 import re
+import shutil
 import sys
 from pathlib import Path
 
@@ -21,14 +25,15 @@ from PIL import Image
 from corpus import quat
 from corpus.errors import GdanceError
 from corpus.fk import figure_height, fk_motion
+from corpus.motion import Motion
 from corpus.store import Corpus
-from engine.views import report as rp
-from engine.views.encoding import encode_motion
-from engine.views import maps as views
 from engine.api import load_score
 from engine.api import render_result as render
 from engine.cli.main import main
 from engine.rendering.output import write_output
+from engine.views import maps as views
+from engine.views import report as rp
+from engine.views.encoding import encode_motion
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -117,6 +122,28 @@ def test_a_sliding_pose_skates_at_its_speed_and_a_lifted_one_does_not(corpus):
     assert sk.contact_fraction == 0 and sk.mean == 0
 
 
+def test_a_body_below_the_floor_is_counted_and_is_not_foot_contact(corpus):
+    h = figure_height(corpus.skeleton)
+    feet = rp.foot_joints(corpus.skeleton.names)
+    m = still(corpus, frames=20)
+    pos = fk_motion(m)
+    on_floor = float(pos[:, feet, 1].min())
+    assert on_floor > 0 and rp.floor_penetration(pos, h, corpus.skeleton.names).frames == 0
+    sunk = pos.copy()
+    sunk[10:, :, 1] -= on_floor + 0.05 * h  # the last 10 frames: the feet 5 % of the figure under the floor
+    fl = rp.floor_penetration(sunk, h, corpus.skeleton.names)
+    assert fl.frames == 10 and fl.fraction == 0.5 and fl.below[10:].all() and not fl.below[:10].any()
+    assert fl.depth == pytest.approx(0.05, abs=1e-6) and set(fl.joints[:2]) == {"lFoot", "rFoot"}
+    sk = rp.foot_skating(sunk, feet, m.fps, h)
+    assert sk.floor == pytest.approx(on_floor)  # the floor is where the feet stand, not the sunk ones
+    assert not sk.contact[9:].any() and sk.contact[:9].any()
+    # within the tolerance a joint is on the floor, not in it
+    grazing = pos.copy()
+    grazing[..., 1] -= on_floor + 0.5 * rp.PENETRATION_TOLERANCE * h
+    assert rp.floor_penetration(grazing, h).frames == 0
+    assert rp.foot_skating(grazing, feet, m.fps, h).contact_fraction >= 0.5
+
+
 def test_speed_percentiles_of_known_values():
     p = rp.speed_percentiles(np.arange(101.0).reshape(1, -1), (50, 90, 100))
     assert p == {50.0: 50.0, 90.0: 90.0, 100.0: 100.0}
@@ -163,6 +190,43 @@ def test_reconstruction_render_has_novelty_near_zero_and_a_duet_does_not(corpus,
         assert np.median(dd.novelty) > 0.3 * duet.novelty_reference  # decoded, offset: new movement
     # Seams: the replay moves like the recording.
     assert d.speed[99.9] < 1.5 * rec.corpus_speed[99.9]
+    # Its verdicts: a replay, nothing too fast, no skating beyond the corpus's, on the floor.
+    assert [v.status for v in d.verdicts] == ["OK", "OK", "OK", "REPLAY"] and d.ok and rec.ok
+    assert rec.reference.encoding == "plain" and rec.reference.floor.frames == 0
+    assert 1.0 < rec.reference.between_takes / rec.novelty_reference < 10.0  # other takes lie a few hops away
+
+
+def test_the_corpus_figures_are_kept_beside_the_corpus_and_read_back(tmp_path, monkeypatch):
+    copy = tmp_path / "c.h5"
+    shutil.copyfile(ROOT / "corpus" / "data" / "default.h5", copy)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    first = rp.corpus_reference(Corpus.open(copy), "64")
+    assert len(list(tmp_path.glob(".c.h5.report-v*.npz"))) == 1
+    from corpus.model import GrainModel
+
+    def no_encoding(*a, **k):
+        raise AssertionError("the corpus was encoded again")
+
+    monkeypatch.setattr(GrainModel, "encode", no_encoding)
+    again = rp.corpus_reference(Corpus.open(copy), "64")
+    assert np.array_equal(first.latents, again.latents) and again.between_takes == first.between_takes
+    assert again.hop == first.hop and again.speed == first.speed
+    # the plain encoder's codes are near the stored (refined) ones: a fraction of a hop
+    stored = Corpus.open(copy).scale("64").latents
+    assert np.median(np.linalg.norm(first.latents - stored, axis=1)) < 0.3 * first.hop
+    # a folder that cannot be written: the user cache folder instead
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    shutil.copyfile(copy, ro / "c.h5")
+    ro.chmod(0o555)
+    try:
+        monkeypatch.undo()
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+        rp.corpus_reference(Corpus.open(ro / "c.h5"), "64")
+        if not list(ro.glob(".c.h5.report-*")):  # root writes anywhere; elsewhere the cache folder is used
+            assert list((tmp_path / "cache" / "gdance").glob("c.h5.report-v*.npz"))
+    finally:
+        ro.chmod(0o755)
 
 
 # --- pictures -----------------------------------------------------------------------------
@@ -254,7 +318,8 @@ def test_report_html_embeds_the_figures_and_the_numbers(corpus, renders, tmp_pat
     text = out.read_text()
     assert text.startswith("<!DOCTYPE html>") and "src=\"http" not in text
     uris = re.findall(r'src="data:image/png;base64,([A-Za-z0-9+/=]+)"', text)
-    assert len(uris) == 4
+    assert len(uris) == 5
+    assert "Joint speed over time" in text and 'id="verdicts"' in text and 'id="floor"' in text
     for u in uris:
         im = Image.open(io.BytesIO(base64.b64decode(u)))
         assert im.format == "PNG" and im.size[0] >= 400 and im.size[1] >= 300
@@ -266,6 +331,44 @@ def test_report_html_embeds_the_figures_and_the_numbers(corpus, renders, tmp_pat
         assert f"<td>{rp._fmt(float(np.median(d.novelty)))}</td>" in text
     assert f"<td>{rp._fmt(rep.corpus_speed[99.9])}</td>" in text
     assert "Not recorded" in text  # lookup/decode shares are not in an .npz
+    for d in rep.dancers:
+        for v in d.verdicts:
+            assert v.text.replace("'", "&#x27;") in text
+
+
+def popping(corpus) -> Motion:
+    """Four seconds of take 61_01 whose root jumps 0.4 units sideways at 2 s and sinks 0.3 units
+    into the floor from 3 s to 3.2 s."""
+    m = corpus.motion("61_01")
+    pos = m.root_positions[:200].copy()
+    pos[100:, 0] += 0.4
+    pos[150:160, 1] -= 0.3
+    return m.copy(root_positions=pos, rotations=m.rotations[:200].copy(), name="popper")
+
+
+def test_report_verdicts_say_too_fast_and_below_floor_where_the_render_pops(corpus, tmp_path, capsys):
+    path = tmp_path / "pop.bvh"
+    write_output(path, {"popper": popping(corpus)})
+    assert main(["report", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    (d,) = out["dancers"]
+    status = {v["measure"]: v["status"] for v in d["verdicts"]}
+    assert status["speed"] == "TOO FAST" and status["floor"] == "BELOW FLOOR" and not d["ok"] and not out["ok"]
+    assert d["floor"]["frames"] == 10 and d["floor"]["depth"] > 0.1
+    speed = next(v for v in d["verdicts"] if v["measure"] == "speed")
+    assert speed["value"] > speed["limit"] == pytest.approx(1.5 * out["corpus_reference"]["joint_speed"]["p99.9"])
+    assert out["corpus_reference"]["floor"]["frames"] == 0 and out["corpus_reference"]["novelty_encoding"] == "plain"
+    # the printed summary says the same, a line per measure
+    html_out = tmp_path / "pop.html"
+    assert main(["report", str(path), "-o", str(html_out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "popper: TOO FAST, BELOW FLOOR"
+    assert lines[1].startswith("  joint speed p99.9 ") and "TOO FAST (corpus 2.56; limit 1.5x)" in lines[1]
+    assert lines[3].startswith("  floor: 10 frames below (5.0%)") and "BELOW FLOOR" in lines[3]
+    # the pop is where it happens: the fastest joint per frame peaks at the jump (frame step 99 -> 100)
+    rep = rp.build_report(path, corpus)
+    fastest = rep.dancers[0].speeds.max(axis=1)
+    assert int(fastest.argmax()) == 99 and fastest[99] > 1.5 * rep.corpus_speed[99.9]
 
 
 def test_cli_map_and_vary(tmp_path, capsys):
@@ -288,6 +391,7 @@ def test_cli_map_and_vary(tmp_path, capsys):
     (["corpus", "map", "default", "-o", "x.jpg"], ".png"),
     (["report", "missing.bvh", "-o", "r.html"], "not found"),
     (["report", "x.bvh", "-o", "r.pdf"], ".html"),
+    (["report", "x.bvh"], "--json"),
 ])
 def test_cli_mistakes_are_one_line(argv, message, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)

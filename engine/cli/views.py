@@ -50,15 +50,21 @@ def register_corpus_views(csub: argparse._SubParsersAction) -> None:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    r = sub.add_parser("report", help="quality report of a render: seams, foot skating, novelty (HTML)",
+    r = sub.add_parser("report", help="quality report of a render: seams, foot skating, floor, novelty (HTML)",
                        description="Measure a rendered motion against its corpus -- joint speed percentiles "
-                                   "(seam pops), horizontal foot speed at floor height (skating) and latent "
-                                   "distance to the nearest corpus grain (novelty) -- and write one "
-                                   "self-contained HTML page with the numbers and figures.")
+                                   "(seam pops), horizontal foot speed at floor height (skating), joints below "
+                                   "the floor and latent distance to the nearest corpus grain (novelty) -- give "
+                                   "each measure a verdict against the corpus's own takes, print them, and write "
+                                   "one self-contained HTML page with the numbers and figures.")
     r.add_argument("file", metavar="OUT.bvh|OUT.npz", help="a render (or any take) on the corpus's skeleton")
     r.add_argument("--corpus", default="default", metavar="FILE.h5", help="corpus (default: the embedded one)")
     r.add_argument("--scale", default=None, metavar="NAME", help="grain scale for novelty (default: the shortest)")
-    r.add_argument("-o", "--output", required=True, metavar="REPORT.html", help="HTML file to write")
+    r.add_argument("-o", "--output", default=None, metavar="REPORT.html",
+                   help="HTML file to write (needed unless --json)")
+    r.add_argument("--json", action="store_true", help="print the numbers and verdicts as one JSON object")
+    r.add_argument("--refine", action="store_true",
+                   help="novelty with the model's encode-time refinement against the stored latents "
+                        "(minutes for a long render; default: the plain encoder on both sides)")
     r.set_defaults(func=cmd_report)
 
 
@@ -115,21 +121,26 @@ def cmd_vary(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    _output(args.output, ".html")
-    _need_matplotlib()
-    import numpy as np
+    from corpus.errors import GdanceError
+
+    if args.output is None and not args.json:
+        raise GdanceError("give -o REPORT.html (the HTML report) or --json (the numbers)")
+    if args.output is not None:
+        _output(args.output, ".html")
+        _need_matplotlib()
+    import json
 
     from corpus.store import Corpus
-    from engine.views.report import build_report, write_report
+    from engine.views import report
 
     corpus = Corpus.open(args.corpus)
-    rep = build_report(args.file, corpus, args.scale)
-    write_report(args.output, rep, corpus)
-    for d in rep.dancers:
-        nov = float(d.novelty.max()) if d.novelty.size else 0.0
-        print(f"{d.name}: joint speed p99.9 {d.speed[99.9]:.3g} heights/s (corpus {rep.corpus_speed[99.9]:.3g}); "
-              f"foot skating {d.skating.mean:.3g} heights/s mean at floor height "
-              f"({d.skating.contact_fraction:.0%} of steps); novelty median "
-              f"{float(np.median(d.novelty)) if d.novelty.size else 0.0:.3g}, max {nov:.3g}")
+    rep = report.build_report(args.file, corpus, args.scale, refine=args.refine)
+    if args.output is not None:
+        report.write_report(args.output, rep, corpus)
+    if args.json:
+        print(json.dumps(report.report_json(rep), indent=2))
+        return 0
+    for line in report.summary_lines(rep):
+        print(line)
     print(f"wrote {args.output}")
     return 0

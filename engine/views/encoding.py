@@ -11,7 +11,8 @@ from corpus.store import Corpus
 __all__ = ["encode_motion"]
 
 
-def encode_motion(corpus: Corpus, motion: Motion, scale: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+def encode_motion(corpus: Corpus, motion: Motion, scale: str | None = None,
+                  refine_steps: int | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Cut ``motion`` into grains as the corpus cut its takes and encode them.
 
     The motion is resampled to the corpus frame rate if needed (no trim: a render has no
@@ -19,6 +20,8 @@ def encode_motion(corpus: Corpus, motion: Motion, scale: str | None = None) -> t
     cut into the scale's grain length every ``hop`` frames and encoded with the scale's
     model. Returns latents ``(N, D)`` float32 and each grain's start time ``(N,)`` in
     seconds. The skeleton must have the corpus's joints (a dancer of a render from it).
+    ``refine_steps``: the model's encode-time refinement steps (default: the model's, as the
+    corpus was encoded; 0: the plain encoder, 20-50x faster).
     """
     from corpus.grains import cut_grains, motion_features
     from corpus.resample import resample
@@ -31,7 +34,7 @@ def encode_motion(corpus: Corpus, motion: Motion, scale: str | None = None) -> t
     grains = cut_grains(motion_features(m), s.length, s.hop)
     if len(grains) == 0:
         return np.zeros((0, s.latent_dim), np.float32), np.zeros(0)
-    return corpus.model(s.name).encode(grains), grains.starts / float(corpus.fps)
+    return corpus.model(s.name).encode(grains, refine_steps=refine_steps), grains.starts / float(corpus.fps)
 
 
 # --- the report ---------------------------------------------------------------------------

@@ -133,12 +133,14 @@ def _save_png(fig, path: str | os.PathLike) -> None:
 # --- the map ------------------------------------------------------------------------------
 def draw_map(corpus: Corpus, scale: str | None = None, *, method: str = "pca", color: str = "take",
              render: Mapping[str, np.ndarray] | None = None, seed: int = 0, width: int = 1400,
-             height: int = 1000, quiet: bool = False):
+             height: int = 1000, quiet: bool = False, latents: np.ndarray | None = None):
     """A matplotlib Figure of the grain map (module doc).
 
     ``color``: ``take`` or a descriptor name (:data:`corpus.catalog.DESCRIPTOR_NAMES`).
     ``render``: dancer name -> latent codes ``(M, D)`` of a render's grains in time order,
-    drawn on top. ``width``/``height`` in pixels (at 100 dpi).
+    drawn on top. ``width``/``height`` in pixels (at 100 dpi). ``latents``: the corpus grains'
+    codes in another encoding (the report's plain-encoder codes), one row per grain of the scale
+    (default: the stored ones).
     """
     from matplotlib.collections import LineCollection
     from matplotlib.figure import Figure
@@ -149,7 +151,8 @@ def draw_map(corpus: Corpus, scale: str | None = None, *, method: str = "pca", c
     if width < 400 or height < 300:
         raise GdanceError(f"the map needs at least 400x300 pixels, got {width}x{height}")
     render = dict(render or {})
-    xy, extra, used, axis_label = project_2d(s.latents, list(render.values()), method, seed, quiet=quiet)
+    codes = s.latents if latents is None else np.asarray(latents)
+    xy, extra, used, axis_label = project_2d(codes, list(render.values()), method, seed, quiet=quiet)
     fig = Figure(figsize=(width / 100, height / 100), dpi=100)
     legend_w = 190 / width if color == "take" else 130 / width  # share of the width right of the map
     ax = fig.add_axes((0.03, 0.06, 0.97 - legend_w - 0.03, 0.86))
