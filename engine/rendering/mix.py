@@ -695,35 +695,3 @@ def _in_order(g: dict) -> dict:
     out["order"] = np.arange(o.size)
     return out
 
-
-class RootStream:
-    """Root path and heading integrated block by block from a mix, as
-    :func:`corpus.grains.features_to_motion` integrates a whole timeline: the exclusive
-    cumulative sums of heading steps and world steps continue from their carried totals
-    (sequential sums, so each frame gets the same bits as in one call)."""
-
-    def __init__(self, x: float, z: float, facing: float, fps: float):
-        self.start = np.array([x, 0.0, z], dtype=np.float64)
-        self.facing = float(facing)
-        self.fps = float(fps)
-        self.heading_sum = 0.0
-        self.disp_sum = np.zeros(3)
-
-    def place(self, m: Mix) -> tuple[np.ndarray, np.ndarray]:
-        """``(root_positions (n, 3) float32, rotations (n, J, 4) float32)`` of the mixed block."""
-        n = m.num_frames
-        if n == 0:
-            return np.zeros((0, 3), np.float32), np.zeros((0,) + m.rotations.shape[1:], np.float32)
-        steps = np.asarray(m.yaw_rate, dtype=np.float64) / self.fps
-        vel = np.asarray(m.root_velocity, dtype=np.float64)
-        sums = np.cumsum(np.concatenate([[self.heading_sum], steps]))
-        headings = self.facing + sums[:-1]
-        self.heading_sum = float(sums[-1])
-        world_step = quat.rotate(quat.from_yaw(headings), vel) / self.fps
-        disp = np.cumsum(np.concatenate([self.disp_sum[None], world_step]), axis=0)
-        self.disp_sum = disp[-1].copy()
-        pos = self.start + disp[:-1]
-        pos[:, 1] = m.root_height
-        rot = m.rotations.astype(np.float64)
-        rot[:, 0] = quat.multiply(quat.from_yaw(headings), rot[:, 0])
-        return pos.astype(np.float32), rot.astype(np.float32)

@@ -26,8 +26,11 @@ What is carried from block to block, stage by stage (``_VoiceState``, ``_DancerS
   and choices (taboo), trimmed to the longest taboo the score allows
   (:func:`engine.rendering.resolve.match_events`);
 * mixing: each dancer's grains still sounding, the hemisphere chain's last event and sign,
-  the last frame's sign flips (:class:`engine.rendering.mix.MixStream`), the root's heading and
-  position sums (:class:`engine.rendering.mix.RootStream`);
+  the last frame's sign flips (:class:`engine.rendering.mix.MixStream`);
+* the stage: each dancer's heading and travel sums and its tether's filter state
+  (:class:`engine.rendering.stage.StagePath`), the generators and states of its spot, facing and
+  tether signals (evaluated at every frame), and for personal space each pair of dancers'
+  direction angles and their smoothing filter's state (:class:`engine.rendering.stage.PersonalSpace`);
 * resampling to the score's frame rate: the timeline frames the next output frame still needs.
 
 What keeps a block's arithmetic independent of the block's size: cumulative sums continue
@@ -54,9 +57,10 @@ from corpus.store import Corpus
 from engine.rendering.latent import LatentContext, VoiceTrajectory, evaluate_source, signal_values
 from engine.rendering.decode import DECODE_MIN_ROWS, decode_latents, slice_grains
 from engine.rendering.events import RenderStats, VoiceEvents, VoiceRandom, event_windows, keep_events, match_request
-from engine.rendering.mix import BasePose, GrainBatch, MixStream, RootStream
+from engine.rendering.mix import BasePose, GrainBatch, MixStream
 from engine.rendering.resolve import chosen_shifts, match_events
 from engine.rendering.scheduler import SchedulerState, jitter_delays, onsets_in_block
+from engine.rendering.stage import BODY_RADIUS, DEFAULT_TETHER, PersonalSpace, StagePath, tether_time
 from engine.score import program as P
 from engine.score.signals import assign_generators
 
@@ -81,9 +85,10 @@ class _VoiceState:
 @dataclass
 class _DancerState:
     mixer: MixStream | None = None
-    root: RootStream | None = None
+    root: StagePath | None = None
     base: BasePose | None = None
-    lift: float = 0.0
+    gens: dict = field(default_factory=dict)     # stage signal purpose -> Generator
+    signals: dict = field(default_factory=dict)  # stage signal purpose -> signal state dict
     tail: tuple | None = None   # resampling: (first frame index, positions (n, 3), rotations (n, J, 4))
 
 
@@ -93,6 +98,7 @@ class _State:
     out: int = 0             # next output frame
     voices: dict = field(default_factory=dict)
     dancers: dict = field(default_factory=dict)
+    space: PersonalSpace | None = None
     stats: RenderStats = field(default_factory=RenderStats)
 
 
@@ -219,6 +225,13 @@ class StreamRender:
                 keep = int(np.ceil(hi * self.fps)) + 1 if np.isfinite(hi) else None
             self._taboo_keep[qn] = keep
         self._anim = np.asarray(corpus.animated_joints, dtype=np.int64)
+        from corpus.fk import figure_height
+
+        #: The corpus figure's height: the scale of the default tether and personal space.
+        self.figure_height = figure_height(corpus.skeleton)
+        #: Each dancer's radius on the stage (scene units), 0 where personal space is off.
+        self.personal_space = (BODY_RADIUS * self.figure_height if program.personal_space is None
+                               else float(program.personal_space))
         #: Called between the stages of a block when set (before each voice is scheduled, after
         #: each match and the decode, around each dancer's mixing): a live performance's render
         #: thread waits there while the frame loop computes a frame, so that the two do not
@@ -231,6 +244,8 @@ class StreamRender:
             self.state.voices[qn] = _VoiceState()
         for d in program.dancers:
             self.state.dancers[d.name] = _DancerState()
+        if self.personal_space > 0 and len(program.dancers) > 1:
+            self.state.space = PersonalSpace(self.personal_space, len(program.dancers), self.fps)
 
     # --- state ------------------------------------------------------------------------------
     @property
@@ -319,11 +334,17 @@ class StreamRender:
             pause()
         self._resolve(events)
         out0 = st.out
-        frames: BlockFrames = {}
+        placed = []
         for d in self.program.dancers:
             if pause is not None:
                 pause()
-            frames[d.name] = self._mix(d, [events[v.qualname] for v in d.voices], a, b)
+            placed.append(self._mix(d, [events[v.qualname] for v in d.voices], a, b))
+        if st.space is not None:
+            moved = st.space.resolve([pos for pos, _ in placed])
+            placed = [(pos, rot) for pos, (_, rot) in zip(moved, placed)]
+        frames: BlockFrames = {}
+        for d, (pos, rot) in zip(self.program.dancers, placed):
+            frames[d.name] = self._output(st.dancers[d.name], a, pos.astype(np.float32), rot)
         st.frame = b
         m = next(iter(frames.values()))[0].shape[0] if frames else 0
         st.out = out0 + m
@@ -509,11 +530,7 @@ class StreamRender:
             ds.base = base
             # Only the animated joints are mixed: the others hold the base pose (below).
             ds.mixer = MixStream(BasePose(base.rotations[self._anim], base.height), self.fps)
-            t0 = np.zeros(1)
-            x, y, z = (float(signal_values(s, t0, None, self.controllers)[0]) for s in dancer.position)
-            facing = np.radians(float(signal_values(dancer.facing, t0, None, self.controllers)[0]))
-            ds.lift = y
-            ds.root = RootStream(x, z, facing, self.fps)
+            ds.root = StagePath(dancer.root.mode, self.fps, self._tether_time(dancer))
         ds.mixer.add([GrainBatch(np.asarray(ev.frames), self._animated(g), g.root_height, g.root_velocity,
                                  g.yaw_rate, np.asarray(ev.windows), ev.gains) for ev, g in sources])
         if self.pause is not None:
@@ -527,10 +544,34 @@ class StreamRender:
         full[:] = ds.base.rotations
         full[:, self._anim] = mixed.rotations
         mixed.rotations = full
-        if ds.lift:
-            mixed.root_height = mixed.root_height + np.float32(ds.lift)
-        pos, rot = ds.root.place(mixed)
-        return self._output(ds, a, pos, rot)
+        # The stage: spot, facing and tether radius at every frame of the block.
+        times = np.arange(a, b) / self.fps
+        spot = np.stack([self._stage_values(dancer, ds, f"position.{c}", s, times)
+                         for c, s in zip("xyz", dancer.position)], axis=1)
+        facing = np.radians(self._stage_values(dancer, ds, "facing", dancer.facing, times))
+        radius = None
+        if dancer.root.mode == "tether":
+            radius = (self._stage_values(dancer, ds, "tether", dancer.root.radius, times)
+                      if dancer.root.radius is not None else np.full(times.shape, DEFAULT_TETHER * self.figure_height))
+        return ds.root.place(mixed, spot, facing, radius)
+
+    def _tether_time(self, dancer: P.DancerProgram) -> float | None:
+        """The tether spring's time constant: the longest radius the score can give over the return speed."""
+        if dancer.root.mode != "tether":
+            return None
+        hi = DEFAULT_TETHER * self.figure_height if dancer.root.radius is None else dancer.root.radius.bounds()[1]
+        return tether_time(hi if np.isfinite(hi) else DEFAULT_TETHER * self.figure_height, self.figure_height)
+
+    def _stage_values(self, dancer: P.DancerProgram, ds: _DancerState, purpose: str, sig, times) -> np.ndarray:
+        """A dancer's stage signal at the block's frames: random parts draw from the dancer's own
+        stream for that purpose, continued from block to block (one step per frame)."""
+        if not sig.is_random:
+            return signal_values(sig, times, None, self.controllers)
+        st = ds.signals.get(purpose)
+        if st is None:
+            g = ds.gens[purpose] = VoiceRandom(self.seed, dancer.name)(f"stage.{purpose}")
+            st = ds.signals[purpose] = assign_generators(sig, g, {})
+        return signal_values(sig, times, ds.gens[purpose], self.controllers, st)
 
     def _output(self, ds: _DancerState, a: int, pos: np.ndarray, rot: np.ndarray):
         """Output frames (score fps) that timeline frames up to ``a + len(pos)`` complete."""

@@ -21,8 +21,8 @@ __all__ = [
     "Ref", "Follow", "Point", "Origin", "Walk", "Interpolate", "Offset", "Vector", "Source",
     # statements
     "Window", "Decode", "Match", "Setting", "SourceStmt", "OffsetStmt", "Voice", "MixEntry", "Mix",
-    "Placement", "Dancer", "Header", "Let", "Include", "Comment", "Score",
-    "SETTING_KEYS", "HEADER_KEYS",
+    "Placement", "Root", "Dancer", "Header", "Let", "Include", "Comment", "Score",
+    "SETTING_KEYS", "HEADER_KEYS", "ROOT_MODES",
 ]
 
 
@@ -258,7 +258,7 @@ class Match(Node):
 
 #: Settings a voice takes, also allowed in a dancer (defaults for its voices) and at the top.
 SETTING_KEYS = ("scale", "density", "hop", "overlap", "jitter", "window", "resolve", "gain")
-HEADER_KEYS = ("corpus", "fps", "duration", "seed", "tempo")
+HEADER_KEYS = ("corpus", "fps", "duration", "seed", "tempo", "personal space")
 
 
 @dataclass(frozen=True)
@@ -309,16 +309,29 @@ class Placement(Node):
     facing: "Value | None" = None
 
 
+#: How a dancer's root follows the takes' own travel (``root travel|in place|tether R``).
+ROOT_MODES = ("travel", "in place", "tether")
+
+
+@dataclass(frozen=True)
+class Root(Node):
+    """``root travel``, ``root in place`` or ``root tether VALUE`` (in a dancer, or at the top for all)."""
+
+    mode: str  # one of ROOT_MODES
+    radius: "Value | None" = None  # tether only
+
+
 @dataclass(frozen=True)
 class Dancer(Node):
     name: str
     placement: Placement | None = None
-    body: tuple = ()  # Voice, Mix, Setting
+    body: tuple = ()  # Voice, Mix, Root, Setting
 
 
 @dataclass(frozen=True)
 class Header(Node):
-    """``corpus``/``fps``/``duration``/``seed``/``tempo``; corpus: a path string or None (default)."""
+    """``corpus``/``fps``/``duration``/``seed``/``tempo``/``personal space``; corpus: a path string or
+    None (default); personal space: a value or the string ``"off"``."""
 
     key: str
     value: object
@@ -345,6 +358,6 @@ class Comment:
 
 @dataclass(frozen=True)
 class Score(Node):
-    items: tuple  # Header, Let, Include, Dancer, Setting in written order
+    items: tuple  # Header, Let, Include, Dancer, Root, Setting in written order
     comments: tuple[Comment, ...] = field(default=(), compare=False)
     path: str | None = field(default=None, compare=False)

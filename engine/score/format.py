@@ -203,9 +203,13 @@ def _statement(s) -> str:
     if t is ast.Mix:
         return "mix " + ", ".join(e.name if e.weight is None else f"{e.name}={format_value(e.weight)}"
                                   for e in s.entries)
+    if t is ast.Root:
+        return f"root {s.mode}" if s.radius is None else f"root {s.mode} {format_value(s.radius)}"
     if t is ast.Header:
         if s.key == "corpus":
             return "corpus default" if s.value is None else f"corpus {_quote(s.value)}"
+        if s.key == "personal space" and s.value == "off":
+            return "personal space off"
         return f"{s.key} {format_value(s.value)}"
     if t is ast.Include:
         return f"include {_quote(s.path)}"
@@ -279,7 +283,7 @@ def _item(out: _Out, depth: int, item) -> None:
 
 def _group(item) -> str:
     return {ast.Header: "header", ast.Include: "include", ast.Let: "let", ast.Setting: "setting",
-            ast.Dancer: "dancer"}.get(type(item), "other")
+            ast.Root: "setting", ast.Dancer: "dancer"}.get(type(item), "other")
 
 
 def format_score(score: ast.Score) -> str:

@@ -75,6 +75,8 @@ PARAMS = {
     "offset": Param("offset", NUM, -1000, 1000),
     "position": Param("position", NUM, -1e6, 1e6),
     "facing": Param("facing", ANGLE, -1e6, 1e6),
+    "tether": Param("tether radius", NUM, 0, 1000, lo_open=True, clip=(1e-3, 1000)),
+    "personal space": Param("personal space", NUM, 0, 100, lo_open=True),
     "fps": Param("fps", NUM, 1, 1000),
     "duration": Param("duration", TIME, 0, MAX_DURATION, lo_open=True),
     "seed": Param("seed", NUM, 0, 2 ** 63 - 1, whole=True),

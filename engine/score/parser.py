@@ -21,6 +21,7 @@ from lark.lexer import Lexer
 
 from . import ast
 from .diagnostics import SYNTAX, Diagnostic, ScoreError, words
+from .limits import check_lines, read_score_bytes
 
 __all__ = ["parse", "parse_file", "decode_source", "get_lark", "GRAMMAR_PATH", "MAX_DEPTH", "KEYWORDS"]
 
@@ -186,6 +187,11 @@ class _Builder(Transformer):
 
     fps = duration = seed = tempo = _header
 
+    def personal_space(self, c):
+        a = _args(c)
+        value = "off" if isinstance(a[2], Token) and a[2].value == "off" else a[2]
+        return self._node(ast.Header, c, "personal space", value)
+
     def include(self, c):
         return self._node(ast.Include, c, _unquote(_args(c)[1]))
 
@@ -226,6 +232,13 @@ class _Builder(Transformer):
 
     def mix(self, c):
         return self._node(ast.Mix, c, tuple(_args(c)[1:]))
+
+    def root(self, c):
+        a = _args(c)
+        mode = a[1].value
+        if mode == "in":
+            return self._node(ast.Root, c, "in place")
+        return self._node(ast.Root, c, mode, a[2] if mode == "tether" else None)
 
     def mix_entry(self, c):
         a = _args(c)
@@ -615,8 +628,8 @@ _GROUPS = [
      "extrapolate(...) or offset(...))"),
     ({"'scale'", "'density'", "'hop'", "'overlap'", "'jitter'", "'window'", "'resolve'", "'gain'"},
      "a setting (scale, density, hop, overlap, jitter, window, resolve or gain)"),
-    ({"'corpus'", "'fps'", "'duration'", "'seed'", "'tempo'", "'include'", "'let'", "'dancer'"},
-     "a header line (corpus, fps, duration, seed, tempo), include, let or dancer"),
+    ({"'corpus'", "'fps'", "'duration'", "'seed'", "'tempo'", "'personal'", "'include'", "'let'", "'dancer'"},
+     "a header line (corpus, fps, duration, seed, tempo, personal space), include, let or dancer"),
 ]
 
 
@@ -739,6 +752,7 @@ def parse(source: str | bytes, path: str | os.PathLike | None = None) -> ast.Sco
     """
     path = None if path is None else str(path)
     text = decode_source(source, path)
+    check_lines(text, path)  # a 10 MB line is refused before the lexer sees it
     lark = get_lark()
     with _lock:
         _state.path, _state.text, _state.comments, _state.depth = path, text, [], {}
@@ -758,7 +772,7 @@ def parse_file(path: str | os.PathLike) -> ast.Score:
     from corpus.errors import GdanceError
 
     try:
-        data = Path(path).read_bytes()
+        data = read_score_bytes(path)
     except OSError as e:
         raise GdanceError(f"cannot read score: {e.strerror or e}", path=str(path)) from None
     return parse(data, path)

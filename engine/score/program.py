@@ -7,8 +7,8 @@ parameter's range, such as a Gaussian draw, is wrapped in a :class:`~engine.scor
 
 Shape of a program::
 
-    ScoreProgram
-      dancers: DancerProgram (name, position x/y/z, facing, voices, mix)
+    ScoreProgram (personal_space: each dancer's radius on the stage, None: from the figure, 0: off)
+      dancers: DancerProgram (name, position x/y/z, facing, root mode, voices, mix)
         voices: VoiceProgram (scale, density, jitter, window, gain, source tree, resolve)
       voice_order: every voice's qualified name, each after the voices its source follows
       midi_bindings(): the controllers the live engine must listen to
@@ -30,7 +30,7 @@ from engine.score.signals import Const, Midi, Signal
 __all__ = [
     "FollowSource", "PointSource", "OriginSource", "WalkSource", "OffsetSource", "InterpolateSource",
     "VoiceSource", "SourceSpec", "WindowSpec", "MatchSpec", "DecodeSpec", "VoiceProgram", "MixEntry",
-    "DancerProgram", "MidiBinding", "ScoreProgram", "source_voices",
+    "RootMode", "DancerProgram", "MidiBinding", "ScoreProgram", "source_voices",
 ]
 
 
@@ -238,13 +238,30 @@ class MixEntry:
 
 
 @dataclass(frozen=True, eq=False)
+class RootMode:
+    """How the takes' own travel moves a dancer (``root travel``, ``root in place``, ``root tether R``).
+
+    ``travel``: the root goes where the mixed grains' velocities take it, from the dancer's spot.
+    ``in place``: the takes' travel is removed, the root stays on the spot (turns are kept).
+    ``tether``: the travel is kept but steered back so the root stays within ``radius`` (scene
+    units) of the spot; ``radius`` None: the default, half the corpus figure's height
+    (:mod:`engine.rendering.stage`).
+    """
+
+    mode: str = "tether"  # travel | in place | tether
+    radius: Signal | None = None
+
+
+@dataclass(frozen=True, eq=False)
 class DancerProgram:
     """A body on the stage: where it stands and which voices move it.
 
-    ``position``: x, y, z in scene units (y up); ``facing``: degrees about the vertical axis,
-    counter-clockwise seen from above, 0 keeping the corpus's own heading. ``mix``: the voices that
-    sound, with weights (every voice at 1 when the score has no ``mix``); the others still run so
-    that other voices can follow them.
+    ``position``: x, y, z in scene units (y up), the dancer's spot at each moment; ``facing``:
+    degrees about the vertical axis, counter-clockwise seen from above, 0 keeping the corpus's
+    own heading, added to the heading the takes' turns give; ``root``: how the takes' own
+    travel moves the dancer from its spot. ``mix``: the voices that sound, with weights (every
+    voice at 1 when the score has no ``mix``); the others still run so that other voices can
+    follow them.
     """
 
     name: str
@@ -252,6 +269,7 @@ class DancerProgram:
     facing: Signal
     voices: tuple[VoiceProgram, ...]
     mix: tuple[MixEntry, ...]
+    root: RootMode = field(default_factory=RootMode)
 
     def voice(self, name: str) -> VoiceProgram:
         for v in self.voices:
@@ -280,6 +298,9 @@ class ScoreProgram:
     tempo: float | None  # beats per minute, if the score gave one
     dancers: tuple[DancerProgram, ...]
     voice_order: tuple[str, ...]  # qualified voice names; followed voices first
+    #: Each dancer's radius on the stage (scene units): hips stay at least twice this apart.
+    #: None: the default, a quarter of the corpus figure's height; 0: off (``personal space off``).
+    personal_space: float | None = None
 
     def voices(self) -> list[VoiceProgram]:
         return [v for d in self.dancers for v in d.voices]
@@ -307,6 +328,8 @@ class ScoreProgram:
             for i, s in enumerate(d.position):
                 visit(s, f"{d.name} position {'xyz'[i]}")
             visit(d.facing, f"{d.name} facing")
+            if d.root.radius is not None:
+                visit(d.root.radius, f"{d.name} tether")
             for v in d.voices:
                 for s in v.signals():
                     visit(s, f"{v.qualname}")

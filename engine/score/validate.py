@@ -72,6 +72,8 @@ class _Checker:
         self.fps: float = float(catalog.fps)
         self.duration: float | None = None
         self.seed = 0
+        self.personal_space: float | None = None  # None: the default (from the figure); 0: off
+        self.top_root: ast.Root | None = None  # `root ...` at the top: every dancer's default
         self.corpus = "default"
         self.lets: dict[str, ast.Let] = {}
         self.let_values: dict[str, tuple] = {}
@@ -122,6 +124,11 @@ class _Checker:
                     self.lets[it.name] = it
             elif isinstance(it, ast.Setting):
                 self.layer_add(top, it)
+            elif isinstance(it, ast.Root):
+                if self.top_root is not None:
+                    self.error(it, "root is set twice at the top", f"one root line (first at {_where(self.top_root.pos)})")
+                else:
+                    self.top_root = it
             elif isinstance(it, ast.Dancer):
                 if it.name in self.dancer_nodes:
                     self.error(it, f"dancer {it.name} is defined twice",
@@ -153,7 +160,7 @@ class _Checker:
         if self.diags:
             return None
         return P.ScoreProgram(self.loaded.path, self.corpus, self.fps, self.duration or 0.0, self.seed,
-                              self.tempo, tuple(progs), tuple(order))
+                              self.tempo, tuple(progs), tuple(order), self.personal_space)
 
     def header(self, headers: dict[str, ast.Header]) -> None:
         if "tempo" in headers:
@@ -166,6 +173,9 @@ class _Checker:
             self.duration = self.constant(headers["duration"].value, PARAMS["duration"])
         else:
             self.error(self.loaded.main.pos, "the score has no duration", "a header line such as `duration 60s`")
+        if "personal space" in headers:
+            v = headers["personal space"].value
+            self.personal_space = 0.0 if v == "off" else self.constant(v, PARAMS["personal space"])
         if "seed" in headers:
             seed = self.constant(headers["seed"].value, PARAMS["seed"])
             self.seed = int(seed) if seed is not None else 0
@@ -540,11 +550,17 @@ class _Checker:
     def dancer(self, d: ast.Dancer, top: dict) -> P.DancerProgram:
         layer: dict = {}
         mixes = []
+        roots = []
         for item in d.body:
             if isinstance(item, ast.Setting):
                 self.layer_add(layer, item)
             elif isinstance(item, ast.Mix):
                 mixes.append(item)
+            elif isinstance(item, ast.Root):
+                roots.append(item)
+        if len(roots) > 1:
+            self.error(roots[1], f"dancer {d.name} has two root lines", f"one root (first at {_where(roots[0].pos)})")
+        root = self.root(roots[0] if roots else self.top_root)
         if d.placement is not None:
             pl = d.placement
             pos = tuple(self.value(c, PARAMS["position"]) or S.Const(0.0) for c in (pl.x, pl.y, pl.z))
@@ -578,7 +594,15 @@ class _Checker:
                 mix.append(P.MixEntry(e.name, w or S.Const(1.0)))
         else:
             mix = [P.MixEntry(n, S.Const(1.0)) for n in names]
-        return P.DancerProgram(d.name, pos, facing, tuple(voices), tuple(mix))
+        return P.DancerProgram(d.name, pos, facing, tuple(voices), tuple(mix), root)
+
+    def root(self, r: ast.Root | None) -> P.RootMode:
+        """The dancer's root mode (``root travel|in place|tether R``; default: tether at the default radius)."""
+        if r is None:
+            return P.RootMode()
+        if r.mode != "tether":
+            return P.RootMode(r.mode)
+        return P.RootMode("tether", self.value(r.radius, PARAMS["tether"]))
 
     def voice(self, d: ast.Dancer, v: ast.Voice, outer: list[dict]) -> P.VoiceProgram | None:
         qual = f"{d.name}.{v.name}"
