@@ -46,9 +46,11 @@ def live_source_args() -> list[str]:
 
 
 def offline_render_args(mid: Path, out: Path) -> list[str]:
-    """The offline render of a recorded take: `gdance render SCORE --midi-file take.mid`."""
+    """The offline render of a recorded take: `gdance render SCORE --midi-file take.mid --duration T`
+    (the take's length: without it the score's whole duration is rendered)."""
     if SCORE:
-        return ["render", str(SCORE), "--midi-file", str(mid), "-o", str(out)]
+        seconds = read_midi_file(mid).duration
+        return ["render", str(SCORE), "--midi-file", str(mid), "--duration", repr(seconds), "-o", str(out)]
     return ["live", *live_source_args(), "--offline", "--midi-file", str(mid), "-o", str(out)]
 
 
