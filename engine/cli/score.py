@@ -36,7 +36,9 @@ def _report(command: str, err) -> int:
     if isinstance(err, ScoreError):
         print(err.render(), file=sys.stderr)
     else:
-        print(f"gdance {command}: error: {err}", file=sys.stderr)
+        from engine.cli.args import printable
+
+        print(f"gdance {command}: error: {printable(str(err))}", file=sys.stderr)
         if getattr(err, "detail", None):
             print(err.detail, file=sys.stderr)
     return getattr(err, "exit_code", 1)
@@ -75,18 +77,17 @@ def _corpus_key(loaded) -> tuple:
 
 
 def cmd_fmt(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from corpus.atomic import atomic_write_bytes
     from corpus.errors import GdanceError
     from engine.score import format_score, parse
+    from engine.score.limits import read_score_bytes
     from engine.score.parser import decode_source
 
     rc = 0
     for path in args.scores:
         try:
             try:
-                data = Path(path).read_bytes()
+                data = read_score_bytes(path)
             except OSError as e:
                 raise GdanceError(f"cannot read score: {e.strerror or e}", path=path) from None
             text = decode_source(data, path)
@@ -100,7 +101,11 @@ def cmd_fmt(args: argparse.Namespace) -> int:
                 rc = max(rc, 1)
         elif args.write:
             if pretty != text:
-                atomic_write_bytes(path, pretty.encode("utf-8"))
+                try:
+                    atomic_write_bytes(path, pretty.encode("utf-8"))
+                except OSError as e:
+                    rc = max(rc, _report("fmt", GdanceError(f"cannot write: {e.strerror or e}", path=path)))
+                    continue
                 print(f"formatted {path}")
         else:
             sys.stdout.write(pretty)

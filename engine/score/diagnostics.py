@@ -27,6 +27,8 @@ MEANING = "meaning"
 
 #: Longest stretch of a source line shown around the caret (long lines are cut with "...").
 _SHOW = 100
+#: Longest message shown whole; longer ones (quoting a huge token) keep their start and end.
+_MESSAGE = 300
 
 
 @dataclass(frozen=True)
@@ -41,9 +43,9 @@ class Diagnostic:
 
     def __post_init__(self):
         # messages quote what the user wrote (take names, paths): keep them on one printable line
-        object.__setattr__(self, "message", _one_line(self.message))
+        object.__setattr__(self, "message", _short(_one_line(self.message)))
         if self.expected is not None:
-            object.__setattr__(self, "expected", _one_line(self.expected))
+            object.__setattr__(self, "expected", _short(_one_line(self.expected)))
 
     def location(self) -> str:
         parts = [str(p) for p in (self.path or "<score>", self.line, self.column) if p is not None]
@@ -62,6 +64,12 @@ class Diagnostic:
         if self.expected:
             out.append(f"  expected {self.expected}")
         return out
+
+
+def _short(text: str) -> str:
+    if len(text) <= _MESSAGE:
+        return text
+    return text[: _MESSAGE - 100] + " ... " + text[-95:]
 
 
 def _one_line(text: str) -> str:
