@@ -93,7 +93,8 @@ _CONSTRUCTS = ["corpus", "fps", "duration", "seed", "tempo", "include", "let", "
                "target(", "weights(", "takes(", "taboo=", "join=", "radius=", "follow take", "@", "origin",
                "walk from", "smooth", "limit", "offset", "interpolate(", "extrapolate(", "mix", "ramp(", "env(",
                "seq(", "order=", "every=", "uniform(", "gauss(", "brown(", "lfo(", "midi cc", "curve", "beats",
-               "frames", "ms", "/s", "deg", "loop", "rate", "tukey", "gaussian(", "triangle", "rectangle", "hann"]
+               "frames", "ms", "/s", "deg", "loop", "rate", "tukey", "gaussian(", "triangle", "rectangle", "hann",
+               "root tether", "root in place", "root travel", "personal space"]
 
 
 @pytest.mark.parametrize("construct", _CONSTRUCTS)

@@ -325,3 +325,24 @@ def test_fmt_prints_the_new_statements_canonically():
                    'dancer b {\n  root travel\n\n  voice v { follow take "61_01" }\n}\n')
     assert parse(out) == parse(messy)
     assert format_score(parse("personal space off\n")) == "personal space off\n"
+
+
+# ---- the examples of docs/score-language.md -------------------------------------------------------
+
+def _doc_score(name: str) -> str:
+    import re
+
+    text = (ROOT / "docs" / "score-language.md").read_text(encoding="utf-8")
+    return next(b for b in re.findall(r"^```gds\n(.*?)^```", text, re.S | re.M) if f"dancer {name} " in b)
+
+
+def test_the_wanderer_of_the_docs_crosses_the_stage(corpus):
+    m = render(_doc_score("wanderer"), corpus)["wanderer"]
+    x = hip(m)[:, 0]
+    assert x[0] < -2.4 and x[-1] > 2.4 and np.ptp(x) > 5.0
+
+
+def test_the_crossing_dancers_of_the_docs_keep_their_personal_space(corpus):
+    dancers = render(_doc_score("a"), corpus)
+    assert closest(dancers) >= 0.8
+    assert hip(dancers["a"])[-1, 0] > 1.4 and hip(dancers["b"])[-1, 0] < -1.4  # and they got past each other

@@ -27,15 +27,15 @@ from .diagnostics import MEANING, Diagnostic, ScoreError
 from .format import format_score, format_source, format_value
 from .parser import parse, parse_file
 from .program import (DancerProgram, DecodeSpec, FollowSource, InterpolateSource, MatchSpec, MidiBinding, MixEntry,
-                      OffsetSource, OriginSource, PointSource, ScoreProgram, VoiceProgram, VoiceSource, WalkSource,
-                      WindowSpec)
+                      OffsetSource, OriginSource, PointSource, RootMode, ScoreProgram, VoiceProgram, VoiceSource,
+                      WalkSource, WindowSpec)
 from .loading import Loaded, load, load_text, read_catalog
 from .validate import compile_score
 
 __all__ = [
     "ast", "parse", "parse_file", "load", "load_text", "compile_score", "check_file", "check_text",
     "catalog_for", "read_catalog", "format_score", "format_value", "format_source", "ScoreError", "Diagnostic",
-    "Loaded", "ScoreProgram", "DancerProgram", "VoiceProgram", "MixEntry", "MidiBinding", "WindowSpec",
+    "Loaded", "ScoreProgram", "DancerProgram", "RootMode", "VoiceProgram", "MixEntry", "MidiBinding", "WindowSpec",
     "MatchSpec", "DecodeSpec", "FollowSource", "PointSource", "OriginSource", "WalkSource", "OffsetSource",
     "InterpolateSource", "VoiceSource",
 ]
