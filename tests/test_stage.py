@@ -6,7 +6,8 @@ Real renders on the embedded default corpus. What is checked:
   the hip on the spot, `root travel` adds the take's own travel to it (the constant-position
   render plus the ramp);
 * a facing ramp turns the root heading by its amount (and, travelling, the travel with it); a
-  MIDI-bound facing turns the dancer after the controller moves and not before;
+  MIDI-bound facing turns the dancer after the controller moves and not before, and a live
+  performance turning dancers equals the offline render of its changes;
 * four dancers on a circle, in place, stay on their spots for 60 s; tethered dancers stay
   within their radius (a ramped one too) without moving faster than the corpus's own hips;
 * no two dancers of a shipped score come closer than twice the body radius; a crowd of
@@ -333,7 +334,7 @@ def _doc_score(name: str) -> str:
     import re
 
     text = (ROOT / "docs" / "score-language.md").read_text(encoding="utf-8")
-    return next(b for b in re.findall(r"^```gds\n(.*?)^```", text, re.S | re.M) if f"dancer {name} " in b)
+    return next(b for b in re.findall(r"^```gds\n(.*?)^```", text, re.DOTALL | re.MULTILINE) if f"dancer {name} " in b)
 
 
 def test_the_wanderer_of_the_docs_crosses_the_stage(corpus):
@@ -346,3 +347,24 @@ def test_the_crossing_dancers_of_the_docs_keep_their_personal_space(corpus):
     dancers = render(_doc_score("a"), corpus)
     assert closest(dancers) >= 0.8
     assert hip(dancers["a"])[-1, 0] > 1.4 and hip(dancers["b"])[-1, 0] < -1.4  # and they got past each other
+
+
+def test_a_performance_turning_a_dancer_live_equals_the_offline_render_of_its_changes(corpus):
+    import engine
+
+    text = score("dancer a at (0, 0, 0) facing midi cc 10 -> -180deg..180deg default 0deg {\n  root travel\n  "
+                 + VOICE + "\n}\ndancer b at (ramp(1 -> 0.2, 0s..3s), 0, 0) facing midi cc 10 -> 0deg..90deg {\n  "
+                 + VOICE.replace("61_09\" 2s..40s", "61_04\" 2s..30s") + "\n}", "3s")
+    program = score_from_text(text)
+    perf = engine.Performance(program, corpus, block=4)
+    changes = {f: (i * 53) % 128 for i, f in enumerate(range(7, 150, 11))}
+    while not perf.done:
+        if perf.frame in changes:
+            perf.set_controller(1, 10, changes[perf.frame])
+        perf.next_frame()
+    offline = render_program(program, corpus, controllers=perf.timeline).dancers
+    still = render_program(program, corpus).dancers
+    for take, name in zip(perf.motions(), ["a", "b"]):
+        assert np.array_equal(take.rotations, offline[name].rotations), name
+        assert np.array_equal(take.root_positions, offline[name].root_positions), name
+        assert not np.array_equal(take.rotations, still[name].rotations), name  # the changes turned it

@@ -16,10 +16,10 @@ The root mode ``T`` (``root travel | in place | tether R``, :class:`engine.score
 * ``travel``: ``T(D) = D``, the takes' own travel;
 * ``in place``: ``T(D) = 0``, the travel removed exactly: the hip is on its spot;
 * ``tether R``: a leaky integral of the steps, ``E(t+1) = a E(t) + step(t)`` with
-  ``a = exp(-1 / (tau fps))`` (a spring that returns the hip toward its spot at about
-  :data:`TETHER_RETURN` figure heights per second from the edge of the tether, the longest
-  radius the score can give divided by that speed as ``tau``; ``scipy.signal.lfilter`` with its state
-  carried), then a soft cap: inside :data:`TETHER_KNEE` of ``R`` the travel is left as it is,
+  ``a = exp(-1 / (tau fps))`` (``scipy.signal.lfilter``, its state carried): a spring that
+  returns the hip toward its spot, at :data:`TETHER_RETURN` figure heights per second from
+  the edge of the tether (``tau`` is the longest radius the score can give over that speed,
+  :func:`tether_time`), slower closer in. Then a soft cap: inside :data:`TETHER_KNEE` of ``R`` the travel is left as it is,
   beyond it the distance ``r`` from the spot becomes ``k + (R - k) tanh((r - k) / (R - k))``
   (``k = TETHER_KNEE R``), which never reaches ``R``. The cap is a 1-Lipschitz map of the
   plane, so it never makes the hip faster than the spring's path.
@@ -33,9 +33,10 @@ smooth push starts at :data:`PUSH_ONSET` times that distance: the pair's distanc
 ``g(d) = 2r + (onset - 2r) (d / onset)^3`` (continuous slope at the onset, at least ``2r``
 everywhere, ``2r`` at ``d = 0``), each hip moving half of ``g(d) - d`` along the pair's
 direction; wherever three or more dancers crowd together a hard projection (pairwise, a few
-sweeps) takes up whatever the pushes left. Where two hips come closer than ``2r`` the
-direction of the push is smoothed in time (:data:`PUSH_TURN` seconds), so dancers whose spots
-cross walk around each other instead of jumping from one side to the other.
+sweeps) takes up whatever the pushes left. The closer two hips are inside the push's start,
+the more the push's direction is a smoothed copy of the pair's direction (a first-order filter
+of the unwrapped angle, :data:`PUSH_TURN` seconds): the direction is undefined where two hips
+meet, and dancers whose spots cross walk around each other instead of jumping sides.
 
 Everything here is causal and block-invariant: per-frame values, cumulative sums continued
 from carried totals, and linear filters with carried state; every sum over dancers or pairs
@@ -199,14 +200,12 @@ class PersonalSpace:
         near = d < self.onset
         if not near.any():
             return positions
-        # The push: along the pair's direction where the hips are at least the minimum apart,
-        # along the smoothed direction where they are closer (undefined where they meet).
+        # The push: along the pair's direction where it starts, more and more along the
+        # smoothed direction the closer the hips are (the direction is undefined where they meet).
         x = np.clip(d / self.onset, 0.0, 1.0)
-        blend = x * x * (3.0 - 2.0 * x)
-        angle = smooth + (unwrapped - smooth) * blend
+        angle = smooth + (unwrapped - smooth) * (x * x * (3.0 - 2.0 * x))
         e = np.stack([np.cos(angle), np.sin(angle)], axis=-1)
-        q = np.clip(d / self.onset, 0.0, 1.0)
-        push = np.where(near, self.dmin + (self.onset - self.dmin) * q * q * q - d, 0.0)
+        push = np.where(near, self.dmin + (self.onset - self.dmin) * x * x * x - d, 0.0)
         half = (0.5 * push)[..., None] * e                            # (m, P, 2)
         out = [xz[:, k].copy() for k in range(self.n)]
         for p, (i, j) in enumerate(self.pairs):                       # fixed order: same sums in any block
