@@ -198,10 +198,12 @@ def test_kill_9_during_add_leaves_the_corpus_intact(built, tmp_path):
     assert hashlib.sha256(target.read_bytes()).hexdigest() == before
     c = Corpus.open(target)
     assert c.take_names == ["61_10", "61_05"]
-    # The killed writer's temporary is left behind under a hidden name; it is not the corpus.
-    temp.unlink(missing_ok=True)
-    # And the same add, run to the end afterwards, works.
+    # The killed writer's temporary is left behind under a hidden name with its pid (not the
+    # corpus) ...
+    assert temp.exists() and f".tmp-{proc.pid}-" in temp.name
+    # ... until the same add, run to the end afterwards: it works and removes the stale one.
     from corpus.store import add_takes
 
     add_takes(target, [EXTRA], source_fps=60)
     assert Corpus.open(target).take_names == ["61_10", "61_05", "61_03"]
+    assert not temp.exists() and not list(tmp_path.glob(".live.h5.*.tmp"))

@@ -45,7 +45,7 @@ The package, one idea per module:
 
 from __future__ import annotations
 
-from .build import CONSTANT_TOLERANCE_DEG, DEFAULT_FPS, add_takes, build_corpus
+from .build import CONSTANT_TOLERANCE_DEG, DEFAULT_FPS, add_takes, build_corpus, check_add_target
 from .corpus import Corpus
 from .fileformat import FORMAT_NAME, FORMAT_VERSION
 from .paths import DEFAULT_CORPUS, expand_inputs, resolve_corpus, take_name
@@ -70,6 +70,7 @@ __all__ = [
     "Corpus",
     "build_corpus",
     "add_takes",
+    "check_add_target",
     "load_corpus_models",
     "load_scale_sources",
     "expand_inputs",

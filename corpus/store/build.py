@@ -22,12 +22,13 @@ from ..errors import CorpusError
 from ..grains import DEFAULT_TRIM_START, Features, grain_starts
 from ..motion import Skeleton
 from ..progress import progress_bar
+from . import paths as store_paths
 from .corpus import Corpus
 from .paths import expand_inputs, resolve_corpus, take_name
 from .records import Scale, ScaleSource, Take
 from .write import write_corpus
 
-__all__ = ["DEFAULT_FPS", "CONSTANT_TOLERANCE_DEG", "build_corpus", "add_takes"]
+__all__ = ["DEFAULT_FPS", "CONSTANT_TOLERANCE_DEG", "build_corpus", "add_takes", "check_add_target"]
 
 #: Corpus frame rate when neither the build nor its models name one.
 DEFAULT_FPS = 50.0
@@ -45,14 +46,42 @@ class _NewTake:
     constants: np.ndarray  # (J, 4)
 
 
-def _load_take(path: Path, skeleton: Skeleton | None, source_fps: float | None, fps: float,
-               trim_start: int) -> tuple[Skeleton, _NewTake]:
-    from ..bvh import parse_bvh
-    from ..descriptors import take_floor
-    from ..grains import motion_features, prepare_take
+def _is_default(path: Path) -> bool:
+    default = Path(store_paths.DEFAULT_CORPUS)
+    try:
+        return path.exists() and default.exists() and os.path.samefile(path, default)
+    except OSError:
+        return False
+
+
+def check_add_target(path: str | os.PathLike, output: str | os.PathLike | None = None) -> None:
+    """Refuse to write a corpus over the embedded default one or over a read-only file.
+
+    ``path`` is the corpus that grows, ``output`` where the result goes (default: ``path``,
+    rewritten in place). Raises :class:`CorpusError` that says to write a new corpus instead.
+    """
+    target = Path(path if output is None else output)
+    if _is_default(target) or target.resolve() == Path(store_paths.DEFAULT_CORPUS).resolve():
+        raise CorpusError("the embedded default corpus is never rewritten: write a new corpus with -o NEW.h5",
+                          path=str(target))
+    from ..atomic import check_writable
 
     try:
-        data = path.read_bytes()
+        check_writable(target)
+    except PermissionError:
+        raise CorpusError("the corpus is read-only and is not replaced: write a new corpus with -o NEW.h5 "
+                          "(or give it write permission)", path=str(target)) from None
+
+
+def _load_take(path: Path, skeleton: Skeleton | None, source_fps: float | None, fps: float,
+               trim_start: int) -> tuple[Skeleton, _NewTake]:
+    from ..bvh import BVHError, parse_bvh
+    from ..descriptors import take_floor
+    from ..grains import motion_features, prepare_take
+    from ..limits import MAX_BVH_BYTES, read_limited
+
+    try:
+        data = read_limited(path, MAX_BVH_BYTES, "BVH file", BVHError, refuse_nul=True)
     except OSError as e:
         raise CorpusError(f"cannot read: {e.strerror}", path=str(path)) from None
     motion = parse_bvh(data, source=str(path), fps=source_fps, name=take_name(path))
@@ -68,6 +97,10 @@ def _load_take(path: Path, skeleton: Skeleton | None, source_fps: float | None, 
     if motion.num_frames - trim_start < 2:
         raise CorpusError(f"too short: {motion.num_frames} frames, {trim_start} of them trimmed", path=str(path))
     prepared = prepare_take(motion, fps, trim_start)
+    if prepared.num_frames < 2:
+        raise CorpusError(f"too short at its frame rate: {motion.num_frames - trim_start} frames at {motion.fps:g} fps "
+                          f"are {(motion.num_frames - trim_start) / motion.fps:.3g} s, less than two frames at "
+                          f"{fps:g} fps (is --source-fps {motion.fps:g} right?)", path=str(path))
     feats = motion_features(prepared)
     heading = quat.yaw(prepared.rotations[:, 0].astype(np.float64)).astype(np.float32)
     take = Take(name=take_name(path), source_file=path.name, source_sha256=hashlib.sha256(data).hexdigest(),
@@ -272,6 +305,7 @@ def build_corpus(
     trim_start : source frames dropped from the start of each recording (blend-in).
     progress : show tqdm progress bars on stderr.
     """
+    check_add_target(resolve_corpus(output))  # before any work
     sources = [m if isinstance(m, ScaleSource) else ScaleSource(m) for m in models]
     if not sources:
         raise CorpusError("a corpus needs at least one model (one per grain scale)")
@@ -321,6 +355,7 @@ def add_takes(
     place (or written to ``output``), so an interruption leaves the old corpus intact.
     """
     path = resolve_corpus(path)
+    check_add_target(path, output)
     old = Corpus.open(path)
     paths = expand_inputs(inputs)
     if not paths:

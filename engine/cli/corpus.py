@@ -7,7 +7,7 @@ expected. Heavy modules (torch, FAISS) are imported only by the commands that ne
 
 from __future__ import annotations
 
-from engine.cli.args import check_positive, parse_take_time
+from engine.cli.args import check_rate, parse_take_time
 
 import argparse
 import json
@@ -39,9 +39,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="frames between grain starts for a scale (default: the model's hop)")
     b.set_defaults(func=cmd_build)
 
-    a = csub.add_parser("add", help="add recordings to a corpus (encodes only the new takes)")
+    a = csub.add_parser("add", help="add recordings to a corpus (encodes only the new takes)",
+                        description="Add recordings to a corpus, encoding only the new takes. The corpus is "
+                                    "rewritten in place (keeping its permissions), or written to -o NEW.h5. "
+                                    "The embedded default corpus and read-only files are never rewritten: "
+                                    "give -o NEW.h5 for them.")
     a.add_argument("corpus", metavar="FILE.h5", help="corpus file to extend ('default' = the embedded one)")
     a.add_argument("inputs", nargs="+", metavar="BVH_OR_DIR", help="BVH files or folders of them")
+    a.add_argument("-o", "--output", default=None, metavar="NEW.h5",
+                   help="write the extended corpus here (atomically) and leave FILE.h5 as it is")
     a.add_argument("--source-fps", type=float, default=None, metavar="N",
                    help="true frame rate of the recordings when their headers lie")
     a.set_defaults(func=cmd_add)
@@ -108,8 +114,8 @@ def cmd_build(args: argparse.Namespace) -> int:
     from corpus.grains import DEFAULT_TRIM_START
     from corpus.store import build_corpus, load_scale_sources, resolve_corpus
 
-    check_positive(args.source_fps, "--source-fps")
-    check_positive(args.fps, "--fps")
+    check_rate(args.source_fps, "--source-fps")
+    check_rate(args.fps, "--fps")
     trim = DEFAULT_TRIM_START if args.trim_start is None else args.trim_start
     if trim < 0:
         raise GdanceError(f"--trim-start must be >= 0, got {trim}")
@@ -123,22 +129,27 @@ def cmd_build(args: argparse.Namespace) -> int:
 
 
 def cmd_add(args: argparse.Namespace) -> int:
-    from corpus.store import add_takes, read_catalog, resolve_corpus
+    from corpus.store import add_takes, check_add_target, read_catalog, resolve_corpus
 
-    check_positive(args.source_fps, "--source-fps")
+    check_rate(args.source_fps, "--source-fps")
     t0 = time.perf_counter()
     path = resolve_corpus(args.corpus)
+    out = path if args.output is None else resolve_corpus(args.output)
+    check_add_target(path, out)  # before any work: the default corpus and read-only files stay as they are
     before = len(read_catalog(path).takes)
-    add_takes(path, args.inputs, source_fps=args.source_fps, progress=True)
-    after = len(read_catalog(path).takes)
-    print(f"added {after - before} take(s); " + _summary(path, time.perf_counter() - t0))
+    add_takes(path, args.inputs, source_fps=args.source_fps, progress=True, output=out)
+    after = len(read_catalog(out).takes)
+    print(f"added {after - before} take(s); " + _summary(out, time.perf_counter() - t0))
     return 0
 
 
 def cmd_info(args: argparse.Namespace) -> int:
+    from corpus.latent_units import read_latent_units
     from corpus.store import read_info
 
     info = read_info(args.corpus)
+    for name, unit in read_latent_units(args.corpus).items():  # what walk steps and offsets count in
+        info["scales"][name]["latent_unit"] = round(unit, 6)
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
@@ -147,7 +158,7 @@ def cmd_info(args: argparse.Namespace) -> int:
           f"= {info['duration_s'] / 60:.1f} min")
     for name, s in info["scales"].items():
         print(f"  scale {name:<4} {s['grains']:>8,} grains of {s['grain_length']} frames, hop {s['hop']}, "
-              f"latent {s['latent_dim']}")
+              f"latent {s['latent_dim']}, latent unit {s['latent_unit']:.3g}")
     if args.takes:
         for t in info["take_list"]:
             print(f"  {t['name']:<12} {t['frames']:>7,} frames  {t['frames'] / info['fps']:8.2f} s  {t['source_file']}")
