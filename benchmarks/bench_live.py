@@ -73,7 +73,23 @@ def sweep_messages(rate: float, seconds: float):
     return [(1.0 / rate, (0xB0, 1 + (i % 2), int(v))) for i, v in zip(k.tolist(), values.tolist())]
 
 
-def feed_queue(inp: midi_ports.MidiInput, msgs, stop: threading.Event) -> None:
+class StartedInput(midi_ports.MidiInput):
+    """A queue that says when the loop first drains it: the sweep starts with the first frame,
+    not while the render process starts (which may take longer than the whole run)."""
+
+    def __init__(self, name: str):
+        super().__init__(name)
+        self.started = threading.Event()
+
+    def drain(self, time=None):
+        self.started.set()
+        return super().drain(time)
+
+
+def feed_queue(inp: StartedInput, msgs, stop: threading.Event) -> None:
+    while not inp.started.wait(0.05):
+        if stop.is_set():
+            return
     t0 = time.monotonic()
     due = 0.0
     for delay, m in msgs:
@@ -165,7 +181,7 @@ def main() -> None:
         inp = midi_ports.open_input(name, virtual=True)
         feeder = threading.Thread(target=feed_jack, args=(name, msgs, stop), daemon=True)
     else:
-        inp = midi_ports.MidiInput("queue")
+        inp = StartedInput("queue")
         feeder = threading.Thread(target=feed_queue, args=(inp, msgs, stop), daemon=True)
     feeder.start()
     try:

@@ -9,8 +9,10 @@
         t = k / fps                                the frame's score time
         t' = (k + d) / fps                         d = the source's control_delay (0 if it has none)
         for each MIDI message queued since frame k-1:
-            bound control change -> source.set_controller(ch, cc, value, t'); record (t', ch, cc, value)
+            bound control change -> kept as the latest value of its (channel, cc)
             anything else        -> ignored and counted (unbound / other / malformed)
+        for each (channel, cc) with a latest value: source.set_controller(ch, cc, value, t');
+            record (t', ch, cc, value)     (a burst costs one change per controller per frame)
         poses = source.next_frame()                one (root_position, rotations) per dancer
         send poses over OSC                        engine.live.osc (one bundle per frame)
         source.work(next deadline - margin)        if the source has it: render ahead while waiting
@@ -421,13 +423,21 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
                 # recording played back is drained up to that time, so it replays unshifted.
                 t_apply = (k + delay) / fps
                 items = midi_in.drain(t_apply) if midi_in is not None else ()
+                # Coalesced: the last value of each controller, applied once (all take effect
+                # at t_apply, so the earlier ones would be overwritten before any frame used them).
+                latest: dict[tuple[int, int], int] = {}
                 for item in items:
                     kind, ev = classify_message(item, bound)
                     counts.add(kind)
                     if kind == "applied":
-                        ch, cc, value = ev
-                        source.set_controller(ch, cc, value, t_apply)
-                        timeline.append(t_apply, ch, cc, value)
+                        key = (ev[0], ev[1])
+                        if key in latest:
+                            counts.coalesced += 1
+                            del latest[key]  # ordered by last arrival
+                        latest[key] = ev[2]
+                for (ch, cc), value in latest.items():
+                    source.set_controller(ch, cc, value, t_apply)
+                    timeline.append(t_apply, ch, cc, value)
                 poses = source.next_frame()
                 if osc_out is not None:
                     osc_out.send_frame(k, t, poses)

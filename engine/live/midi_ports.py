@@ -5,7 +5,9 @@
 directly so that malformed byte sequences reach :func:`~engine.rendering.controllers.classify_message` and are counted (mido's
 rtmidi callback drops them silently); with any other backend it uses mido's own port. Incoming
 messages land in a thread-safe queue that the live loop drains once per frame
-(:meth:`MidiInput.drain`).
+(:meth:`MidiInput.drain`); the loop keeps the last value per controller of what it drained
+(a burst of messages costs one change per controller per frame). Sysex, MIDI clock and active
+sensing are not filtered out by the port: they arrive and are counted as ``other``.
 """
 
 from __future__ import annotations
@@ -173,6 +175,9 @@ def _open_rtmidi(api: str | None, name: str, virtual: bool, client_name: str) ->
         rt.delete()
 
     inp._closer = close
+    # rtmidi drops sysex, MIDI clock and active sensing by default; take them, so that they are
+    # counted as "other" like every message that is not a control change (docs/live.md).
+    rt.ignore_types(sysex=False, timing=False, active_sense=False)
     # python-rtmidi calls back from its own thread with (bytes list, delta seconds).
     rt.set_callback(lambda event, _data: inp.push(tuple(event[0])))
     return inp

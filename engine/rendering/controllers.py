@@ -260,12 +260,16 @@ class MessageCounts:
     * ``unbound``: control changes no binding listens to (ignored).
     * ``other``: valid MIDI that is not a control change (notes, program changes, ...; ignored).
     * ``malformed``: byte sequences that are no MIDI message (ignored).
+    * ``coalesced``: applied control changes that a later one of the same controller, arrived
+      before the same frame, superseded (the live loop applies one value per controller per
+      frame: the last).
     """
 
     applied: int = 0
     unbound: int = 0
     other: int = 0
     malformed: int = 0
+    coalesced: int = 0
 
     @property
     def total(self) -> int:
@@ -280,7 +284,8 @@ class MessageCounts:
 
     def summary(self) -> str:
         return (f"{self.applied} applied, {self.unbound} unbound, {self.other} other, "
-                f"{self.malformed} malformed")
+                f"{self.malformed} malformed" + (f" ({self.coalesced} applied ones superseded within a frame)"
+                                                 if self.coalesced else ""))
 
 
 def classify_message(item: Any, bound: Collection[tuple[int, int]] | None = None
@@ -290,8 +295,17 @@ def classify_message(item: Any, bound: Collection[tuple[int, int]] | None = None
     ``item``: a ``mido.Message`` or raw bytes (``bytes``, list or tuple of ints, as python-rtmidi
     delivers them). ``bound``: the ``(channel, cc)`` pairs that are listened to (channels 1..16);
     ``None`` accepts every control change. Returns ``(kind, (channel, cc, value))`` for control
-    changes (channel 1..16), ``(kind, None)`` otherwise. Never raises.
+    changes (channel 1..16), ``(kind, None)`` otherwise. Never raises. System messages
+    (sysex, MIDI clock, active sensing, ...) are ``other``.
     """
+    if type(item) is tuple and len(item) == 3 and type(item[0]) is int and 0xB0 <= item[0] <= 0xBF:
+        # the common case, fast (a burst of thousands a second): a control change as raw bytes
+        _, cc, value = item
+        if type(cc) is int and type(value) is int and 0 <= cc < 128 and 0 <= value < 128:
+            event = ((item[0] & 0x0F) + 1, cc, value)
+            if bound is not None and (event[0], event[1]) not in bound:
+                return "unbound", event
+            return "applied", event
     import mido
 
     msg = item
