@@ -80,6 +80,9 @@ def cmd_live(args: argparse.Namespace) -> int:
         raise GdanceError("use either --midi-in (a port) or --midi-file (recorded controllers), not both")
     if args.score and args.replay_bvh:
         raise GdanceError("give either SCORE or --replay-bvh, not both")
+    from engine.cli.args import check_seed
+
+    check_seed(args.seed)
     osc = None
     if args.osc:
         from engine.live.osc import parse_host_port

@@ -20,6 +20,8 @@ corpus and seed give byte-identical output.
 
 from __future__ import annotations
 
+import math
+import os
 import time as _time
 
 import numpy as np
@@ -32,7 +34,8 @@ from engine.rendering.events import RenderResult, RenderStats, concat_events
 from engine.rendering.stream import StreamRender
 from engine.score import program as P
 
-__all__ = ["RenderStats", "RenderResult", "render_program", "Controllers", "RENDER_BLOCK"]
+__all__ = ["RenderStats", "RenderResult", "render_program", "Controllers", "RENDER_BLOCK", "BYTES_PER_POSE",
+           "MEMORY_BUDGET", "MEMORY_BUDGET_ENV", "memory_budget", "check_memory"]
 
 #: Controller values for MIDI-bound signals: None (defaults), a mapping {(ch, cc): value}, or a
 #: recorded :class:`engine.rendering.controllers.ControllerTimeline` (values change over score time).
@@ -60,6 +63,17 @@ def render_program(program: P.ScoreProgram, corpus: Corpus, *, seed: int | None 
         raise GdanceError(f"duration must be a positive number of seconds, got {dur:g}")
     if dur > 24 * 3600:
         raise GdanceError(f"duration {dur:g} s is longer than 24 hours")
+    check_memory(program, corpus, dur, overridden=duration is not None)
+    if seed is not None:
+        from engine.score.params import PARAMS
+
+        p = PARAMS["seed"]
+        try:
+            whole = int(seed) == seed
+        except (OverflowError, ValueError, TypeError):
+            whole = False
+        if not (whole and p.lo <= seed <= p.hi):
+            raise GdanceError(f"seed must be a whole number {p.words()}, got {seed}")
     s = program.seed if seed is None else int(seed)
 
     started = _time.perf_counter()
@@ -90,3 +104,68 @@ def render_program(program: P.ScoreProgram, corpus: Corpus, *, seed: int | None 
 #: Timeline frames per block of the offline render: big enough that per-block overhead does not
 #: count (a 10-minute score at 60 fps is one block), small enough to bound memory on long scores.
 RENDER_BLOCK = 60 * 60 * 15
+
+
+#: Bytes of memory an offline render needs per frame, dancer and joint, all stages and the
+#: written BVH together (measured: 200-250 on 43-joint renders of 4 to 16 minutes).
+BYTES_PER_POSE = 256
+#: Memory an offline render may need before it is refused up front (bytes): 16 GiB, about
+#: 8 hours of one 43-joint dancer at 50 fps, 2 hours of four.
+MEMORY_BUDGET = 16 << 30
+#: Environment variable that sets another budget, in GiB (e.g. ``GDANCE_MEMORY_BUDGET=64``).
+MEMORY_BUDGET_ENV = "GDANCE_MEMORY_BUDGET"
+
+
+def memory_budget() -> int:
+    """The render memory budget in bytes: :data:`MEMORY_BUDGET_ENV` if set, else :data:`MEMORY_BUDGET`."""
+    value = os.environ.get(MEMORY_BUDGET_ENV)
+    if value is None or not value.strip():
+        return MEMORY_BUDGET
+    try:
+        gib = float(value)
+    except ValueError:
+        gib = math.nan
+    if not (math.isfinite(gib) and gib > 0):
+        raise GdanceError(f"{MEMORY_BUDGET_ENV} must be a positive number of GiB, got {value!r}")
+    return int(gib * (1 << 30))
+
+
+def check_memory(program: P.ScoreProgram, corpus: Corpus, duration: float, overridden: bool = False) -> None:
+    """Refuse, before any work, a render whose frames x dancers x joints would need more
+    memory than :func:`memory_budget`; the error names the score's duration line (or the
+    override: ``--duration``, a MIDI file's length)."""
+    fps = max(float(program.fps), float(corpus.fps))  # the timeline runs at the corpus rate
+    frames = int(math.ceil(duration * fps))
+    dancers = max(1, len(program.dancers))
+    joints = corpus.skeleton.num_joints
+    need = frames * dancers * joints * BYTES_PER_POSE
+    budget = memory_budget()
+    if need <= budget:
+        return
+    gb = lambda n: f"{n / (1 << 30):.3g} GiB"  # noqa: E731
+    why = (f"a render of {_seconds(duration)} would need about {gb(need)} of memory ({frames:,} frames x {dancers} "
+           f"dancer{'s' * (dancers != 1)} x {joints} joints), more than the budget of {gb(budget)}: render it in "
+           f"parts (--duration) or set {MEMORY_BUDGET_ENV} (GiB)")
+    pos = None if overridden else _duration_position(program)
+    if pos is None:
+        raise GdanceError(f"duration {duration:g} s (given for this render): {why}" if overridden
+                          else f"duration: {why}", path=program.path)
+    raise GdanceError(f"duration: {why}", path=pos.path, line=pos.line, column=pos.column)
+
+
+def _seconds(s: float) -> str:
+    return f"{s / 3600:.3g} h" if s >= 3600 else f"{s / 60:.3g} min" if s >= 60 else f"{s:.3g} s"
+
+
+def _duration_position(program: P.ScoreProgram):
+    """Where the score sets its duration (its file may be an include), or None."""
+    if not program.path:
+        return None
+    try:
+        from engine.score import ast, load
+
+        loaded = load(program.path)
+    except Exception:  # noqa: BLE001 -- only for the message: the file may have changed
+        return None
+    header = next((it for it in loaded.items if isinstance(it, ast.Header) and it.key == "duration"), None)
+    return None if header is None else header.pos
