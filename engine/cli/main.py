@@ -27,6 +27,7 @@ COMMAND_MODULES = [
     "engine.cli.render",
     "engine.cli.live",
     "engine.cli.views",
+    "engine.cli.music",
 ]
 
 

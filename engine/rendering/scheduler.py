@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Onsets", "SchedulerState", "onsets_from_density", "onsets_in_block", "apply_jitter", "jitter_delays"]
+__all__ = ["Onsets", "SchedulerState", "onsets_from_density", "onsets_in_block", "onsets_at_times", "apply_jitter",
+           "jitter_delays"]
 
 
 @dataclass
@@ -120,6 +121,25 @@ def onsets_in_block(density: np.ndarray, fps: float, frame0: int, state: Schedul
     interval = np.where(dens > 0, 1.0 / np.maximum(dens, 1e-300), np.inf)
     frames = local + int(frame0)
     return Onsets(frames, frames / fps, interval)
+
+
+def onsets_at_times(times: np.ndarray, fps: float, frame0: int, frame1: int) -> Onsets:
+    """Onsets at listed score ``times`` (sorted seconds: a voice ``on beats``) that start in
+    frames ``frame0 .. frame1 - 1``: each at its nearest frame (within half a frame of the time).
+
+    ``interval`` is the time to the next listed onset (the last one's is its predecessor's), so
+    jitter delays by a fraction of the local beat. Stateless: any partition into blocks gives the
+    same onsets.
+    """
+    t = np.asarray(times, dtype=np.float64)
+    frames = np.rint(t * fps).astype(np.int64)
+    lo, hi = np.searchsorted(frames, [frame0, frame1], side="left")
+    if hi <= lo:
+        return Onsets(np.zeros(0, np.int64), np.zeros(0), np.zeros(0))
+    gaps = np.diff(t)
+    interval = np.concatenate([gaps, gaps[-1:] if gaps.size else [np.inf]])
+    f = frames[lo:hi]
+    return Onsets(f, f / fps, interval[lo:hi])
 
 
 def jitter_delays(onsets: Onsets, jitter: np.ndarray, fps: float, rng: np.random.Generator) -> np.ndarray:

@@ -52,6 +52,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from corpus.errors import GdanceError
+from corpus.latent_units import latent_units
 from corpus.quat import slerp
 from corpus.store import Corpus
 from engine.rendering.latent import LatentContext, VoiceTrajectory, evaluate_source, signal_values
@@ -59,7 +60,7 @@ from engine.rendering.decode import DECODE_MIN_ROWS, decode_latents, slice_grain
 from engine.rendering.events import RenderStats, VoiceEvents, VoiceRandom, event_windows, keep_events, match_request
 from engine.rendering.mix import BasePose, GrainBatch, MixStream
 from engine.rendering.resolve import chosen_shifts, match_events
-from engine.rendering.scheduler import SchedulerState, jitter_delays, onsets_in_block
+from engine.rendering.scheduler import SchedulerState, jitter_delays, onsets_at_times, onsets_in_block
 from engine.rendering.stage import BODY_RADIUS, DEFAULT_TETHER, PersonalSpace, StagePath, tether_time
 from engine.score import program as P
 from engine.score.signals import assign_generators
@@ -289,6 +290,9 @@ class StreamRender:
         _, starts, lat = self.take_rows(take, scale)
         return starts, lat
 
+    def _latent_unit(self, scale: str) -> float:
+        return latent_units(self.corpus)[self.corpus.scale(scale).name]
+
     def _point(self, take: str, t: float, scale: str) -> np.ndarray:
         return self.corpus.latents(scale)[self.corpus.grain_at(scale, take, t)].astype(np.float64)
 
@@ -359,9 +363,12 @@ class StreamRender:
         voice = self.program.voice(qn)
         vs = self.state.voices[qn]
         fps = self.fps
-        grid = np.arange(a, b) / fps
-        density = self._ev(vs, qn, "density", voice.density, grid)
-        ons = onsets_in_block(np.maximum(density, 0.0), fps, a, vs.sched)
+        if voice.onsets is not None:  # on the music's beats, downbeats or onsets
+            ons = onsets_at_times(np.asarray(voice.onsets), fps, a, b)
+        else:
+            grid = np.arange(a, b) / fps
+            density = self._ev(vs, qn, "density", voice.density, grid)
+            ons = onsets_in_block(np.maximum(density, 0.0), fps, a, vs.sched)
         landing = ons.frames
         if len(ons):
             jitter = self._ev(vs, qn, "jitter", voice.jitter, ons.times)
@@ -375,7 +382,8 @@ class StreamRender:
         scale = self.corpus.scale(voice.scale)
         ctx = LatentContext(self._take_trajectory, self._point, trajectories,
                             lambda p: self._rng(vs, qn, p), self.controllers, fps, self.num_frames,
-                            states=lambda p, sig: self._sigstate(vs, qn, p, sig), carry=vs.carry, block=(a, b))
+                            states=lambda p, sig: self._sigstate(vs, qn, p, sig), carry=vs.carry, block=(a, b),
+                            unit=self._latent_unit)
         if t.size == 0:
             # Most blocks of a live performance (1-4 frames) hold no event of a voice. Only the
             # latent source still runs: a followed take moves on frame by frame (its carry);

@@ -162,7 +162,16 @@ class Midi(Node):
     default: Number | None = None
 
 
-Value = Union[Number, Name, Neg, BinOp, Ramp, Env, Seq, Uniform, Gauss, Brown, Lfo, Midi]
+@dataclass(frozen=True)
+class MusicValue(Node):
+    """``music loudness -> 2/s..8/s curve exp``: a feature of the score's music (0..1), mapped onto a range."""
+
+    feature: str
+    range: Range | None = None  # of Numbers; None: the feature's own 0..1
+    curve: Curve | None = None
+
+
+Value = Union[Number, Name, Neg, BinOp, Ramp, Env, Seq, Uniform, Gauss, Brown, Lfo, Midi, MusicValue]
 
 
 # ---- latent sources --------------------------------------------------------------------------------
@@ -257,8 +266,8 @@ class Match(Node):
 
 
 #: Settings a voice takes, also allowed in a dancer (defaults for its voices) and at the top.
-SETTING_KEYS = ("scale", "density", "hop", "overlap", "jitter", "window", "resolve", "gain")
-HEADER_KEYS = ("corpus", "fps", "duration", "seed", "tempo", "personal space")
+SETTING_KEYS = ("scale", "density", "hop", "overlap", "on", "jitter", "window", "resolve", "gain")
+HEADER_KEYS = ("corpus", "fps", "duration", "seed", "tempo", "personal space", "music")
 
 
 @dataclass(frozen=True)
@@ -267,6 +276,22 @@ class Setting(Node):
 
     key: str
     value: object
+
+
+@dataclass(frozen=True)
+class OnEvents(Node):
+    """``on beats``, ``on downbeats every 2``, ``on onsets``: a voice's onsets on the music's events."""
+
+    events: str  # "beats" | "downbeats" | "onsets"
+    every: "Number | None" = None
+
+
+@dataclass(frozen=True)
+class MusicSource(Node):
+    """``music "salsa.ogg" from 10s``: the recording, relative to the score, and where in it score time 0 is."""
+
+    path: str
+    start: "Value | None" = None
 
 
 @dataclass(frozen=True)
@@ -330,8 +355,9 @@ class Dancer(Node):
 
 @dataclass(frozen=True)
 class Header(Node):
-    """``corpus``/``fps``/``duration``/``seed``/``tempo``/``personal space``; corpus: a path string or
-    None (default); personal space: a value or the string ``"off"``."""
+    """``corpus``/``fps``/``duration``/``seed``/``tempo``/``personal space``/``music``; corpus: a path
+    string or None (default); personal space: a value or the string ``"off"``; tempo: a value or the
+    string ``"music"``; music: a :class:`MusicSource`."""
 
     key: str
     value: object

@@ -65,6 +65,13 @@ def format_value(node, prec: int = 0) -> str:
         if node.default is not None:
             text += f" default {format_value(node.default)}"
         return f"({text})" if prec > 0 else text
+    if t is ast.MusicValue:
+        text = f"music {node.feature}"
+        if node.range is not None:
+            text += f" -> {_range(node.range)}"
+        if node.curve is not None:
+            text += f" curve {_curve(node.curve)}"
+        return f"({text})" if prec > 0 and (node.range is not None or node.curve is not None) else text
     if t is ast.Ramp:
         args = [f"{format_value(node.start)} -> {format_value(node.end)}"]
         if node.span is not None:
@@ -188,6 +195,9 @@ def _setting(s: ast.Setting) -> str:
         if r.takes is not None:
             parts.append("takes(" + ", ".join(_quote(t) for t in r.takes) + ")")
         return " ".join(parts)
+    if s.key == "on":
+        on: ast.OnEvents = s.value
+        return f"on {on.events}" + ("" if on.every is None else f" every {format_value(on.every)}")
     return f"{s.key} {format_value(s.value)}"
 
 
@@ -210,6 +220,11 @@ def _statement(s) -> str:
             return "corpus default" if s.value is None else f"corpus {_quote(s.value)}"
         if s.key == "personal space" and s.value == "off":
             return "personal space off"
+        if s.key == "tempo" and s.value == "music":
+            return "tempo music"
+        if s.key == "music":
+            m = s.value
+            return f"music {_quote(m.path)}" + ("" if m.start is None else f" from {format_value(m.start)}")
         return f"{s.key} {format_value(s.value)}"
     if t is ast.Include:
         return f"include {_quote(s.path)}"

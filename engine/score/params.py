@@ -81,11 +81,13 @@ PARAMS = {
     "duration": Param("duration", TIME, 0, MAX_DURATION, lo_open=True),
     "seed": Param("seed", NUM, 0, 2 ** 63 - 1, whole=True),
     "tempo": Param("tempo", NUM, 0, 1000, lo_open=True),
+    "music start": Param("music start", TIME, 0, 3 * 3600.0),
 }
 
-RATE_KEYS = ("density", "hop", "overlap")
+RATE_KEYS = ("density", "hop", "overlap", "on")
 DEFAULT_OVERLAP = 4.0
-DEFAULT_STEP = 0.1
+#: A walk's step when the score gives none, in latent units: half a grain's move per event.
+DEFAULT_STEP = 0.5
 
 
 def format_number(v: float) -> str:

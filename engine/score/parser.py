@@ -185,7 +185,31 @@ class _Builder(Transformer):
         a = _args(c)
         return self._node(ast.Header, c, a[0].value, a[1])
 
-    fps = duration = seed = tempo = _header
+    fps = duration = seed = _header
+
+    def tempo(self, c):
+        a = _args(c)
+        value = "music" if isinstance(a[1], Token) and a[1].value == "music" else a[1]
+        return self._node(ast.Header, c, "tempo", value)
+
+    def music(self, c):
+        a = _args(c)
+        start = a[3] if len(a) > 3 else None
+        return self._node(ast.Header, c, "music", self._node(ast.MusicSource, c, _unquote(a[1]), start))
+
+    def on_events(self, c):
+        return c[0]
+
+    def on(self, c):
+        a = _args(c)
+        every = self._node(ast.Number, [a[3]], self._number(a[3]), None) if len(a) > 3 else None
+        return self._node(ast.Setting, c, "on", self._node(ast.OnEvents, c, a[1].value, every))
+
+    def music_value(self, c):
+        a = _args(c)
+        rng = next((x for x in a if isinstance(x, ast.Range)), None)
+        curve = next((x for x in a if isinstance(x, ast.Curve)), None)
+        return self._node(ast.MusicValue, c, str(a[1]), rng, curve)
 
     def personal_space(self, c):
         a = _args(c)

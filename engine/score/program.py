@@ -73,7 +73,8 @@ class WalkSource:
 
     The walk is ``origin`` plus an offset that starts at 0 and takes one random step per grain
     event of the walking voice (``engine.rendering.navigate.random_walk`` from the zero vector): ``step``
-    is the RMS distance moved per event in latent units, in a uniformly random direction.
+    is the RMS distance moved per event in latent units of the scale (:mod:`corpus.latent_units`;
+    the renderer multiplies by the unit), in a uniformly random direction.
     ``smooth`` says what the randomness changes: ``position`` (a plain random walk, jagged),
     ``velocity`` (the walk keeps its direction for a while) or ``acceleration`` (smoother
     still). A step that would take the walk farther than ``limit`` from the origin (at that
@@ -88,7 +89,8 @@ class WalkSource:
 
 @dataclass(frozen=True, eq=False)
 class OffsetSource:
-    """``source`` shifted by ``amount``: one signal added to every dimension, or one per dimension."""
+    """``source`` shifted by ``amount`` latent units: one signal along the diagonal (every
+    dimension by ``amount x unit / sqrt(D)``), or one per dimension (each ``x unit``)."""
 
     source: "SourceSpec"
     amount: Signal | tuple[Signal, ...]
@@ -196,12 +198,15 @@ class VoiceProgram:
     grain_frames: int
     latent_dim: int
     density: Signal  # grains per second
-    rate_from: str  # what the score gave: density | hop | overlap | default (overlap 4)
+    rate_from: str  # what the score gave: density | hop | overlap | on | default (overlap 4)
     jitter: Signal  # 0..1, fraction of the interval between onsets
     window: WindowSpec
     gain: Signal  # 0..1
     source: SourceSpec
     resolve: MatchSpec | DecodeSpec
+    #: ``on beats|downbeats|onsets``: the score times of the voice's onsets, sorted (seconds);
+    #: None: onsets from ``density``.
+    onsets: tuple[float, ...] | None = None
 
     @property
     def qualname(self) -> str:
@@ -288,6 +293,17 @@ class MidiBinding:
     signals: tuple[Midi, ...] = field(compare=False, repr=False, default=())
 
 
+@dataclass(frozen=True)
+class MusicSpec:
+    """The score's music: the file (absolute path), its content hash, and the time in the
+    recording at score time 0 (seconds)."""
+
+    path: str
+    sha256: str
+    start: float = 0.0
+    duration: float = 0.0  # of the whole recording, seconds
+
+
 @dataclass(frozen=True, eq=False)
 class ScoreProgram:
     path: str | None
@@ -301,6 +317,8 @@ class ScoreProgram:
     #: Each dancer's radius on the stage (scene units): hips stay at least twice this apart.
     #: None: the default, a quarter of the corpus figure's height; 0: off (``personal space off``).
     personal_space: float | None = None
+    #: The recording the score dances to (``music "..." from T``), or None.
+    music: MusicSpec | None = None
 
     def voices(self) -> list[VoiceProgram]:
         return [v for d in self.dancers for v in d.voices]

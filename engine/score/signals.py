@@ -37,7 +37,7 @@ import numpy as np
 
 __all__ = [
     "Signal", "Const", "BinOp", "Neg", "Clip", "Round", "Curve", "Env", "Seq", "Uniform", "Gauss",
-    "Brown", "Lfo", "Midi", "Controllers", "ramp", "as_times", "controller_value", "assign_generators",
+    "Brown", "Lfo", "Midi", "Music", "Controllers", "ramp", "as_times", "controller_value", "assign_generators",
 ]
 
 Controllers = Union[None, Mapping, Callable[[int, int], Any]]
@@ -648,3 +648,33 @@ class Midi(Signal):
     def bounds(self):
         vals = [self.lo, self.hi] + ([] if self.default is None else [float(self.default)])
         return (min(vals), max(vals))
+
+
+@dataclass(frozen=True, eq=False)
+class Music(Signal):
+    """A feature of the score's music at score time ``t`` (the recording's time ``t + start``),
+    mapped from its 0..1 onto ``lo..hi`` along ``curve``.
+
+    ``analysis``: an :class:`engine.music.analysis.MusicAnalysis`; ``feature``: one of its
+    features (``loudness``, ``brightness``, ...; 0 before the recording starts and after it
+    ends) or ``"tempo"``, the beats per minute at ``t`` (not mapped: ``lo``/``hi`` unused).
+    """
+
+    analysis: Any
+    feature: str
+    start: float = 0.0
+    lo: float = 0.0
+    hi: float = 1.0
+    curve: Curve = field(default_factory=Curve)
+
+    def _eval(self, t, rng, controllers, state):
+        if self.feature == "tempo":
+            return self.analysis.tempo_at(t + self.start)
+        u = self.analysis.feature(self.feature, t + self.start)
+        return self.curve.apply(u, np.full(t.shape, self.lo), np.full(t.shape, self.hi))
+
+    def bounds(self):
+        if self.feature == "tempo":
+            bpm = 60.0 / np.diff(self.analysis.beats)
+            return (float(bpm.min()), float(bpm.max()))
+        return (min(self.lo, self.hi), max(self.lo, self.hi))

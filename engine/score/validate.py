@@ -69,6 +69,9 @@ class _Checker:
         self.corpus_override = corpus_override
         self.diags: list[Diagnostic] = list(loaded.diagnostics)
         self.tempo: float | None = None
+        self.music = None  # engine.music.analysis.MusicAnalysis of the score's `music` line
+        self.music_spec: P.MusicSpec | None = None
+        self.tempo_music = False  # `tempo music`: beats are the recording's beats
         self.fps: float = float(catalog.fps)
         self.duration: float | None = None
         self.seed = 0
@@ -160,11 +163,21 @@ class _Checker:
         if self.diags:
             return None
         return P.ScoreProgram(self.loaded.path, self.corpus, self.fps, self.duration or 0.0, self.seed,
-                              self.tempo, tuple(progs), tuple(order), self.personal_space)
+                              self.tempo, tuple(progs), tuple(order), self.personal_space, self.music_spec)
 
     def header(self, headers: dict[str, ast.Header]) -> None:
+        if "music" in headers:
+            self.music_header(headers["music"])
         if "tempo" in headers:
-            self.tempo = self.constant(headers["tempo"].value, PARAMS["tempo"])
+            h = headers["tempo"]
+            if h.value == "music":
+                if "music" not in headers:
+                    self.error(h, "`tempo music` needs a music line", 'a header line such as `music "song.ogg"`')
+                elif self.music is not None:
+                    self.tempo_music = True
+                    self.tempo = self.music.tempo
+            else:
+                self.tempo = self.constant(h.value, PARAMS["tempo"])
         if "fps" in headers:
             fps = self.constant(headers["fps"].value, PARAMS["fps"])
             if fps is not None:
@@ -186,6 +199,34 @@ class _Checker:
             base = os.path.dirname(h.pos.path) if h.pos.path else ""
             self.corpus = os.path.normpath(os.path.join(base, h.value)) if not os.path.isabs(h.value) else h.value
 
+    def music_header(self, h: ast.Header) -> None:
+        """Read the score's music (analysed once, cached by content: engine.music)."""
+        from corpus.errors import GdanceError
+        from engine.music.cache import analyze
+
+        m: ast.MusicSource = h.value
+        base = os.path.dirname(h.pos.path) if h.pos.path else ""
+        path = m.path if os.path.isabs(m.path) else os.path.normpath(os.path.join(base, m.path))
+        start = 0.0
+        if m.start is not None:
+            start = self.constant(m.start, PARAMS["music start"]) or 0.0
+        try:
+            analysis = analyze(path)
+        except GdanceError as e:
+            self.error(h, f"music {m.path!r}: {e.message}",
+                       "a readable recording (WAV, FLAC, Ogg, MP3) beside the score")
+            return
+        if start >= analysis.duration:
+            self.error(m.start, f"the music is {format_number(round(analysis.duration, 2))} s long; it cannot start "
+                                f"{format_number(start)} s into it", "a start inside the recording")
+            return
+        self.music, self.music_start = analysis, start
+        self.music_spec = P.MusicSpec(os.path.abspath(path), analysis.sha256, start, analysis.duration)
+
+    def need_music(self, node, what: str) -> None:
+        if self.music is None:
+            self.fail(node, f"{what} needs the score's music", 'a header line such as `music "song.ogg"`')
+
     # -- layers of settings (top, dancer, voice)
     def layer_add(self, layer: dict, s: ast.Setting) -> None:
         if s.key in layer:
@@ -195,7 +236,7 @@ class _Checker:
             other = [k for k in RATE_KEYS if k in layer]
             if other:
                 self.error(s, f"{s.key} and {other[0]} are both set here",
-                           f"one of density, hop or overlap ({other[0]} at {_where(layer[other[0]].pos)})")
+                           f"one of density, hop, overlap or on ({other[0]} at {_where(layer[other[0]].pos)})")
                 return
         layer[s.key] = s
 
@@ -303,6 +344,12 @@ class _Checker:
             return S.Const(v * 3600.0), TIME
         if unit in ("frame", "frames"):
             return S.Const(v / self.fps), TIME
+        if unit in ("beat", "beats", "/beat", "/beats") and self.tempo_music:
+            m, t0 = self.music, self.music_start
+            if unit[0] == "/":  # the recording's local tempo, beats per second
+                return S.BinOp("*", S.Music(m, "tempo", t0), S.Const(v / 60.0)), RATE
+            b0 = float(m.time_to_beat(t0))  # a time in beats counts the recording's beats from score time 0
+            return S.Const(float(m.beat_to_time(b0 + v) - m.beat_to_time(b0))), TIME
         if unit in ("beat", "beats", "/beat", "/beats"):
             if self.tempo is None:
                 self.fail(n, f"'{unit}' needs a tempo", "a header line such as `tempo 120` (beats per minute)")
@@ -522,6 +569,52 @@ class _Checker:
             default = d.value
         return S.Midi(int(ch), int(cc), lo.value, hi.value, self.curve(n.curve), default), dim
 
+    def v_MusicValue(self, n: ast.MusicValue):
+        from engine.music.analysis import FEATURES
+
+        self.need_music(n, f"music {n.feature}")
+        names = FEATURES + ("tempo",)
+        if n.feature not in names:
+            self.fail(n, f"the music has no feature {n.feature!r}", self.suggest(n.feature, names))
+        if n.feature == "tempo":
+            if n.range is not None or n.curve is not None:
+                self.fail(n, "music tempo is in beats per minute and takes no range", "music tempo")
+            return S.Music(self.music, "tempo", self.music_start), NUM
+        if n.range is None:
+            return S.Music(self.music, n.feature, self.music_start, 0.0, 1.0, self.curve(n.curve)), NUM
+        lo_node, hi_node = _range_ends(n.range)
+        lo, dl = self.val(lo_node)
+        hi, dh = self.val(hi_node)
+        if not isinstance(lo, S.Const) or not isinstance(hi, S.Const):
+            self.fail(n.range, "the range of a music feature must be constant", "numbers such as 2/s..8/s")
+        dim = self.unify(n.range, [(lo_node, dl), (hi_node, dh)], "the music feature's range")
+        return S.Music(self.music, n.feature, self.music_start, lo.value, hi.value, self.curve(n.curve)), dim
+
+    def music_onsets(self, s: ast.Setting) -> tuple[float, ...] | None:
+        """Score times of ``on beats|downbeats|onsets [every N]`` within the score's duration."""
+        on: ast.OnEvents = s.value
+        try:
+            self.need_music(s, f"on {on.events}")
+        except _Fail:
+            return None
+        every = 1
+        if on.every is not None:
+            e = on.every.value
+            if not e.is_integer() or not 1 <= e <= 1024:
+                self.error(on.every, f"every takes a whole number of {on.events} 1..1024, got {format_number(e)}",
+                           "every 2")
+                return None
+            every = int(e)
+        events = {"beats": self.music.beats, "downbeats": self.music.downbeats, "onsets": self.music.onsets}[on.events]
+        times = events[::every] - self.music_start
+        end = self.duration if self.duration else math.inf
+        times = times[(times >= 0) & (times < end)]
+        if times.size == 0:
+            self.error(s, f"the music has no {on.events} within the score's time", "a music start and duration that "
+                          "overlap the recording")
+            return None
+        return tuple(float(x) for x in times)
+
     # -- voices
     def register_voices(self, dancers: list[ast.Dancer]) -> None:
         for d in dancers:
@@ -654,9 +747,15 @@ class _Checker:
         self.edges[qual] = ctx.edges
         # rate of events
         rate_setting = next((layer_[k] for layer_ in layers for k in RATE_KEYS if k in layer_), None)
+        onsets = None
         if rate_setting is None:
             rate_from = "default"
             density = S.Const(DEFAULT_OVERLAP / grain_seconds) if grain_seconds else S.Const(1.0)
+        elif rate_setting.key == "on":
+            rate_from = "on"
+            onsets = self.music_onsets(rate_setting)
+            span = self.duration or 1.0
+            density = S.Const(len(onsets) / span) if onsets else None  # the mean rate, for what reads a density
         else:
             rate_from = rate_setting.key
             sig = self.value(rate_setting.value, PARAMS[rate_setting.key])
@@ -679,7 +778,7 @@ class _Checker:
         if len(self.diags) > n_before or scale is None or source is None or density is None:
             return None
         return P.VoiceProgram(d.name, v.name, scale.name, scale.length, scale.latent_dim, density, rate_from,
-                              jitter, window, gain, source, resolve)
+                              jitter, window, gain, source, resolve, onsets)
 
     def param_setting(self, layers, key: str, default: S.Signal) -> S.Signal:
         s = self.effective(layers, key)

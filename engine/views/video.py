@@ -67,6 +67,8 @@ def render_video(
     azimuth: float = DEFAULT_AZIMUTH,
     elevation: float | None = None,
     progress: bool = True,
+    audio: str | os.PathLike | None = None,
+    audio_start: float = 0.0,
 ) -> PreviewResult:
     """Render ``motion`` as an MP4 (H.264 through ffmpeg) or GIF (Pillow) video.
 
@@ -81,10 +83,17 @@ def render_video(
         keeps 16:9. MP4 sizes are rounded down to even numbers.
     azimuth, elevation : view direction in degrees (default 20 and 20).
     progress : show a tqdm progress bar on stderr.
+    audio, audio_start : MP4 only: a music file muxed in (AAC), in sync: the motion's time 0 is
+        ``audio_start`` seconds into the recording; the audio is cut or padded with silence to
+        the video's length.
     """
     fmt = output_format(path)
     if fmt == "png":
         raise GdanceError("a .png output is a contact sheet: use render_contact_sheet", str(path))
+    if audio is not None and fmt != "mp4":
+        raise GdanceError("music can be muxed into an .mp4 preview only", str(path))
+    if audio is not None and not Path(audio).is_file():
+        raise GdanceError("music file not found", str(audio))
     w, h = output_size(fmt, width, height)
     elevation = DEFAULT_ELEVATION["video"] if elevation is None else float(elevation)
     check_angles(azimuth, elevation)
@@ -170,7 +179,7 @@ def render_video(
     bar = progress_bar(total=n, unit="frame", desc=f"preview {Path(path).name}", enabled=progress)
     try:
         if fmt == "mp4":
-            _write_mp4(path, draw, n, w, h, out_fps, bar)
+            _write_mp4(path, draw, n, w, h, out_fps, bar, audio, audio_start + i0 / motion.fps)
         else:
             _write_gif(path, draw, n, _gif_delay_cs(out_fps), bar)
     finally:
@@ -178,16 +187,18 @@ def render_video(
     return PreviewResult(Path(path), fmt, w, h, n, out_fps)
 
 
-def _write_mp4(path, draw, n: int, w: int, h: int, fps: float, bar) -> None:
+def _write_mp4(path, draw, n: int, w: int, h: int, fps: float, bar, audio=None, audio_start: float = 0.0) -> None:
     """H.264 (yuv420p, CRF 20) through imageio-ffmpeg's ffmpeg, written beside ``path`` and moved
-    into place; each frame's RGBA buffer is handed over without a copy."""
+    into place; each frame's RGBA buffer is handed over without a copy. With ``audio``, the
+    video is muxed with the recording from ``audio_start`` seconds (:func:`_mux_audio`)."""
     from corpus.atomic import atomic_path
 
     try:
         import imageio_ffmpeg
     except ImportError:
         raise GdanceError("MP4 output needs imageio-ffmpeg: pip install 'gdance[preview]'") from None
-    with atomic_path(path, suffix=".mp4") as tmp:
+    with atomic_path(path, suffix=".mp4") as final:
+        tmp = final if audio is None else Path(str(final) + ".video")
         # The temporary name ends in ".tmp", so the container is named explicitly (-f mp4).
         # Sizes are even already (output_size): macro_block_size 2 never rescales.
         writer = imageio_ffmpeg.write_frames(
@@ -209,6 +220,27 @@ def _write_mp4(path, draw, n: int, w: int, h: int, fps: float, bar) -> None:
                 bar.update()
         finally:
             writer.close()  # waits for ffmpeg to finish the file (or stops it)
+        if audio is not None:
+            try:
+                _mux_audio(tmp, audio, audio_start, final, n / fps, path)
+            finally:
+                tmp.unlink(missing_ok=True)
+
+
+def _mux_audio(video, audio, start: float, out, seconds: float, path) -> None:
+    """``video`` (H.264, copied) plus ``audio`` from ``start`` s as AAC, cut or padded with
+    silence to ``seconds`` (the video's length), into ``out``."""
+    import subprocess
+
+    import imageio_ffmpeg
+
+    cmd = [imageio_ffmpeg.get_ffmpeg_exe(), "-y", "-v", "error", "-i", str(video), "-ss", f"{max(start, 0.0):.6f}",
+           "-i", str(audio), "-map", "0:v:0", "-map", "1:a:0", "-c:v", "copy", "-c:a", "aac", "-b:a", "160k",
+           "-af", "apad", "-t", f"{seconds:.6f}", "-movflags", "+faststart", "-f", "mp4", str(out)]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        last = (r.stderr.strip().splitlines() or ["no message"])[-1]
+        raise GdanceError(f"muxing the music failed (ffmpeg: {last[:200]})", str(path))
 
 
 def _write_gif(path, draw, n: int, delay_cs: int, bar) -> None:
