@@ -376,7 +376,9 @@ def _parse_block(block: str, nframes: int, nchan: int, first_line: int, source: 
     values = None
     if nchan == 0 and not block.strip():
         return np.zeros((nframes, 0))  # nothing to read: frame lines of no channels are blank
-    if nchan > 0 and nframes > 0:
+    # More text than nframes frame lines can hold (blank lines aside): a defect, found line by line.
+    too_much = len(block) > 2 * nframes * (_longest_frame_line(nchan) + 1) + (1 << 20)
+    if nchan > 0 and nframes > 0 and not too_much:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # "input contained no data" is handled below
@@ -422,13 +424,18 @@ def _data_line_number(block: str, first_line: int, row: int) -> int:
 _BLANK_REST = re.compile(r"\s*\Z")
 
 
+def _longest_frame_line(nchan: int) -> int:
+    """Characters a frame line of ``nchan`` values may have (:data:`~corpus.limits.MAX_VALUE_CHARS` a value)."""
+    return nchan * (MAX_VALUE_CHARS + 1) + MAX_VALUE_CHARS
+
+
 def _diagnose_block(block: str, nframes: int, nchan: int, first_line: int, source: str) -> np.ndarray:
     """Slow path of :func:`_parse_block`: raise naming the first bad line, or return the values.
 
     Reads line by line and stops at the first defect; a line longer than a frame of ``nchan``
     values can be (:data:`~corpus.limits.MAX_VALUE_CHARS` per value) is refused before it is split.
     """
-    longest = nchan * (MAX_VALUE_CHARS + 1) + MAX_VALUE_CHARS
+    longest = _longest_frame_line(nchan)
     rows: list[list[str]] = []
     n, pos, lineno, last = len(block), 0, first_line, first_line - 1
     while pos < n:
