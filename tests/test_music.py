@@ -188,3 +188,26 @@ def test_a_preview_carries_the_scores_music_in_sync(tmp_path, gdance_cmd):
     audio = _stream_seconds(mp4, "0:a")
     assert abs(audio - frames / 50) <= 1 / 50 + 1e-6, audio
     assert _stream_seconds(mp4, "0:v") > 0
+
+
+# ---- docs/music.md ---------------------------------------------------------------------------
+_BLOCK = re.compile(r"^```gds([^\n]*)\n(.*?)^```", re.S | re.M)
+
+
+def _doc_examples():
+    text = (ROOT / "docs" / "music.md").read_text(encoding="utf-8")
+    return [(m.group(1).strip() or "score", m.group(2)) for m in _BLOCK.finditer(text)]
+
+
+@pytest.mark.parametrize("kind,body", _doc_examples())
+def test_every_example_of_the_music_page_renders(kind, body):
+    from engine.rendering.inputs import score_from_text
+
+    if kind == "voice":
+        body = ('corpus default\nfps 50\nduration 10s\nmusic "music/no-frills-salsa.ogg" from 20s\n'
+                f'dancer solo at (0, 0, 0) {{\n  scale 8\n{body}\n}}\n')
+    program = score_from_text(body, path=str(ROOT / "scores" / "doc-music.gds"))
+    assert program.music is not None and program.music.sha256
+    dancers = engine.render(program, duration=3)
+    (m,) = dancers.values()
+    assert m.num_frames == 150 and np.ptp(m.rotations, axis=0).max() > 0.05  # it moves
