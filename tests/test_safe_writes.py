@@ -42,11 +42,9 @@ def test_corpus_add_never_rewrites_the_shipped_corpus(shipped, tmp_path, capsys)
         assert main(["corpus", "add", target, str(TAKE), "--source-fps", "60"]) == 1
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and "embedded default corpus is never rewritten" in err and "-o NEW.h5" in err
-    # -o naming the shipped corpus itself is refused too, as is a build over it
+    # -o naming the shipped corpus itself is refused too
     assert main(["corpus", "add", str(tmp_path / "x.h5"), str(TAKE), "-o", "default"]) == 1
     assert "never rewritten" in capsys.readouterr().err
-    with pytest.raises(CorpusError, match="never rewritten"):
-        build_corpus([TAKE], "default", models=[object()])
     with pytest.raises(CorpusError, match="never rewritten"):
         add_takes("default", [TAKE], source_fps=60)
     assert fingerprint(shipped) == before
@@ -62,6 +60,9 @@ def test_corpus_add_refuses_a_read_only_corpus(shipped, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "read-only" in err and "-o NEW.h5" in err
     assert fingerprint(target) == before == (before[0], 0o444)
+    with pytest.raises(CorpusError, match="read-only"):  # nor is a build over it
+        build_corpus([TAKE], target, models=[object()])
+    assert fingerprint(target) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine.h5", "package"]
 
 
@@ -133,3 +134,17 @@ def test_corpus_add_writes_a_new_corpus_with_output(shipped, tmp_path, capsys):
     assert "added 1 take(s)" in capsys.readouterr().out
     assert "61_98" in read_catalog(out).takes and "61_98" not in read_catalog(shipped).takes
     assert fingerprint(shipped) == before
+
+
+def test_commands_refuse_a_read_only_output_in_one_line(tmp_path, capsys):
+    out = tmp_path / "out.bvh"
+    out.write_bytes(b"keep me")
+    out.chmod(0o444)
+    score = tmp_path / "s.gds"
+    score.write_text('corpus default\nduration 1s\ndancer d at (0, 0, 0) { voice v { scale 8 '
+                     'follow take "61_03" 2s..8s resolve match } }\n')
+    for argv in (["render", str(score), "-o", str(out)], ["convert", str(TAKE), str(out)]):
+        assert main(argv) == 1
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "read-only file" in err and str(out) in err
+    assert fingerprint(out)[1] == 0o444 and out.read_bytes() == b"keep me"

@@ -64,6 +64,10 @@ def check_add_target(path: str | os.PathLike, output: str | os.PathLike | None =
     if _is_default(target) or target.resolve() == Path(store_paths.DEFAULT_CORPUS).resolve():
         raise CorpusError("the embedded default corpus is never rewritten: write a new corpus with -o NEW.h5",
                           path=str(target))
+    _check_not_read_only(target)
+
+
+def _check_not_read_only(target: Path) -> None:
     from ..atomic import check_writable
 
     try:
@@ -305,7 +309,8 @@ def build_corpus(
     trim_start : source frames dropped from the start of each recording (blend-in).
     progress : show tqdm progress bars on stderr.
     """
-    check_add_target(resolve_corpus(output))  # before any work
+    # Before any work. (A build may write the embedded corpus's path: docs/corpus.md rebuilds it so.)
+    _check_not_read_only(resolve_corpus(output))
     sources = [m if isinstance(m, ScaleSource) else ScaleSource(m) for m in models]
     if not sources:
         raise CorpusError("a corpus needs at least one model (one per grain scale)")

@@ -75,6 +75,14 @@ def main(argv: list[str] | None = None) -> int:
         # Output piped into `head` and closed early: not an error worth a traceback.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except OSError as e:
+        # A file that cannot be written or read (read-only, disk full, ...) where a command has
+        # no message of its own: one line too.
+        from engine.cli.args import printable
+
+        where = f"{e.filename}: " if e.filename else ""
+        print(f"gdance {args.command}: error: {printable(where + (e.strerror or str(e)))}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

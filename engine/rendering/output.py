@@ -340,6 +340,13 @@ def check_output_path(path: str | os.PathLike, split: bool = False) -> str:
     parent = p.parent if str(p.parent) else Path(".")
     if not parent.is_dir():
         raise GdanceError("output folder does not exist", str(parent))
+    if not split:
+        from corpus.atomic import check_writable
+
+        try:
+            check_writable(p)  # a read-only file is never replaced
+        except PermissionError as e:
+            raise GdanceError(e.strerror, str(path)) from None
     return suffix
 
 
