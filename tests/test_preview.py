@@ -281,3 +281,24 @@ def test_options_that_do_not_fit_the_output_are_user_errors(take, tmp_path):
     with pytest.raises(GdanceError, match="output folder does not exist"):
         pv.preview(take, tmp_path / "missing" / "o.png")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_the_sheet_shows_the_stage_from_above_so_travel_is_seen(tmp_path):
+    """A dancer whose spot ramps from x = -1 to 1 draws a hip path across the stage strip; the
+    same dancer held in place draws a short one."""
+    import engine
+    from engine.views.figures import DANCER_COLORS
+
+    spans = {}
+    for name, at in (("travel", "ramp(-1 -> 1, 0s..10s)"), ("still", "0")):
+        text = (f"corpus default\nfps 25\nduration 10s\nroot in place\n"
+                f"dancer d at ({at}, 0, 0) {{\n  voice v {{ scale 8 follow take \"61_10\" 0s..19s loop }}\n}}\n")
+        (m,) = engine.render(text).values()
+        out = tmp_path / f"{name}.png"
+        pv.preview(m, out, every=25)
+        rgb = np.asarray(Image.open(out).convert("RGB")).astype(int)
+        strip = rgb[int(rgb.shape[0] * 0.62):]  # the stage strip under the rows of poses
+        blue = np.array([int(DANCER_COLORS[0][i:i + 2], 16) for i in (1, 3, 5)])
+        cols = np.flatnonzero((np.abs(strip - blue).sum(axis=-1) < 60).any(axis=0))
+        spans[name] = (cols.max() - cols.min()) / rgb.shape[1] if cols.size else 0.0
+    assert spans["travel"] > 0.5 and spans["still"] < 0.1, spans

@@ -49,11 +49,15 @@ def render_contact_sheet(
     height: int | None = None,
     azimuth: float = DEFAULT_AZIMUTH,
     elevation: float | None = None,
+    stage: bool = True,
 ) -> PreviewResult:
     """A PNG of poses every ``every`` frames, side by side in rows (the paper's Fig. 3, 6).
 
     Each cell shows every dancer at one moment, centred on the group; cells are as wide as
     the widest moment, so poses never overlap. The time of each pose is written under it.
+    Under the rows, ``stage`` draws the stage seen from above: every dancer's hip path over
+    the whole range, with a dot at each pose of the sheet (so travel and formations show,
+    which the centred cells hide).
 
     Parameters
     ----------
@@ -101,6 +105,11 @@ def render_contact_sheet(
     title_px = 40.0
     content_w = cols * cell_w + 2 * margin
     content_h = rows * row_h + 2 * margin
+    hips = _hip_paths(motion, dancers, i0, i1) if stage else None
+    strip = None
+    if hips is not None:
+        strip = _stage_layout(hips, cols * cell_w, row_h, fig_h)
+        content_h += strip["height"] + strip["gap"]
     px = (w - 2) / content_w  # pixels per world unit
     if h is None:
         h = int(math.ceil(content_h * px + title_px))
@@ -149,6 +158,8 @@ def render_contact_sheet(
         ax.text(c_of[k] * cell_w + cell_w / 2, -r_of[k] * row_h - row_h + 0.45 * label_h,
                 f"{idx[k] / motion.fps:.2f} s", color=TEXT_COLOR, fontsize=font, ha="center", va="center",
                 zorder=10)
+    if strip is not None:
+        _draw_stage(ax, strip, hips, idx - i0, -rows * row_h - strip["gap"], [d.name for d in dancers], font, lw)
     title = (f"{motion.name + '   ' if motion.name and len(dancers) > 1 else ''}every {every} frames "
              f"({every / motion.fps:.2f} s), {idx[0] / motion.fps:.2f}-{idx[-1] / motion.fps:.2f} s")
     draw_legend(fig, canvas, dancers, 12, h - 10, 11.0, title=title)
@@ -162,3 +173,58 @@ def render_contact_sheet(
     with atomic_path(path, suffix=".png") as tmp:
         Image.fromarray(rgb).save(tmp, format="PNG")
     return PreviewResult(Path(path), "png", w, h, int(s), None)
+
+
+def _hip_paths(motion: Motion, dancers, i0: int, i1: int) -> np.ndarray | None:
+    """``(D, F, 2)`` every dancer's hip (its root joint) on the floor plane, (x, z), frames i0..i1-1."""
+    from corpus.fk import forward_kinematics
+
+    clip = motion.slice(i0, i1)
+    t = clip.translations if clip.translations is not None else clip.skeleton.offsets
+    pos, _ = forward_kinematics(clip.skeleton.parents, clip.rotations, t, clip.root_positions)
+    if not dancers:
+        return None
+    return np.stack([pos[:, d.joints[0]][:, [0, 2]] for d in dancers]).astype(np.float64)
+
+
+def _stage_layout(hips: np.ndarray, width: float, row_h: float, fig_h: float) -> dict:
+    """Where the top view goes: a box ``width`` wide under the rows, scaled to the paths."""
+    lo, hi = hips.reshape(-1, 2).min(axis=0), hips.reshape(-1, 2).max(axis=0)
+    pad = 0.5 * fig_h
+    lo, hi = lo - pad, hi + pad
+    span = hi - lo
+    height = float(np.clip(width * span[1] / span[0], 0.6 * row_h, 1.2 * row_h))
+    scale = min(width / span[0], height / span[1])
+    return {"lo": lo, "hi": hi, "scale": scale, "width": width, "height": height, "gap": 0.35 * row_h,
+            "fig_h": fig_h}
+
+
+def _draw_stage(ax, strip: dict, hips: np.ndarray, marks: np.ndarray, y_top: float, names: list[str],
+                font: float, lw: float) -> None:
+    """The top view: world x to the right, world z downwards (the audience at the bottom)."""
+    from engine.views.figures import DANCER_COLORS, nice_step
+
+    s, lo, hi = strip["scale"], strip["lo"], strip["hi"]
+    cx = strip["width"] / 2 - (lo[0] + hi[0]) / 2 * s
+    cy = y_top - strip["height"] / 2 + (lo[1] + hi[1]) / 2 * s
+
+    def to_sheet(xz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return cx + xz[..., 0] * s, cy - xz[..., 1] * s
+
+    step = nice_step(max(hi - lo) / 6)
+    for gx in np.arange(np.ceil(lo[0] / step), np.floor(hi[0] / step) + 1) * step:
+        x, _ = to_sheet(np.array([gx, 0.0]))
+        ax.plot([x, x], [cy - hi[1] * s, cy - lo[1] * s], color=GRID_COLOR, lw=0.6, zorder=1)
+    for gz in np.arange(np.ceil(lo[1] / step), np.floor(hi[1] / step) + 1) * step:
+        _, y = to_sheet(np.array([0.0, gz]))
+        ax.plot([cx + lo[0] * s, cx + hi[0] * s], [y, y], color=GRID_COLOR, lw=0.6, zorder=1)
+    for k, path in enumerate(hips):
+        color = DANCER_COLORS[k % len(DANCER_COLORS)]
+        x, y = to_sheet(path)
+        ax.plot(x, y, color=color, lw=max(1.0, 0.7 * lw), alpha=0.8, zorder=3)
+        m = np.clip(marks, 0, path.shape[0] - 1)
+        ax.plot(x[m], y[m], "o", color=color, ms=max(2.5, 1.6 * lw), zorder=4)
+        ax.plot(x[:1], y[:1], "o", mfc="white", mec=color, ms=max(5.0, 3.0 * lw), mew=1.2, zorder=5)
+    ax.text(cx + lo[0] * s, y_top + 0.05 * strip["height"], f"stage from above (grid {step:g} units; "
+            "open circle: the first moment, dots: the poses above)", color=TEXT_COLOR, fontsize=font,
+            ha="left", va="bottom", zorder=10)
