@@ -1,9 +1,10 @@
 """Walk the latent space around one grain, decode every step, and lay the poses out on a sheet.
 
-    python examples/03_latent_walk_sheet.py [OUT_DIR] [--take 61_07] [--at 12] [--steps 16] [--step 0.6]
+    python examples/03_latent_walk_sheet.py [OUT_DIR] [--take 61_07] [--at 12] [--steps 16] [--step 0.1]
 
 Takes the grain of ``--take`` starting nearest ``--at`` seconds (64-frame grains, 1.28 s),
-walks ``--steps`` random steps of length ``--step`` from its latent code (a seeded numpy
+walks ``--steps`` random steps of length ``--step`` latent units (the scale's median distance
+between consecutive grains of a take, :mod:`corpus.latent_units`) from its latent code (a seeded numpy
 Generator: the same seed, the same walk), decodes every point with the scale's autoencoder,
 and writes:
 
@@ -25,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 import corpus
+from corpus.latent_units import latent_units
 from engine.views.preview import render_contact_sheet
 
 
@@ -35,7 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--at", type=float, default=12.0, help="seconds into the take")
     ap.add_argument("--scale", default="64", help="grain scale (grain length in frames)")
     ap.add_argument("--steps", type=int, default=16)
-    ap.add_argument("--step", type=float, default=0.6, help="length of each step in latent units")
+    ap.add_argument("--step", type=float, default=0.1,
+                    help="length of each step in latent units of the scale (gdance corpus info prints them)")
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)
     out = Path(args.out_dir or tempfile.mkdtemp(prefix="gdance-example-"))
@@ -46,7 +49,8 @@ def main(argv: list[str] | None = None) -> int:
     z0 = c.latents(args.scale)[start].astype(np.float64)
     rng = np.random.default_rng(args.seed)
     moves = rng.standard_normal((args.steps, z0.size))
-    moves *= args.step / np.linalg.norm(moves, axis=1, keepdims=True)  # steps of exactly --step
+    step = args.step * latent_units(c)[c.scale(args.scale).name]  # latent units -> latent distance
+    moves *= step / np.linalg.norm(moves, axis=1, keepdims=True)  # steps of exactly --step units
     walk = z0 + np.concatenate([np.zeros((1, z0.size)), np.cumsum(moves, axis=0)])  # (steps + 1, D)
 
     grains = corpus.decode(c, walk.astype(np.float32), args.scale)  # (steps + 1, L, J, 4)

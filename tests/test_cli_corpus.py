@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from corpus import read_bvh
+from corpus.latent_units import latent_units
 from corpus.store import Corpus
 from engine.cli.main import main
 
@@ -76,7 +77,8 @@ def test_info_json(built, capsys):
     assert info["takes"] == 2 and info["frames"] == c.num_frames and info["fps"] == 50
     assert info["format_version"] == 1
     assert info["scales"]["8"] == {"grains": len(c.scale("8")), "latent_dim": 16, "grain_length": 8, "hop": 2,
-                                   "model_sha256": c.scale("8").model_sha256}
+                                   "model_sha256": c.scale("8").model_sha256,
+                                   "latent_unit": round(latent_units(c)["8"], 6)}
     assert info["scales"]["32"]["grain_length"] == 32 and info["scales"]["32"]["latent_dim"] == 8
     rc, out, _ = run(capsys, "info", built, "--takes")
     assert rc == 0 and "61_05" in out and "scale 32" in out

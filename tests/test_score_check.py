@@ -112,7 +112,7 @@ dancer d {
     assert isinstance(b.source.origin, VoiceSource) and b.source.origin.voice == "lead.phrase"
     assert at(0, b.source.step) == 0.3 and at(0, b.source.limit) == 2
     a = p.voice("d.a")
-    assert isinstance(a.source.origin, PointSource) and a.source.limit is None and at(0, a.source.step) == 0.1
+    assert isinstance(a.source.origin, PointSource) and a.source.limit is None and at(0, a.source.step) == 0.5
     x = p.voice("d.x")
     assert isinstance(x.source.amount, tuple) and len(x.source.amount) == 16 and at(0, x.source.amount[15]) == 2
     order = list(p.voice_order)

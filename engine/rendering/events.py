@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from corpus.errors import GdanceError
+from corpus.latent_units import latent_units
 from corpus.motion import Motion
 from corpus.store import Corpus
 from engine.rendering.resolve import MatchRequest
@@ -135,7 +136,8 @@ def match_request(corpus: Corpus, ev: VoiceEvents, values) -> MatchRequest:
         k=np.maximum(np.rint(values("match.k", spec.k, t)), 1).astype(np.int64),
         latent=values("match.latent", spec.latent, t), join=values("match.join", spec.join, t),
         taboo=values("match.taboo", spec.taboo, t),
-        radius=np.full(e, np.inf) if spec.radius is None else values("match.radius", spec.radius, t),
+        radius=(np.full(e, np.inf) if spec.radius is None  # in latent units of the scale
+                else values("match.radius", spec.radius, t) * latent_units(corpus)[scale.name]),
         desc_target=target, desc_weight=weight, takes=takes, exact=ev.exact, exact_shift=ev.exact_shift,
         exact_dist=ev.exact_dist,
     )

@@ -8,8 +8,14 @@ gives one latent vector per event, ``(E, D)``:
 * ``take T @ t`` is one grain's code; ``origin`` the zero vector;
 * ``walk`` is a random walk (:func:`engine.rendering.navigate.random_walk`) around its origin, one step
   per event, step and limit evaluated per event, reflected at ``limit``;
-* ``offset`` adds a value (every dimension) or a vector; ``interpolate``/``extrapolate`` mix two
-  sources event by event;
+* ``offset`` adds a vector, or a number along the diagonal (every dimension alike);
+  ``interpolate``/``extrapolate`` mix two sources event by event;
+
+Walk steps and limits and offsets are counted in the scale's latent unit
+(:mod:`corpus.latent_units`: the median distance between consecutive grains of a take, given by
+``LatentContext.unit``): ``step 1`` moves about one grain's move per event, ``offset 1`` moves the
+trajectory one unit away along the diagonal (every dimension by ``unit / sqrt(D)``), and each
+component of an offset vector is that many units along its dimension.
 * a voice name reads that voice's targets at these times (its latest event at or before each
   time: causal, so a live performance equals its offline replay).
 
@@ -79,6 +85,8 @@ class LatentContext:
         walk: position, velocity, acceleration); ``None``: a fresh dict.
     block : ``(a, b)`` the timeline frames of this block (``None``: the whole timeline); the
         event times are frames of it.
+    unit : ``unit(scale) -> float`` the scale's latent unit (:mod:`corpus.latent_units`): walk
+        steps and limits and offsets are counted in it (``None``: 1, raw latent distances).
     """
 
     take_trajectory: Callable[[str, str], tuple[np.ndarray, np.ndarray]]
@@ -91,6 +99,11 @@ class LatentContext:
     states: Callable[[str, object], dict] | None = None
     carry: dict | None = None
     block: tuple[int, int] | None = None
+    unit: Callable[[str], float] | None = None
+
+    def latent_unit(self, scale: str) -> float:
+        """The latent distance one unit of ``scale`` is (1 without :attr:`unit`)."""
+        return 1.0 if self.unit is None else float(self.unit(scale))
 
     def values(self, purpose: str, sig, times: np.ndarray) -> np.ndarray:
         """``sig`` at ``times``, drawing from the purpose's stream and continuing its state."""
@@ -155,12 +168,13 @@ def evaluate_source(src: P.SourceSpec, times: np.ndarray, scale: str, ctx: Laten
         return traj.at(t), None
     if isinstance(src, P.OffsetSource):
         base, follow = evaluate_source(src.source, t, scale, ctx, dim, path + ".source")
+        unit = ctx.latent_unit(scale)
         if isinstance(src.amount, tuple):
             if len(src.amount) != dim:
                 raise GdanceError(f"offset vector has {len(src.amount)} values; scale {scale!r} latents have {dim}")
-            amount = np.stack([ctx.values(f"{path}.amount{i}", a, t) for i, a in enumerate(src.amount)], axis=1)
-        else:
-            amount = ctx.values(path + ".amount", src.amount, t)[:, None]
+            amount = np.stack([ctx.values(f"{path}.amount{i}", a, t) for i, a in enumerate(src.amount)], axis=1) * unit
+        else:  # along the diagonal: a length of amount units
+            amount = ctx.values(path + ".amount", src.amount, t)[:, None] * (unit / np.sqrt(dim))
         return navigate.offset_trajectory(base, np.broadcast_to(amount, base.shape)), follow
     if isinstance(src, P.InterpolateSource):
         a, _ = evaluate_source(src.a, t, scale, ctx, dim, path + ".a")
@@ -171,8 +185,9 @@ def evaluate_source(src: P.SourceSpec, times: np.ndarray, scale: str, ctx: Laten
         origin, _ = evaluate_source(src.origin, t, scale, ctx, dim, path + ".origin")
         if e == 0:
             return origin, None
-        step = ctx.values(path + ".step", src.step, t)
-        limit = None if src.limit is None else ctx.values(path + ".limit", src.limit, t)
+        unit = ctx.latent_unit(scale)
+        step = ctx.values(path + ".step", src.step, t) * unit
+        limit = None if src.limit is None else ctx.values(path + ".limit", src.limit, t) * unit
         # The walk is an offset around the origin, which may itself move (a followed voice);
         # continued from the last block's position, velocity and acceleration.
         walk = navigate.random_walk_chunk(ctx.carried(path), e, step, ctx.rngs(path + ".walk"), dim,
