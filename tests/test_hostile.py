@@ -234,3 +234,19 @@ def test_the_memory_budget_can_be_set_and_the_api_checks_seeds(files, monkeypatc
     for seed in (-1, 2 ** 63, 1.5, 10 ** 400):
         with pytest.raises(GdanceError, match="seed must be a whole number between 0 and"):
             render_program(program, corpus, seed=seed)
+
+
+def test_midi_files_are_read_within_their_bound(tmp_path):
+    from corpus.errors import GdanceError
+    from engine.rendering.controllers import read_midi_file
+
+    huge = tmp_path / "huge.mid"
+    with open(huge, "wb") as fh:  # a header, a track that says it is 4 GB long, 10 GB of nothing
+        fh.write(b"MThd\x00\x00\x00\x06\x00\x00\x00\x01\x01\xe0MTrk\xff\xff\xff\xff")
+        fh.truncate(10 << 30)
+    t0 = time.monotonic()
+    with pytest.raises(GdanceError, match="MIDI file is too large"):
+        read_midi_file(huge)
+    with pytest.raises(GdanceError, match="MIDI file is too large|not a readable MIDI file"):
+        read_midi_file("/dev/zero")
+    assert time.monotonic() - t0 < SECONDS

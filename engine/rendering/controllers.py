@@ -46,7 +46,7 @@ from corpus.errors import GdanceError
 
 __all__ = [
     "ControllerTimeline", "MessageCounts", "classify_message", "read_midi_file", "write_midi_file",
-    "midi_ticks_per_beat", "snap_to_frames", "RECORD_TEMPO",
+    "midi_ticks_per_beat", "snap_to_frames", "RECORD_TEMPO", "MAX_MIDI_BYTES",
 ]
 
 #: Tempo of files written by :func:`write_midi_file`, microseconds per beat (120 bpm).
@@ -376,6 +376,10 @@ def write_midi_file(path: str | os.PathLike, timeline: ControllerTimeline, fps: 
     return path
 
 
+#: Largest MIDI file read (a day of controller data at 50 messages a second is about 20 MB).
+MAX_MIDI_BYTES = 256 << 20
+
+
 def read_midi_file(path: str | os.PathLike, fps: float | None = None,
                    bound: Collection[tuple[int, int]] | None = None) -> ControllerTimeline:
     """The control changes of a MIDI file as a timeline, following its tempo map.
@@ -387,11 +391,16 @@ def read_midi_file(path: str | os.PathLike, fps: float | None = None,
     ``counts`` (:class:`MessageCounts`). The timeline's ``duration`` is the file's length (its
     last ``end_of_track``). A file that cannot be read raises :class:`GdanceError` naming it.
     """
+    import io
+
     import mido
+
+    from corpus.limits import read_limited
 
     path = Path(path)
     try:
-        mid = mido.MidiFile(str(path))
+        data = read_limited(path, MAX_MIDI_BYTES, "MIDI file")
+        mid = mido.MidiFile(file=io.BytesIO(data))
     except FileNotFoundError:
         raise GdanceError("MIDI file not found", str(path)) from None
     except (OSError, EOFError, ValueError, KeyError, IndexError) as e:
