@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import stat
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Callable
 
 from corpus.catalog import Catalog
@@ -129,8 +128,8 @@ def _expand(score: ast.Score, loaded: Loaded, read, active: list, state: dict) -
             out.append(item)
             continue
 
-        def problem(message: str, expected: str) -> None:
-            loaded.diagnostics.append(diagnostic(loaded.texts, item.pos, message, expected))
+        def problem(message: str, expected: str, pos: ast.Pos = item.pos) -> None:
+            loaded.diagnostics.append(diagnostic(loaded.texts, pos, message, expected))
 
         rule = "a relative path of a .gds file in the score's folder tree (or a folder of " + SCORE_PATH_ENV + ")"
         if os.path.isabs(item.path) or item.path.startswith(("/", "\\")):
