@@ -106,3 +106,44 @@ def test_controllers_of_a_burst_are_coalesced_each_on_its_own():
     assert src.calls == [(0.0, 1, 1, burst(500, 1, 0)[-1][2]), (0.0, 1, 2, burst(500, 2, 3)[-1][2]),
                          (5 / 60, 1, 2, burst(3, 2, 100)[-1][2])]
     assert list(res.timeline) == src.calls
+
+
+def test_an_rtmidi_port_takes_sysex_clock_and_active_sensing_and_counts_them_other(monkeypatch):
+    import sys
+    import types
+
+    from engine.live import midi_ports
+
+    class FakeMidiIn:
+        last = None
+
+        def __init__(self, api, name):
+            FakeMidiIn.last = self
+            self.ignored = None  # rtmidi's default: sysex, timing and active sensing dropped
+
+        def open_virtual_port(self, name):
+            pass
+
+        def ignore_types(self, **kw):
+            self.ignored = kw
+
+        def set_callback(self, cb):
+            self.callback = cb
+
+        def cancel_callback(self):
+            pass
+
+        def close_port(self):
+            pass
+
+        def delete(self):
+            pass
+
+    monkeypatch.setitem(sys.modules, "rtmidi", types.SimpleNamespace(MidiIn=FakeMidiIn, API_UNSPECIFIED=0))
+    with midi_ports._open_rtmidi(None, "burst", True, "gdance-test") as inp:
+        port = FakeMidiIn.last
+        assert port.ignored == {"sysex": False, "timing": False, "active_sense": False}
+        for msg in ([0xF8], [0xFE], [0xF0, 0x7E, 0x01, 0xF7], [0xB0, 1, 64]):
+            port.callback((msg, 0.0), None)
+        kinds = [classify_message(item, {(1, 1)})[0] for item in inp.drain()]
+    assert kinds == ["other", "other", "other", "applied"]
