@@ -49,6 +49,7 @@ Everything is vectorized over events x frames x joints; see :func:`mix` for the 
 from __future__ import annotations
 
 import hashlib
+import math
 from dataclasses import dataclass
 from typing import Iterable, Sequence
 
@@ -62,7 +63,7 @@ from corpus.motion import Motion, Skeleton
 __all__ = ["BasePose", "GrainEvent", "GrainBatch", "Mix", "mix", "batches_from_events", "BASE_RULES"]
 
 #: Accepted values of ``mix(..., base_rule=...)``.
-BASE_RULES = ("remainder", "product")
+BASE_RULES = ("remainder", "product", "hold")
 
 @dataclass(frozen=True)
 class BasePose:
@@ -93,6 +94,20 @@ class BasePose:
     def from_features(cls, features: Features, frame: int = 0) -> "BasePose":
         """The pose of one frame of a take's features (e.g. its first frame)."""
         return cls(features.rotations[frame], float(features.root_height[frame]))
+
+    @classmethod
+    def mean(cls, rotations: Sequence[np.ndarray], heights: Sequence[float], weights: Sequence[float]) -> "BasePose":
+        """The weighted mean of several poses ``(J, 4)`` (each joint on the first pose's
+        hemisphere, then normalized) and heights; one pose is returned as it is."""
+        if len(rotations) == 1:
+            return cls(rotations[0], heights[0])
+        q = np.stack([np.asarray(r, np.float64) for r in rotations])
+        w = np.asarray(weights, np.float64)
+        if not np.all(w >= 0) or w.sum() <= 0:
+            raise ValueError("base pose weights must be >= 0 and not all 0")
+        sign = np.where(np.sum(q * q[:1], axis=-1, keepdims=True) < 0, -1.0, 1.0)
+        mean = np.einsum("k,kjc->jc", w, sign * q)
+        return cls(quat.normalize(mean).astype(np.float32), float(np.dot(w, heights) / w.sum()))
 
     @classmethod
     def rest(cls, num_joints: int, height: float) -> "BasePose":
@@ -254,6 +269,8 @@ class _Batch:
     yaw: np.ndarray        # (E, L) float32
     amount: np.ndarray     # (E, L) float64
     order: np.ndarray      # (E,) canonical rank -> original event index
+    gain: np.ndarray | None = None   # (E,) float64 gain capped at 1 (what a held event weighs)
+    gamma: np.ndarray | None = None  # (E,) float64 running capped gain sum (:func:`_gain_budget`)
 
 
 def _check_batch(k: int, b: GrainBatch, num_joints: int) -> tuple:
@@ -344,7 +361,7 @@ def _canonical_order(starts: np.ndarray, rot, fields, win, gains) -> np.ndarray:
     return order
 
 
-def _prepare(batches: Sequence[GrainBatch], num_joints: int, chain=None) -> list[_Batch]:
+def _prepare(batches: Sequence[GrainBatch], num_joints: int, chain=None, budget: dict | None = None) -> list[_Batch]:
     by_len: dict[int, list[tuple]] = {}
     for k, b in enumerate(batches):
         if not isinstance(b, GrainBatch):
@@ -369,8 +386,9 @@ def _prepare(batches: Sequence[GrainBatch], num_joints: int, chain=None) -> list
         rows = np.ascontiguousarray(rot, dtype=np.float32).reshape(e * length, num_joints * 4)
         order = _canonical_order(starts, rot, fields, win, gains)
         out.append(_Batch(length, starts, rows, fields["root_height"], fields["root_velocity"],
-                          fields["yaw_rate"], amount, order))
+                          fields["yaw_rate"], amount, order, np.minimum(gains, 1.0)))
     _align_events(out, num_joints, chain)
+    _gain_budget(out, {} if budget is None else budget)
     return out
 
 
@@ -446,7 +464,7 @@ def _align_events(batches: list[_Batch], num_joints: int, carry: dict | None = N
 
 # --- the mixer ----------------------------------------------------------------------------
 def mix(num_frames: int, base: BasePose, batches: Sequence[GrainBatch], fps: float,
-        base_rule: str = "remainder") -> Mix:
+        base_rule: str = "hold") -> Mix:
     """Mix grain events onto a timeline of ``num_frames`` frames (see the module docstring).
 
     Parameters
@@ -457,8 +475,13 @@ def mix(num_frames: int, base: BasePose, batches: Sequence[GrainBatch], fps: flo
         :func:`batches_from_events` for a list of :class:`GrainEvent`). Grain frames before
         frame 0 or after ``T - 1`` are dropped; frames with amount 0 contribute nothing.
     fps : frame rate of the timeline (stored in the result; velocities are per second).
-    base_rule : ``"remainder"`` (default; base weight ``max(0, 1 - sum a)``) or ``"product"``
-        (``prod (1 - min(a, 1))``, the paper's sequential-SLERP share).
+    base_rule : what fills the frames the grains leave room in. ``"hold"`` (default): the
+        remainder ``max(0, 1 - sum a)`` goes to the grains held on (:func:`_held`; the base
+        pose only before the first grains), and the jumps where grains enter or leave a thinly
+        covered stretch are inertialized (:func:`_inertialize`). ``"remainder"``: the base
+        pose takes the remainder. ``"product"``: the base pose takes ``prod (1 - min(a, 1))``,
+        the paper's sequential-SLERP share. Where the amounts add up to 1 or more the three
+        give the same bits.
 
     Returns
     -------
@@ -483,13 +506,20 @@ def mix(num_frames: int, base: BasePose, batches: Sequence[GrainBatch], fps: flo
     t_len = int(num_frames)
     j = base.num_joints
     prepared = _prepare(batches, j)
-    return _mix_prepared(t_len, base, prepared, fps, base_rule, None, batches)
+    hold = None
+    if base_rule == "hold":
+        chain = _hold_chain(prepared)
+        hold = {"t0": 0, "budget": {"starts": chain.starts, "gamma": chain.gamma, "before": 0.0}, "offsets": {}}
+    return _mix_prepared(t_len, base, prepared, fps, base_rule, None, batches, hold)
 
 
 def _mix_prepared(t_len: int, base: BasePose, prepared: list[_Batch], fps: float, base_rule: str,
-                  continuity: dict | None, batches=()) -> Mix:
+                  continuity: dict | None, batches=(), hold: dict | None = None) -> Mix:
     """:func:`mix` of validated, signed batches; ``continuity`` (a dict, updated in place)
-    carries the last frame's raw rotations and sign flips from the previous block."""
+    carries the last frame's raw rotations and sign flips from the previous block. ``hold``
+    (``base_rule="hold"``): ``t0``, the block's first frame on the timeline; ``budget``, the
+    start frames (relative to the block) and running gain sums of the events so far
+    (:func:`_budget_at`); ``offsets``, the edges still decaying (updated in place)."""
     j = base.num_joints
 
     # Flat contributions in canonical order: batches by length, events by rank, lags ascending.
@@ -521,7 +551,7 @@ def _mix_prepared(t_len: int, base: BasePose, prepared: list[_Batch], fps: float
 
     # Frame weights: total amount, base weight, normalizer.
     coverage = np.bincount(frames, weights=amount, minlength=t_len)
-    if base_rule == "remainder":
+    if base_rule != "product":  # remainder and hold
         base_w = np.maximum(0.0, 1.0 - coverage)
     else:
         with np.errstate(divide="ignore"):
@@ -564,6 +594,17 @@ def _mix_prepared(t_len: int, base: BasePose, prepared: list[_Batch], fps: float
     side = np.where(side == 0, np.einsum("tjc,jc->tj", ref3, base.rotations), side)
     coef = np.where(side < 0, -base_w[:, None], base_w[:, None])
     acc.reshape(t_len, j * 4)[:] += np.repeat(coef.astype(np.float32), 4, axis=1) * base.rotations.reshape(-1)
+    room = np.zeros(0, np.int64)
+    if hold is not None:
+        # Where the windows leave room (their amounts add up to less than 1) the frame is the
+        # held mix of every grain started so far (:func:`_held`), not the windowed mean.
+        chain = _hold_chain(prepared)
+        early = _early(prepared, t_len, coverage, hold)
+        room = np.flatnonzero((base_w > 0) & ~early)
+        if room.size:
+            fill, fill_h, fill_v, fill_y, base_share = _held(room, _budget_at(hold["budget"], room), room, chain,
+                                                             prepared, base, fps)
+            acc.reshape(t_len, j * 4)[room] = fill
     norm = np.sqrt(np.einsum("tjc,tjc->tj", acc, acc))
     degenerate = norm < 1e-6 * total.astype(np.float32)[:, None]  # contributions cancelled out
     np.divide(acc, np.where(degenerate, np.float32(1), norm)[..., None], out=acc)
@@ -571,6 +612,27 @@ def _mix_prepared(t_len: int, base: BasePose, prepared: list[_Batch], fps: float
         acc[degenerate] = ref3[degenerate]  # keep the reference there
     if not np.all(np.isfinite(norm)):
         raise ValueError(_non_finite_rotations(batches))
+    # Root: the same normalized weights; the base stands still at its height.
+    if k_total:
+        height = np.concatenate(height_l).astype(np.float64)
+        vel = np.concatenate(vel_l).astype(np.float64)
+        yaw = np.concatenate(yaw_l).astype(np.float64)
+    else:
+        height, vel, yaw = np.zeros(0), np.zeros((0, 3)), np.zeros(0)
+    base_h = base_w * base.height
+    num_v = np.stack([np.bincount(frames, weights=amount * vel[:, c], minlength=t_len) for c in range(3)],
+                     axis=-1).astype(np.float64, copy=False)  # (bincount of nothing gives integers)
+    num_y = np.bincount(frames, weights=amount * yaw, minlength=t_len).astype(np.float64, copy=False)
+    share = base_w / total
+    root_height = (np.bincount(frames, weights=amount * height, minlength=t_len) + base_h) / total
+    root_velocity = num_v / total[:, None]
+    yaw_rate = num_y / total
+    if room.size:  # the held mix's root, where it plays
+        root_height[room], root_velocity[room], yaw_rate[room], share[room] = fill_h, fill_v, fill_y, base_share
+    if hold is not None:  # inertialize the jumps where a thin stretch begins or a grain enters one
+        _hold_edges(t_len, base, prepared, fps, hold, chain, coverage, early, acc, root_height, root_velocity,
+                    yaw_rate)
+
     # Hemisphere continuity along time (quat.make_continuous, continued from the last block).
     prev = None if continuity is None else continuity.get("raw")
     if t_len:
@@ -594,25 +656,13 @@ def _mix_prepared(t_len: int, base: BasePose, prepared: list[_Batch], fps: float
             continuity["raw"], continuity["flip"] = raw_last, flip[-1].copy()
     rotations = acc
 
-    # Root: the same normalized weights; the base stands still at its height.
-    if k_total:
-        height = np.concatenate(height_l).astype(np.float64)
-        vel = np.concatenate(vel_l).astype(np.float64)
-        yaw = np.concatenate(yaw_l).astype(np.float64)
-    else:
-        height, vel, yaw = np.zeros(0), np.zeros((0, 3)), np.zeros(0)
-    root_height = (np.bincount(frames, weights=amount * height, minlength=t_len) + base_w * base.height) / total
-    root_velocity = np.stack([np.bincount(frames, weights=amount * vel[:, c], minlength=t_len) for c in range(3)],
-                             axis=-1) / total[:, None]
-    yaw_rate = np.bincount(frames, weights=amount * yaw, minlength=t_len) / total
-
     return Mix(
         rotations=rotations,
         root_height=root_height.astype(np.float32),
         root_velocity=root_velocity.astype(np.float32),
         yaw_rate=yaw_rate.astype(np.float32),
         weight=coverage.astype(np.float32),
-        base_weight=(base_w / total).astype(np.float32),
+        base_weight=share.astype(np.float32),
         fps=float(fps),
     )
 
@@ -626,6 +676,344 @@ def _non_finite_rotations(batches: Sequence[GrainBatch]) -> str:
     return "mixed rotations are not finite"
 
 
+# --- holding and inertialization (base_rule="hold") ------------------------------------------
+#: Seconds over which the jump at a grain's entry or exit into a thinly covered stretch
+#: decays to nothing (raised cosine): the inertialization time.
+HOLD_BLEND_S = 0.5
+#: Seconds over which a held grain's root velocity and yaw rate ease out to standing still
+#: after its last frame (raised cosine): a dancer holding a pose coasts to rest instead of
+#: gliding or spinning on.
+HOLD_EASE_S = 0.3
+
+
+def _cosine_fall(n: int) -> np.ndarray:
+    """``(n + 1,)`` values of ``(1 + cos(pi k / n)) / 2`` for ``k = 0 .. n``: 1 down to 0.
+
+    Tables of whole frame counts (``math.cos`` on Python floats), so a frame's value never
+    depends on how many frames a block holds."""
+    return np.array([0.5 * (1.0 + math.cos(math.pi * k / n)) for k in range(n + 1)])
+
+
+@dataclass
+class _Chain:
+    """Every event of the prepared batches in chain order (start, then length, then rank)."""
+
+    starts: np.ndarray   # (N,) int64 start frames (relative to the block)
+    lengths: np.ndarray  # (N,) int64
+    batch: np.ndarray    # (N,) batch index
+    event: np.ndarray    # (N,) event index in its batch (original order)
+    gain: np.ndarray     # (N,) float64 gain, capped at 1
+    gamma: np.ndarray    # (N,) float64 running gain sum at the end of the event's start frame
+
+
+def _chain_order(batches: Sequence[_Batch]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(starts, batch, event)`` of every event in chain order: by start frame, ties by
+    batch (ascending length) and canonical rank -- the order of :func:`_align_events`."""
+    if not batches:
+        z = np.zeros(0, np.int64)
+        return z, z.copy(), z.copy()
+    starts = np.concatenate([b.starts[b.order] for b in batches])
+    which = np.concatenate([np.full(b.order.size, bi, np.int64) for bi, b in enumerate(batches)])
+    event = np.concatenate([b.order for b in batches]).astype(np.int64)
+    chain = np.lexsort((np.arange(starts.size), starts))
+    return starts[chain].astype(np.int64), which[chain], event[chain]
+
+
+def _gain_budget(batches: list[_Batch], carry: dict) -> None:
+    """Give every event its running gain sum ``gamma`` (``_Batch.gamma``): the capped gains
+    of all events in chain order up to and including the last one with the same start frame,
+    a sequential cumulative sum continued from ``carry["total"]`` (updated), so events added
+    block by block get the bits of one call."""
+    starts, which, event = _chain_order(batches)
+    if starts.size == 0:
+        return
+    g = _gather(batches, "gain", which, event)
+    run = np.cumsum(np.concatenate([[float(carry.get("total", 0.0))], g]))[1:]
+    layer_end = np.searchsorted(starts, starts, side="right") - 1
+    gam = run[layer_end]
+    carry["total"] = float(run[-1])
+    for bi, b in enumerate(batches):
+        sel = which == bi
+        out = np.empty(b.starts.size)
+        out[event[sel]] = gam[sel]
+        b.gamma = out
+
+
+def _gather(batches: Sequence[_Batch], name: str, which: np.ndarray, event: np.ndarray) -> np.ndarray:
+    """``getattr(batch, name)[event]`` for every (batch, event) pair, as one float64 array."""
+    out = np.zeros(which.size)
+    for bi, b in enumerate(batches):
+        sel = which == bi
+        out[sel] = getattr(b, name)[event[sel]]
+    return out
+
+
+def _hold_chain(batches: Sequence[_Batch]) -> _Chain:
+    starts, which, event = _chain_order(batches)
+    lengths = np.array([b.length for b in batches], np.int64)[which] if starts.size else np.zeros(0, np.int64)
+    return _Chain(starts, lengths, which, event, _gather(batches, "gain", which, event),
+                  _gather(batches, "gamma", which, event))
+
+
+def _budget_at(budget: dict, frames: np.ndarray) -> np.ndarray:
+    """Running gain sum of every event started at or before each frame (``budget``: sorted
+    ``starts`` and their ``gamma``, and ``before``, the sum of the events before those)."""
+    idx = np.searchsorted(budget["starts"], frames, side="right") - 1
+    return np.where(idx >= 0, budget["gamma"][np.maximum(idx, 0)] if budget["gamma"].size else 0.0,
+                    budget["before"])
+
+
+def _held(frames: np.ndarray, budget_sum: np.ndarray, limit: np.ndarray, chain: _Chain,
+          batches: Sequence[_Batch], base: BasePose, fps: float):
+    """The held material at ``frames``: each event started at or before ``limit`` gives its
+    frame at that time (its last frame once it has ended) with weight ``gain - (the gains of
+    the events that started after it)``, where positive; the base pose has weight
+    ``1 - (every started event's gain)``, where positive.
+
+    Returns ``(rotations (n, J*4) float32 unit, height (n,), velocity (n, 3), yaw (n,),
+    base share (n,))``. A held event's velocity and yaw rate ease out over
+    :data:`HOLD_EASE_S` after its last frame. Every sum runs in chain order per frame.
+    """
+    n, j = frames.size, base.num_joints
+    # Candidates per frame: events started by `limit` whose running sum lies within one gain
+    # of the frame's sum (a larger gap means later events used up their whole gain).
+    hi = np.searchsorted(chain.starts, limit, side="right")
+    lo = np.searchsorted(chain.gamma, budget_sum - 1.0, side="right")
+    counts = np.maximum(hi - lo, 0)
+    row = np.repeat(np.arange(n), counts)
+    first = np.repeat(lo - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts) if n else np.zeros(0, np.int64)
+    ev = first + np.arange(row.size)
+    w = chain.gain[ev] - (budget_sum[row] - chain.gamma[ev])
+    keep = w > 0
+    row, ev, w = row[keep], ev[keep], w[keep]
+    lag = frames[row] - chain.starts[ev]
+    beyond = lag - (chain.lengths[ev] - 1)  # frames past the event's last frame (> 0: held)
+    lag = np.clip(lag, 0, chain.lengths[ev] - 1)
+    ease_n = max(1, round(HOLD_EASE_S * fps))
+    ease = _cosine_fall(ease_n)[np.clip(beyond, 0, ease_n)]
+    rot = np.zeros((n, j * 4), np.float32)
+    height = np.zeros(row.size)
+    vel = np.zeros((row.size, 3))
+    yaw = np.zeros(row.size)
+    for bi, b in enumerate(batches):
+        sel = np.flatnonzero(chain.batch[ev] == bi)
+        if sel.size == 0:
+            continue
+        e = chain.event[ev[sel]]
+        cols = e * b.length + lag[sel]
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(row[sel], minlength=n))])
+        mat = sp.csr_matrix((w[sel].astype(np.float32), cols, indptr), shape=(n, b.rot.shape[0]))
+        rot += mat @ b.rot
+        height[sel] = b.height[e, lag[sel]]
+        vel[sel] = b.vel[e, lag[sel]] * ease[sel, None]
+        yaw[sel] = b.yaw[e, lag[sel]] * ease[sel]
+    base_w = np.maximum(0.0, 1.0 - budget_sum)
+    total = np.bincount(row, weights=w, minlength=n) + base_w
+    r3 = rot.reshape(n, j, 4)
+    bq = base.rotations
+    side = r3[..., 0] * bq[:, 0] + r3[..., 1] * bq[:, 1] + r3[..., 2] * bq[:, 2] + r3[..., 3] * bq[:, 3]
+    coef = np.where(side < 0, -base_w[:, None], base_w[:, None]).astype(np.float32)
+    r3 += coef[..., None] * bq[None]
+    norm = np.sqrt(r3[..., 0] ** 2 + r3[..., 1] ** 2 + r3[..., 2] ** 2 + r3[..., 3] ** 2)
+    bad = norm < 1e-6 * total.astype(np.float32)[:, None]  # contributions cancelled: the base
+    r3 /= np.where(bad, np.float32(1), norm)[..., None]
+    if bad.any():
+        r3[bad] = np.broadcast_to(bq, r3.shape)[bad]
+    h = (np.bincount(row, weights=w * height, minlength=n) + base_w * base.height) / total
+    v = np.stack([np.bincount(row, weights=w * vel[:, c], minlength=n) for c in range(3)], axis=-1) / total[:, None]
+    y = np.bincount(row, weights=w * yaw, minlength=n) / total
+    return rot, h, v, y, base_w / total
+
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product, written out elementwise (the same bits for any array size)."""
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def _early(prepared: Sequence[_Batch], t_len: int, coverage: np.ndarray, hold: dict) -> np.ndarray:
+    """``(T,)`` bool: the frames of the fade-in, before the timeline is first covered (sum of
+    amounts 1 or more) and up to the peak of the first window of a grain with a gain; there
+    the base pose takes the remainder. ``hold["early"]`` carries it across blocks."""
+    out = np.zeros(t_len, bool)
+    if not hold.get("early", True) or t_len == 0:
+        return out
+    end = t_len
+    covered = np.flatnonzero(coverage >= 1.0)
+    if covered.size:
+        end = int(covered[0])
+    for b in prepared:
+        heard = b.gain > 0
+        if heard.any():  # the frame after a window's peak (its first largest amount)
+            end = min(end, int((b.starts[heard] + np.argmax(b.amount[heard], axis=1)).min()) + 1)
+    end = max(end, 0)
+    out[:end] = True
+    hold["early"] = end >= t_len
+    return out
+
+
+#: What a frame is for the holding mixer: in the fade-in, covered by the windows, or held.
+_EARLY, _COVERED, _HELD = 0, 1, 2
+
+
+def _edges(prepared: Sequence[_Batch], t_len: int, t0: int, kind: np.ndarray,
+           kind_before: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frames (relative, sorted, absolute frame 1 on) where the mix jumps and a held frame is
+    involved: a held frame after a frame of another kind, a frame of another kind after a held
+    one, or a grain with a gain entering a held stretch. Returns ``(frames, kind of the frame
+    before each)``; ``kind_before``: the kind of frame -1."""
+    before = np.concatenate([[kind_before], kind[:-1]]) if t_len else np.zeros(0, np.int8)
+    entry = np.zeros(t_len, bool)
+    for b in prepared:
+        entry[b.starts[(b.gain > 0) & (b.starts >= 0) & (b.starts < t_len)]] = True
+    held = kind == _HELD
+    jump = ((held | (before == _HELD)) & (kind != before)) | (held & (before == _HELD) & entry)
+    e = np.flatnonzero(jump)
+    e = e[e + t0 >= 1]
+    return e, before[e]
+
+
+def _before_edges(edges: np.ndarray, kind_before: np.ndarray, prepared: Sequence[_Batch], chain: _Chain,
+                  budget: dict, base: BasePose, fps: float):
+    """The mix at each edge frame as the frame before made it: the held mix without the grains
+    entering at the edge (:func:`_held` with the running gain sum of the frame before) after a
+    held frame; else the windowed mean of the grains sounding on the frame before (one leaving
+    at the edge on its last frame), with the base pose taking the remainder after a frame of
+    the fade-in. ``(rotations (n, J, 4) float64 unit, height, velocity, yaw)``."""
+    n, j = edges.size, base.num_joints
+    acc = np.zeros((n, j * 4), np.float32)
+    cov = np.zeros(n)
+    num_h, num_v, num_y = np.zeros(n), np.zeros((n, 3)), np.zeros(n)
+    windowed = kind_before != _HELD
+    for b in prepared:
+        o = b.order
+        s_sorted = b.starts[o]                                    # canonical order is by start
+        lo = np.searchsorted(s_sorted, edges - b.length, side="left")
+        hi = np.searchsorted(s_sorted, edges - 1, side="right")   # started before the edge frame
+        counts = np.where(windowed, np.maximum(hi - lo, 0), 0)
+        if not counts.any():
+            continue
+        ei = np.repeat(np.arange(n), counts)
+        rank = np.repeat(lo - np.concatenate([[0], np.cumsum(counts)[:-1]]), counts) + np.arange(ei.size)
+        e = o[rank]
+        lag = np.minimum(edges[ei] - b.starts[e], b.length - 1)  # a leaving grain on its last frame
+        am = b.amount[e, lag]
+        keep = am > 0
+        e, ei, lag, am = e[keep], ei[keep], lag[keep], am[keep]
+        indptr = np.concatenate([[0], np.cumsum(np.bincount(ei, minlength=n))])
+        acc += sp.csr_matrix((am.astype(np.float32), e * b.length + lag, indptr), shape=(n, b.rot.shape[0])) @ b.rot
+        cov += np.bincount(ei, weights=am, minlength=n)
+        num_h += np.bincount(ei, weights=am * b.height[e, lag], minlength=n)
+        for c in range(3):
+            num_v[:, c] += np.bincount(ei, weights=am * b.vel[e, lag, c], minlength=n)
+        num_y += np.bincount(ei, weights=am * b.yaw[e, lag], minlength=n)
+    rot = acc.reshape(n, j, 4).astype(np.float64)
+    rest = np.where(kind_before == _EARLY, np.maximum(0.0, 1.0 - cov), 0.0)  # the fade-in's base
+    bq = base.rotations.astype(np.float64)
+    side = np.sum(rot * bq[None], axis=-1)
+    rot += np.where(side < 0, -rest[:, None], rest[:, None])[..., None] * bq[None]
+    total = cov + rest
+    norm = np.sqrt(np.sum(rot * rot, axis=-1, keepdims=True))
+    held = ~windowed | (total <= 0) | np.any(norm[..., 0] < 1e-6 * total[:, None], axis=1)
+    rot /= np.where(norm > 0, norm, 1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        height = (num_h + rest * base.height) / total
+        vel, yaw = num_v / total[:, None], num_y / total
+    if held.any():
+        k = np.flatnonzero(held)
+        hr, hh, hv, hy, _ = _held(edges[k], _budget_at(budget, edges[k] - 1), edges[k] - 1, chain, prepared, base,
+                                  fps)
+        rot[k] = hr.reshape(-1, j, 4)
+        height[k], vel[k], yaw[k] = hh, hv, hy
+    return rot, height, vel, yaw
+
+
+def _inertialize(t0: int, t_len: int, rot: np.ndarray, height: np.ndarray, vel: np.ndarray, yaw: np.ndarray,
+                 new: dict, carry: dict, fps: float) -> None:
+    """Add the offsets of the edges (``new`` and those ``carry`` holds from earlier blocks) to
+    frames ``t0 .. t0 + t_len - 1`` in place, and keep in ``carry`` the edges still decaying
+    after them.
+
+    An edge at frame ``e`` with rotation jump ``D`` (per joint, ``mix before * conj(mix)``)
+    and root jumps turns frame ``e + d`` into ``nlerp(1, D, f(d)) * q`` (and adds ``f(d)``
+    times the root jumps), ``f`` falling from 1 to 0 over :data:`HOLD_BLEND_S`. The newest
+    edge's offset is applied first, so at an edge frame the offsets of the earlier edges act
+    on the mix as it was before the edge: every frame continues the one before it.
+    """
+    n_blend = max(1, round(HOLD_BLEND_S * fps))
+    fall = _cosine_fall(n_blend)[:n_blend]
+    keys = ("frame", "rot", "height", "vel", "yaw")
+    if carry.get("frame") is not None and carry["frame"].size:
+        ed = {k: np.concatenate([carry[k], new[k]]) for k in keys}
+    else:
+        ed = new
+    if ed["frame"].size == 0:
+        carry.update({k: v[:0] for k, v in ed.items()})
+        return
+    # Every (frame, edge) pair, by frame and newest edge first; rank r: the r-th offset of a frame.
+    lag = np.arange(n_blend)
+    row = (ed["frame"] - t0)[:, None] + lag[None]
+    inside = (row >= 0) & (row < t_len)
+    edge, d = np.nonzero(inside)
+    row = row[edge, d]
+    srt = np.lexsort((d, row))
+    edge, d, row = edge[srt], d[srt], row[srt]
+    first = np.concatenate([[True], row[1:] != row[:-1]]) if row.size else np.zeros(0, bool)
+    start = np.maximum.accumulate(np.where(first, np.arange(row.size), 0)) if row.size else row
+    rank = np.arange(row.size) - start
+    f = fall[d]
+    touched = row[first]
+    slot = np.full(t_len, -1, np.int64)
+    slot[touched] = np.arange(touched.size)
+    r3 = rot[touched]  # float32: a tenth of the time of float64 here, and offsets need no more
+    for r in range(int(rank.max()) + 1 if rank.size else 0):
+        sel = np.flatnonzero(rank == r)
+        fr = f[sel].astype(np.float32)[:, None]
+        part = ed["rot"][edge[sel]] * fr[..., None]
+        part[..., 0] += 1.0 - fr
+        part /= np.sqrt(part[..., 0] ** 2 + part[..., 1] ** 2 + part[..., 2] ** 2 + part[..., 3] ** 2)[..., None]
+        k = slot[row[sel]]
+        r3[k] = _qmul(part, r3[k])
+    if touched.size:
+        rot[touched] = r3 / np.sqrt(r3[..., 0] ** 2 + r3[..., 1] ** 2 + r3[..., 2] ** 2 + r3[..., 3] ** 2)[..., None]
+    # The root jumps, summed per frame in the same order (newest first).
+    height[touched] += np.bincount(row, weights=f * ed["height"][edge], minlength=t_len)[touched]
+    yaw[touched] += np.bincount(row, weights=f * ed["yaw"][edge], minlength=t_len)[touched]
+    for c in range(3):
+        vel[touched, c] += np.bincount(row, weights=f * ed["vel"][edge, c], minlength=t_len)[touched]
+    live = ed["frame"] + n_blend - 1 >= t0 + t_len
+    carry.update({k: ed[k][live] for k in keys})
+
+
+def _hold_edges(t_len: int, base: BasePose, prepared: Sequence[_Batch], fps: float, hold: dict, chain: _Chain,
+                coverage: np.ndarray, early: np.ndarray, rot: np.ndarray, height: np.ndarray, vel: np.ndarray,
+                yaw: np.ndarray) -> None:
+    """Inertialize the mixed block in place: find its edges (:func:`_edges`), measure each
+    jump (the mix before the edge, :func:`_before_edges`, against the mix), and let every
+    jump decay from the edge on (:func:`_inertialize`)."""
+    t0 = int(hold["t0"])
+    j = base.num_joints
+    kind = np.where(coverage >= 1.0, _COVERED, np.where(early, _EARLY, _HELD)).astype(np.int8)
+    kind_before = hold.get("kind", _EARLY)  # of frame -1 (the block before; the first: nothing)
+    edges, before = _edges(prepared, t_len, t0, kind, kind_before)
+    if t_len:
+        hold["kind"] = int(kind[-1])
+    if edges.size:
+        br, bh, bv, by = _before_edges(edges, before, prepared, chain, hold["budget"], base, fps)
+        p = rot[edges].astype(np.float64)
+        p[..., 1:] *= -1.0  # the conjugate
+        dq = _qmul(br, p)
+        dq = np.where(dq[..., :1] < 0, -dq, dq).astype(np.float32)
+        new = {"frame": edges + t0, "rot": dq, "height": bh - height[edges], "vel": bv - vel[edges],
+               "yaw": by - yaw[edges]}
+    else:
+        new = {"frame": np.zeros(0, np.int64), "rot": np.zeros((0, j, 4), np.float32), "height": np.zeros(0),
+               "vel": np.zeros((0, 3)), "yaw": np.zeros(0)}
+    _inertialize(t0, t_len, rot, height, vel, yaw, new, hold["offsets"], fps)
+
+
 # --- block by block ---------------------------------------------------------------------
 class MixStream:
     """One dancer's timeline mixed block by block, bit-identical to one :func:`mix` call.
@@ -635,11 +1023,14 @@ class MixStream:
     events that overlap them and forgets the events that end before ``b``. What is carried
     from block to block: the events still sounding (signed, in canonical order), the
     hemisphere chain's last event and sign (:func:`_align_events`), and the last frame's raw
-    rotations and sign flips (continuity along time). Every per-frame sum runs over the same
+    rotations and sign flips (continuity along time). With ``base_rule="hold"`` also: the
+    events still held (until later events have used up their gain), the running gain sum
+    (:func:`_gain_budget`) with the start frames and sums still needed, and the edges whose
+    offsets are still decaying (:func:`_inertialize`). Every per-frame sum runs over the same
     contributions in the same canonical order as in one call, so each frame has the same bits.
     """
 
-    def __init__(self, base: BasePose, fps: float, base_rule: str = "remainder"):
+    def __init__(self, base: BasePose, fps: float, base_rule: str = "hold"):
         if base_rule not in BASE_RULES:
             raise ValueError(f"base_rule must be one of {', '.join(BASE_RULES)}, got {base_rule!r}")
         self.base = base
@@ -648,14 +1039,22 @@ class MixStream:
         self.groups: dict[int, dict[str, np.ndarray]] = {}
         self.chain: dict = {}
         self.continuity: dict = {}
+        self.budget: dict = {}  # the running gain sum's carry
+        self.history = {"starts": np.zeros(0, np.int64), "gamma": np.zeros(0), "before": 0.0}
+        self.hold: dict = {"offsets": {}}  # the fade-in flag, the last frame's kind, decaying edges
 
     def add(self, batches: Sequence[GrainBatch]) -> None:
         """Add events (any lengths); they must start at or after every event added before."""
         j = self.base.num_joints
-        for b in _prepare(batches, j, self.chain):
+        prepared = _prepare(batches, j, self.chain, self.budget)
+        chain = _hold_chain(prepared)
+        self.history = {"starts": np.concatenate([self.history["starts"], chain.starts]),
+                        "gamma": np.concatenate([self.history["gamma"], chain.gamma]),
+                        "before": self.history["before"]}
+        for b in prepared:
             length = b.length
             new = {"starts": b.starts, "rot": b.rot.reshape(-1, length, j * 4), "height": b.height, "vel": b.vel,
-                   "yaw": b.yaw, "amount": b.amount, "order": b.order}
+                   "yaw": b.yaw, "amount": b.amount, "gain": b.gain, "gamma": b.gamma, "order": b.order}
             g = self.groups.get(length)
             if g is None or g["starts"].size == 0:
                 self.groups[length] = new  # kept as it is, with its canonical order (no copy)
@@ -668,22 +1067,45 @@ class MixStream:
     def mix(self, a: int, b: int) -> Mix:
         """Frames ``a .. b - 1`` of the timeline (a :class:`Mix` of ``b - a`` frames)."""
         j = self.base.num_joints
+        hold = self.base_rule == "hold"
+        spent = _budget_at(self.history, np.array([a - 1]))[0] if hold else 0.0
+
+        def live(g: dict, length: int) -> np.ndarray:
+            if not hold:  # still sounding
+                return g["starts"] + length > a
+            # sounding, leaving at frame a (an edge), or still held: a later event's gain can
+            # only use up more of it, so one not held at frame a - 1 is never held again
+            return (g["starts"] + length >= a) | (g["gain"] - (spent - g["gamma"]) > 0)
+
         prepared = []
         for length in sorted(self.groups):
             g = self.groups[length]
-            live = g["starts"] + length > a
-            if not live.all():
+            keep = live(g, length)
+            if not keep.all():
                 g = _in_order(g)
-                live = g["starts"] + length > a
-                g = {k: v[live] for k, v in g.items() if k != "order"}
+                keep = live(g, length)
+                g = {k: v[keep] for k, v in g.items() if k != "order"}
                 g["order"] = np.arange(g["starts"].size)
                 self.groups[length] = g
             e = g["starts"].size
             if e == 0:
                 continue
             prepared.append(_Batch(length, g["starts"] - a, g["rot"].reshape(e * length, j * 4), g["height"],
-                                   g["vel"], g["yaw"], g["amount"], g["order"]))
-        return _mix_prepared(b - a, self.base, prepared, self.fps, self.base_rule, self.continuity)
+                                   g["vel"], g["yaw"], g["amount"], g["order"], g["gain"], g["gamma"]))
+        state = None
+        if hold:
+            h = self.history
+            state = self.hold
+            state["t0"] = a
+            state["budget"] = {"starts": h["starts"] - a, "gamma": h["gamma"], "before": h["before"]}
+        out = _mix_prepared(b - a, self.base, prepared, self.fps, self.base_rule, self.continuity, (), state)
+        if hold:  # later blocks look up the running sum from frame b - 1 on
+            h = self.history
+            old = h["starts"] < b - 1
+            if old.any():
+                self.history = {"starts": h["starts"][~old], "gamma": h["gamma"][~old],
+                                "before": float(h["gamma"][old][-1])}
+        return out
 
 
 def _in_order(g: dict) -> dict:

@@ -528,13 +528,15 @@ class StreamRender:
                 continue
             sources.append((ev, grains))
         if ds.mixer is None:
-            # The base pose: the first grain heard at frame 0 (in voice order), else the
-            # corpus's first frame -- fixed at frame 0, so it never depends on later events.
+            # The base pose: the first frames of the grains heard at frame 0, mixed with their
+            # amounts there (the pose the mix starts from), else the corpus's first frame --
+            # fixed at frame 0, so it never depends on later events.
             base = BasePose(self.corpus.full_rotations()[0], float(self.corpus.root_height[0]))
-            for ev, g in sources:
-                if ev.frames[0] == 0:
-                    base = BasePose(self._full_pose(ev, g), float(g.root_height[0, 0]))
-                    break
+            first = [(ev, g) for ev, g in sources if ev.frames[0] == 0]
+            if first:
+                base = BasePose.mean([self._full_pose(ev, g) for ev, g in first],
+                                     [float(g.root_height[0, 0]) for _, g in first],
+                                     [float(ev.gains[0]) * float(ev.windows[0, 0]) for ev, _ in first])
             ds.base = base
             # Only the animated joints are mixed: the others hold the base pose (below).
             ds.mixer = MixStream(BasePose(base.rotations[self._anim], base.height), self.fps)
