@@ -211,3 +211,25 @@ def test_every_example_of_the_music_page_renders(kind, body):
     dancers = engine.render(program, duration=3)
     (m,) = dancers.values()
     assert m.num_frames == 150 and np.ptp(m.rotations, axis=0).max() > 0.05  # it moves
+
+
+def test_the_salsa_duet_moves_with_the_musics_loudness():
+    """scores/salsa.gds binds density and gain to the loudness: the dancers' motion energy (sum
+    of joint speeds, both dancers) follows it over 1-second windows with Pearson r >= 0.5."""
+    from corpus.fk import figure_height, fk_motion
+    from engine.views.report import joint_speeds
+
+    score = ROOT / "scores" / "salsa.gds"
+    program = engine.load_score(score)
+    dancers = engine.render(program)
+    energy = 0
+    for m in dancers.values():
+        energy = energy + joint_speeds(fk_motion(m), m.fps, figure_height(m.skeleton)).sum(axis=1)
+    fps = program.fps
+    w = int(fps)
+    k = energy.shape[0] // w
+    e = energy[:k * w].reshape(k, w).mean(axis=1)
+    t = (np.arange(k * w) + 0.5) / fps + program.music.start
+    loud = analyze(program.music.path).feature("loudness", t).reshape(k, w).mean(axis=1)
+    r = np.corrcoef(e, loud)[0, 1]
+    assert r >= 0.5, r
