@@ -13,7 +13,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("check", help="check scores (syntax and meaning) against the corpus catalog",
                        description="Check each score: syntax, names, units, time ranges and value ranges, "
                                    "against the catalog of the corpus the score names. Errors print as "
-                                   "file:line:col: message. Exit code 0 clean, 1 meaning errors, 2 syntax errors.")
+                                   "file:line:col: message, warnings as file:line:col: warning: message (they "
+                                   "do not fail the check). Exit code 0 clean, 1 meaning errors, 2 syntax errors.")
     p.add_argument("scores", nargs="+", metavar="SCORE.gds", help="score files")
     p.add_argument("--corpus", metavar="PATH|default", default=None,
                    help="check against this corpus instead of the one the score's corpus line names")
@@ -60,6 +61,8 @@ def cmd_check(args: argparse.Namespace) -> int:
         except GdanceError as e:
             rc = max(rc, _report("check", e))
             continue
+        for w in getattr(prog, "warnings", ()):  # warnings never fail the check
+            print(w.render(), file=sys.stderr)
         if not args.quiet:
             voices = sum(len(d.voices) for d in prog.dancers)
             print(f"{path}: ok ({len(prog.dancers)} dancer{'s' * (len(prog.dancers) != 1)}, "

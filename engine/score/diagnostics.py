@@ -20,10 +20,13 @@ from dataclasses import dataclass
 
 from corpus.errors import GdanceError
 
-__all__ = ["Diagnostic", "ScoreError", "SYNTAX", "MEANING", "caret_lines", "words"]
+__all__ = ["Diagnostic", "ScoreError", "SYNTAX", "MEANING", "WARNING", "caret_lines", "words"]
 
 SYNTAX = "syntax"
 MEANING = "meaning"
+#: Not an error: the score checks and renders, but may not do what its author expects
+#: (``file:line:col: warning: message``; :attr:`engine.score.ScoreProgram.warnings`).
+WARNING = "warning"
 
 #: Longest stretch of a source line shown around the caret (long lines are cut with "...").
 _SHOW = 100
@@ -52,8 +55,10 @@ class Diagnostic:
         return ":".join(parts)
 
     def render(self) -> str:
-        """``file:line:col: message``, then the line with a caret, then what was expected."""
-        out = [f"{self.location()}: {self.message}"]
+        """``file:line:col: message`` (``warning: message`` for a warning), then the line with a
+        caret, then what was expected."""
+        tag = "warning: " if self.kind == WARNING else ""
+        out = [f"{self.location()}: {tag}{self.message}"]
         out.extend(self.detail_lines())
         return "\n".join(out)
 

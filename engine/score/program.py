@@ -319,6 +319,9 @@ class ScoreProgram:
     personal_space: float | None = None
     #: The recording the score dances to (``music "..." from T``), or None.
     music: MusicSpec | None = None
+    #: What the checker warns about (:data:`engine.score.diagnostics.WARNING` diagnostics): the
+    #: score renders, but perhaps not as meant (e.g. windows that leave frames thinly covered).
+    warnings: tuple = ()
 
     def voices(self) -> list[VoiceProgram]:
         return [v for d in self.dancers for v in d.voices]

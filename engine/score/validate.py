@@ -15,6 +15,7 @@ reference cycles between voices, and that voices that follow each other share a 
 
 from __future__ import annotations
 
+import dataclasses
 import difflib
 import math
 import os
@@ -27,7 +28,7 @@ from engine.score.windows import window_params
 
 from . import ast
 from . import program as P
-from .diagnostics import Diagnostic, ScoreError, words
+from .diagnostics import WARNING, Diagnostic, ScoreError, words
 from .loading import Loaded, diagnostic
 from .params import (
     ANGLE,
@@ -85,11 +86,60 @@ class _Checker:
         self.dancer_nodes: dict[str, ast.Dancer] = {}
         self.voice_scale: dict[str, str | None] = {}
         self.edges: dict[str, list] = {}  # voice -> [(followed voice, position of the reference)]
+        self.warnings: list[Diagnostic] = []
+        self.rate_nodes: dict[str, object] = {}  # voice -> the setting that gives its rate (or the voice)
 
     # -- reporting
     def error(self, node, message: str, expected: str | None = None) -> None:
         pos = node.pos if hasattr(node, "pos") else node
         self.diags.append(diagnostic(self.loaded.texts, pos, message, expected))
+
+    def warn(self, node, message: str, expected: str | None = None) -> None:
+        pos = node.pos if hasattr(node, "pos") else node
+        d = diagnostic(self.loaded.texts, pos, message, expected)
+        self.warnings.append(Diagnostic(d.message, d.path, d.line, d.column, d.source_line, d.expected, WARNING))
+
+    def coverage_warnings(self, prog: P.ScoreProgram) -> None:
+        """Warn where a sounding voice's windows can leave frames uncovered or thinly covered
+        (:mod:`engine.score.coverage`): at its widest spacing of onsets, the sum of its window
+        amounts falls below 1 on some frames. Voices that share the setting and the numbers
+        share one warning."""
+        from .coverage import voice_coverage
+
+        found: dict[tuple, list[str]] = {}
+        nodes: dict[tuple, object] = {}
+        for d in prog.dancers:
+            heard = {m.voice for m in d.mix if m.weight.bounds()[1] > 0}
+            for v in d.voices:
+                node = self.rate_nodes.get(v.qualname)
+                if v.name not in heard or node is None:
+                    continue
+                cov = voice_coverage(v, self.fps)
+                if cov is None or cov.least >= 1.0:
+                    continue
+                jitter = v.jitter.bounds()[1]
+                key = (id(node), v.grain_frames, v.window.family, cov, jitter if jitter > 0 else 0.0)
+                found.setdefault(key, []).append(v.qualname)
+                nodes[key] = node
+        for key, names in found.items():
+            _, length, family, cov, jitter = key
+            who = f"voice {names[0]}" if len(names) == 1 else f"voices {words(names, 'and')}"
+            rate = f"at {cov.density:.3g} grains/s" if cov.density is not None else "between its farthest onsets"
+            if jitter > 0:
+                rate += f" and jitter {jitter:.3g}"
+            its = "its" if len(names) == 1 else "their"
+            if cov.least <= 0:
+                what = f"leave gaps (onsets up to {cov.hop} frames apart)"
+            else:
+                what = f"cover some frames thinly (amounts adding up to {cov.least:.2f}, onsets up to {cov.hop} frames apart)"
+            msg = (f"{who}: {rate} {its} {length}-frame {family} windows {what}; the dancer holds the grains so far "
+                   "there and eases into each new grain")
+            if cov.covering_density is not None and cov.density is not None:
+                expected = (f"at least {cov.covering_density:.3g} grains/s (onsets at most {cov.covering_hop} frames "
+                            "apart) to cover every frame")
+            else:
+                expected = "onsets closer together, or longer grains, to cover every frame"
+            self.warn(nodes[key], msg, expected)
 
     def fail(self, node, message: str, expected: str | None = None):
         self.error(node, message, expected)
@@ -747,6 +797,7 @@ class _Checker:
         self.edges[qual] = ctx.edges
         # rate of events
         rate_setting = next((layer_[k] for layer_ in layers for k in RATE_KEYS if k in layer_), None)
+        self.rate_nodes[qual] = rate_setting if rate_setting is not None else v
         onsets = None
         if rate_setting is None:
             rate_from = "default"
@@ -1052,6 +1103,9 @@ def compile_score(loaded: Loaded, catalog: Catalog, corpus: str | None = None) -
     if diags:
         raise ScoreError(diags)
     assert prog is not None
+    checker.coverage_warnings(prog)
+    if checker.warnings:
+        prog = dataclasses.replace(prog, warnings=tuple(_dedupe(checker.warnings, loaded)))
     return prog
 
 
