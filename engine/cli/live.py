@@ -40,6 +40,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--replay-bvh", metavar="FILE", help=argparse.SUPPRESS)
     p.add_argument("--replay-fps", type=float, default=None, help=argparse.SUPPRESS)
     p.add_argument("--replay-start", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--play-music", action="store_true",
+                   help="play the score's music through JACK (ports gdance-music:out_1/2), in sync with the frames")
     p.add_argument("--offline", action="store_true", help=argparse.SUPPRESS)  # no clock: as fast as possible
     p.set_defaults(func=cmd_live)
 
@@ -96,6 +98,12 @@ def cmd_live(args: argparse.Namespace) -> int:
     if args.record:
         live.check_record_path(args.record)
 
+    music = None
+    if args.play_music:
+        if not args.score:
+            raise GdanceError("--play-music plays the score's music: give the SCORE")
+        if args.offline:
+            raise GdanceError("--play-music plays in real time; it cannot run --offline")
     # Open the port first: a missing port should fail before a corpus loads.
     midi_in = None
     if args.midi_in:
@@ -123,13 +131,17 @@ def cmd_live(args: argparse.Namespace) -> int:
             why = request_realtime_priority()
             if why:
                 print(f"gdance live: warning: {why}", file=sys.stderr)
+        if args.play_music:
+            music = _music_player(source)
         _announce(source, midi_in, osc, args)
         result = live.run_live(source, duration=duration, midi_in=midi_in, osc_out=osc, record_path=args.record,
                                take_path=args.output, status=False if args.no_status else None,
-                               realtime=not args.offline)
+                               realtime=not args.offline, music=music)
     finally:
         if midi_in is not None:
             midi_in.close()
+        if music is not None:
+            music.close()
     print(f"gdance live: {result.summary()}", flush=True)
     return 0
 
@@ -201,3 +213,15 @@ def _describe(item) -> str:
             return " ".join(f"{int(b):02x}" for b in item)
         except (TypeError, ValueError):
             return repr(item)
+
+
+def _music_player(source):
+    """A JACK player of the score's music, from its ``from`` time (engine.live.audio)."""
+    from corpus.errors import GdanceError
+    from engine.live.audio import MusicPlayer
+
+    program = getattr(source, "program", None)
+    spec = None if program is None else program.music
+    if spec is None:
+        raise GdanceError("--play-music: the score has no music line")
+    return MusicPlayer(spec.path, spec.start)

@@ -347,7 +347,7 @@ def check_record_path(path: str | Path) -> Path:
 def run_live(source: LiveSource, fps: float | None = None, duration: float | None = None, midi_in: Any = None,
              osc_out: Any = None, record_path: str | Path | None = None, take_path: str | Path | None = None,
              status: StatusLine | bool | None = None, realtime: bool = True,
-             clock: FrameClock | None = None) -> LiveResult:
+             clock: FrameClock | None = None, music: Any = None) -> LiveResult:
     """Play ``source`` in real time (module docstring) and return what happened.
 
     Parameters
@@ -363,6 +363,8 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
     status : a :class:`StatusLine`, True/False, or None (a status line when stderr is a terminal).
     realtime : False runs as fast as it can (same frames; used to re-render a recording).
     clock : a prepared :class:`~engine.live.clock.FrameClock` (default: a new one at ``fps``).
+    music : a :class:`~engine.live.audio.MusicPlayer` started with frame 0 (its recording's start
+        plays when frame 0 is due), or ``None``.
 
     SIGINT / SIGTERM stop the run after the current frame; the take and the recording are
     written either way (also when the source raises, before the error propagates).
@@ -411,6 +413,8 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
             elif callable(getattr(source, "prepare", None)):
                 source.prepare()  # a stepped source's first render, before the clock starts too
             clock.start()
+            if music is not None:
+                music.start(clock.deadline(0))
             while not stop.stopped:
                 if n_frames is not None and k >= n_frames:
                     stopped_by = "duration" if explicit_duration else "end of source"
