@@ -8,7 +8,11 @@ Scenarios, as the render issue sizes them:
 * ``short``: 8-frame grains at 25 grains/s (Hann) -- about 4 grains on every frame;
 * ``long``: 64-frame grains at 4 grains/s (Hann) -- about 5 grains on every frame;
 * ``both``: the two voices on one dancer (about 9 grains on every frame);
-* ``duet``: two dancers, each with both voices (what a 10-minute duet render mixes).
+* ``duet``: two dancers, each with both voices (what a 10-minute duet render mixes);
+* ``sparse``: 8-frame grains at 4 grains/s -- gaps between the grains, which the mixer fills
+  with the held mix and inertializes (docs/mixing.md);
+* ``thin``: 8-frame grains at 10 grains/s -- thin overlaps, every entry inertialized;
+* ``sparse long``: 64-frame grains at 1 grain/s -- thin overlaps of the long grains.
 
 For each: the median wall time and CPU time (``time.process_time``; the machine is shared, so
 CPU time is the steadier number) of :func:`engine.rendering.mix.mix`, throughput in frames x joints
@@ -89,11 +93,15 @@ def bench_mix(minutes: float, repeat: int) -> dict:
     short = [_voice(rng, tables, 8, 25.0, frames)]
     long = [_voice(rng, tables, 64, 4.0, frames)]
     other = [_voice(rng, tables, 8, 25.0, frames), _voice(rng, tables, 64, 4.0, frames)]
+    sparse = [_voice(rng, tables, 8, 4.0, frames)]
+    thin = [_voice(rng, tables, 8, 10.0, frames)]
+    sparse_long = [_voice(rng, tables, 64, 1.0, frames)]
     joints = base.num_joints
     results = {"frames": frames, "joints": joints}
     skeleton = read_bvh(DATA / "61_01_scaled.bvh", fps=60).skeleton
     for name, dancers in (("short", [short]), ("long", [long]), ("both", [short + long]),
-                          ("duet", [short + long, other])):
+                          ("duet", [short + long, other]), ("sparse", [sparse]), ("thin", [thin]),
+                          ("sparse long", [sparse_long])):
         def run():
             return [mix(frames, base, b, FPS) for b in dancers]
         wall, cpu, mixes = _timed(run, repeat)
@@ -166,9 +174,9 @@ def main() -> None:
         return
     print(f"timeline: {res['frames']} frames x {res['joints']} joints at {FPS:g} fps "
           f"(load average {res['load_average'][0]:.1f})")
-    for name in ("short", "long", "both", "duet"):
+    for name in ("short", "long", "both", "duet", "sparse", "thin", "sparse long"):
         r = res[name]
-        print(f"  mix {name:6s} {r['events']:6d} events, {r['mean_grains_per_frame']:.1f} grains per frame: "
+        print(f"  mix {name:11s} {r['events']:6d} events, {r['mean_grains_per_frame']:.1f} grains per frame: "
               f"wall {r['mix_wall_s']:.3f} s, cpu {r['mix_cpu_s']:.3f} s, "
               f"{r['frames_x_joints_per_s'] / 1e6:.1f} M frames x joints / s")
     t = res["to_motion_duet"]

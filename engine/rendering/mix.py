@@ -49,6 +49,7 @@ Everything is vectorized over events x frames x joints; see :func:`mix` for the 
 from __future__ import annotations
 
 import hashlib
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Iterable, Sequence
@@ -96,7 +97,7 @@ class BasePose:
         return cls(features.rotations[frame], float(features.root_height[frame]))
 
     @classmethod
-    def mean(cls, rotations: Sequence[np.ndarray], heights: Sequence[float], weights: Sequence[float]) -> "BasePose":
+    def mean(cls, rotations: Sequence[np.ndarray], heights: Sequence[float], weights: Sequence[float]) -> BasePose:
         """The weighted mean of several poses ``(J, 4)`` (each joint on the first pose's
         hemisphere, then normalized) and heights; one pose is returned as it is."""
         if len(rotations) == 1:
@@ -791,7 +792,7 @@ def _held(frames: np.ndarray, budget_sum: np.ndarray, limit: np.ndarray, chain: 
     lag = np.clip(lag, 0, chain.lengths[ev] - 1)
     ease_n = max(1, round(HOLD_EASE_S * fps))
     ease = _cosine_fall(ease_n)[np.clip(beyond, 0, ease_n)]
-    rot = np.zeros((n, j * 4), np.float32)
+    frames_q = np.empty((row.size, j * 4), np.float32)
     height = np.zeros(row.size)
     vel = np.zeros((row.size, 3))
     yaw = np.zeros(row.size)
@@ -800,13 +801,18 @@ def _held(frames: np.ndarray, budget_sum: np.ndarray, limit: np.ndarray, chain: 
         if sel.size == 0:
             continue
         e = chain.event[ev[sel]]
-        cols = e * b.length + lag[sel]
-        indptr = np.concatenate([[0], np.cumsum(np.bincount(row[sel], minlength=n))])
-        mat = sp.csr_matrix((w[sel].astype(np.float32), cols, indptr), shape=(n, b.rot.shape[0]))
-        rot += mat @ b.rot
+        frames_q[sel] = b.rot[e * b.length + lag[sel]]
         height[sel] = b.height[e, lag[sel]]
         vel[sel] = b.vel[e, lag[sel]] * ease[sel, None]
         yaw[sel] = b.yaw[e, lag[sel]] * ease[sel]
+    # Sum per frame in chain order: the k-th held grain of every frame at once (a frame holds few).
+    rot = np.zeros((n, j * 4), np.float32)
+    first = np.concatenate([[True], row[1:] != row[:-1]]) if row.size else np.zeros(0, bool)
+    rank = np.arange(row.size) - np.maximum.accumulate(np.where(first, np.arange(row.size), 0)) if row.size else row
+    wq = w.astype(np.float32)
+    for r in range(int(rank.max()) + 1 if rank.size else 0):
+        sel = np.flatnonzero(rank == r)
+        rot[row[sel]] += wq[sel, None] * frames_q[sel]
     base_w = np.maximum(0.0, 1.0 - budget_sum)
     total = np.bincount(row, weights=w, minlength=n) + base_w
     r3 = rot.reshape(n, j, 4)
@@ -825,12 +831,30 @@ def _held(frames: np.ndarray, budget_sum: np.ndarray, limit: np.ndarray, chain: 
     return rot, h, v, y, base_w / total
 
 
-def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product, written out elementwise (the same bits for any array size)."""
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+def _qmul_planes(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a * b`` of quaternions stored component first, ``(4, ...)``: written
+    out elementwise (the same bits for any array size), on contiguous planes (8 times faster
+    than on ``(..., 4)`` arrays)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), np.result_type(a, b))
+    np.multiply(aw, bw, out=out[0])
+    out[0] -= ax * bx
+    out[0] -= ay * by
+    out[0] -= az * bz
+    np.multiply(aw, bx, out=out[1])
+    out[1] += ax * bw
+    out[1] += ay * bz
+    out[1] -= az * by
+    np.multiply(aw, by, out=out[2])
+    out[2] -= ax * bz
+    out[2] += ay * bw
+    out[2] += az * bx
+    np.multiply(aw, bz, out=out[3])
+    out[3] += ax * by
+    out[3] -= ay * bx
+    out[3] += az * bw
+    return out
 
 
 def _early(prepared: Sequence[_Batch], t_len: int, coverage: np.ndarray, hold: dict) -> np.ndarray:
@@ -930,6 +954,10 @@ def _before_edges(edges: np.ndarray, kind_before: np.ndarray, prepared: Sequence
     return rot, height, vel, yaw
 
 
+#: Frames per chunk in :func:`_inertialize` (its arrays then stay in the cache).
+_CHUNK = 1024
+
+
 def _inertialize(t0: int, t_len: int, rot: np.ndarray, height: np.ndarray, vel: np.ndarray, yaw: np.ndarray,
                  new: dict, carry: dict, fps: float) -> None:
     """Add the offsets of the edges (``new`` and those ``carry`` holds from earlier blocks) to
@@ -967,17 +995,26 @@ def _inertialize(t0: int, t_len: int, rot: np.ndarray, height: np.ndarray, vel: 
     touched = row[first]
     slot = np.full(t_len, -1, np.int64)
     slot[touched] = np.arange(touched.size)
-    r3 = rot[touched]  # float32: a tenth of the time of float64 here, and offsets need no more
-    for r in range(int(rank.max()) + 1 if rank.size else 0):
-        sel = np.flatnonzero(rank == r)
-        fr = f[sel].astype(np.float32)[:, None]
-        part = ed["rot"][edge[sel]] * fr[..., None]
-        part[..., 0] += 1.0 - fr
-        part /= np.sqrt(part[..., 0] ** 2 + part[..., 1] ** 2 + part[..., 2] ** 2 + part[..., 3] ** 2)[..., None]
-        k = slot[row[sel]]
-        r3[k] = _qmul(part, r3[k])
-    if touched.size:
-        rot[touched] = r3 / np.sqrt(r3[..., 0] ** 2 + r3[..., 1] ** 2 + r3[..., 2] ** 2 + r3[..., 3] ** 2)[..., None]
+    # In chunks of frames small enough for the cache, components first (w, x, y, z planes: the
+    # products then run on contiguous rows); elementwise, so the bits do not depend on either.
+    jumps = np.ascontiguousarray(np.moveaxis(ed["rot"], -1, 0))
+    bounds = np.searchsorted(row, np.arange(0, t_len + _CHUNK, _CHUNK))
+    for lo, hi in itertools.pairwise(bounds):
+        if hi <= lo:
+            continue
+        k0 = slot[row[lo]]
+        k1 = slot[row[hi - 1]] + 1
+        r4 = np.ascontiguousarray(np.moveaxis(rot[touched[k0:k1]], -1, 0))  # float32 (4, m, J)
+        rk, ed_i, fr_i, kk = rank[lo:hi], edge[lo:hi], f[lo:hi], slot[row[lo:hi]] - k0
+        for r in range(int(rk.max()) + 1):
+            sel = np.flatnonzero(rk == r)
+            fr = fr_i[sel].astype(np.float32)[:, None]
+            part = jumps[:, ed_i[sel]] * fr  # (1 - f) + f D, left unnormalized: the end normalizes
+            part[0] += 1.0 - fr
+            k = kk[sel]
+            r4[:, k] = _qmul_planes(part, r4[:, k])
+        r4 /= np.sqrt(r4[0] ** 2 + r4[1] ** 2 + r4[2] ** 2 + r4[3] ** 2)[None]
+        rot[touched[k0:k1]] = np.moveaxis(r4, 0, -1)
     # The root jumps, summed per frame in the same order (newest first).
     height[touched] += np.bincount(row, weights=f * ed["height"][edge], minlength=t_len)[touched]
     yaw[touched] += np.bincount(row, weights=f * ed["yaw"][edge], minlength=t_len)[touched]
@@ -1004,7 +1041,7 @@ def _hold_edges(t_len: int, base: BasePose, prepared: Sequence[_Batch], fps: flo
         br, bh, bv, by = _before_edges(edges, before, prepared, chain, hold["budget"], base, fps)
         p = rot[edges].astype(np.float64)
         p[..., 1:] *= -1.0  # the conjugate
-        dq = _qmul(br, p)
+        dq = np.moveaxis(_qmul_planes(np.moveaxis(br, -1, 0), np.moveaxis(p, -1, 0)), 0, -1)
         dq = np.where(dq[..., :1] < 0, -dq, dq).astype(np.float32)
         new = {"frame": edges + t0, "rot": dq, "height": bh - height[edges], "vel": bv - vel[edges],
                "yaw": by - yaw[edges]}
