@@ -18,8 +18,8 @@ the base pose:
   the hemisphere of the grain that started before it, so ``q`` and ``-q`` (the same rotation)
   do not cancel and, because the sign never changes within a grain, the mean stays continuous
   even where two grains are nearly opposite (a per-frame choice jumps there).
-* The base weight ``b(t)`` is, by default (``base_rule="remainder"``),
-  ``max(0, 1 - sum_i a_i(t))``: the base fills whatever the grains leave. A single grain at
+* The base weight ``b(t)`` is ``max(0, 1 - sum_i a_i(t))`` (``base_rule="remainder"``): the
+  base fills whatever the grains leave. A single grain at
   amount ``a`` gives ``normalize((1 - a) base + a grain)``, the normalized-lerp twin of the
   paper's ``SLERP(base, grain, a)`` (identical at a = 0 and 1, within the nlerp error between);
   wherever the amounts add up to 1 or more (a grain at full amount, or Hann windows at hop
@@ -29,8 +29,22 @@ the base pose:
   mid-way between two Hann grains at hop L/2: 17 % measured, 22 degrees of error when
   re-mixing a real take), so dancers pulse towards the base pose twice per grain.
 
-Both rules are symmetric functions of the set of contributions, so the result does not depend
-on the order of the events. To make it *byte*-identical too, every floating-point sum runs
+The default, ``base_rule="hold"``, uses that formula wherever the amounts add up to 1 or more
+(the same bits as ``"remainder"``) and in the fade-in (until the timeline is first covered or
+the first window peaks). Everywhere else -- the gaps and thin overlaps of a sparse voice -- the
+frame is the *held mix* (:func:`_held`): every grain started so far on its current frame (its
+last frame once it has ended, its root velocity and yaw rate easing out over
+:data:`HOLD_EASE_S`), weighted by its gain less the gains of the grains that started after it,
+and the base pose by 1 less every started grain's gain, so a grain at gain 1 takes the dancer
+over and one at 0.3 blends 30 % into what was there. The held mix changes only where a grain
+enters; those jumps, and the switches between covered and held frames, are inertialized
+(:func:`_inertialize`, game motion matching's transitions): the frame where the mix jumps
+still continues the frame before, and the difference decays to nothing over
+:data:`HOLD_BLEND_S`. Only the past is used, so a block renderer gets the same frames.
+
+The rules are symmetric functions of the set of contributions (the held mix orders grains by
+start frame, ties by the canonical order below), so the result does not depend on the order
+of the events. To make it *byte*-identical too, every floating-point sum runs
 in one canonical order: events are grouped by grain length (ascending), sorted by start frame,
 and events with the same start are ordered by their bytes (gain, window, first frame, then a
 digest of everything), so only truly identical events, which are interchangeable, stay
