@@ -177,15 +177,20 @@ def test_live_take_with_controller_sweep_records_and_replays_exactly(tmp_path: P
     assert [int(x) for x in summary.groups()] == [len(sweep), 1, 1, 1]
     assert "stopped by duration" in out
 
-    # The .mid holds every message of the sweep, in order, at frame times.
+    # The .mid holds the changes that took effect: per frame the last value of the controller
+    # (messages of one frame are coalesced), in order, at frame times.
     fps = read_bvh(take).fps
     recorded = read_midi_file(mid, fps=fps)
     counts = recorded.counts
-    assert counts.applied == len(sweep) and recorded.duration == pytest.approx(3.0)
     mine = [(t, v) for t, c, n, v in recorded if (c, n) == (ch, cc)]
-    assert [v for _, v in mine] == sweep
+    values = [v for _, v in mine]
+    assert counts.applied == len(mine) and 1 <= len(mine) <= len(sweep)
+    assert recorded.duration == pytest.approx(3.0)
+    rest = iter(sweep)
+    assert all(v in rest for v in values) and values[-1] == sweep[-1]  # a subsequence, ending as the sweep
     times = np.array([t for t, _ in mine])
     np.testing.assert_array_equal(times, np.round(times * fps) / fps)  # exactly frame index / fps
+    assert np.unique(times).size == times.size  # one change per frame
 
     # The bound parameter changed the motion: identical to a render without controllers up to
     # the first message, different after it.
@@ -214,7 +219,7 @@ def test_live_take_with_controller_sweep_records_and_replays_exactly(tmp_path: P
     r = subprocess.run([*gdance_cmd, "live", *live_source_args(), "--midi-file", str(mid), "--duration", "3", "-o", str(again),
                         "--no-status"], env=jack_env, capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "stopped by" in r.stdout and f"{len(sweep)} applied" in r.stdout
+    assert "stopped by" in r.stdout and f"{len(mine)} applied" in r.stdout
     assert again.read_bytes() == take.read_bytes()
 
 

@@ -224,8 +224,8 @@ def test_png_contact_sheet_of_a_duet(duet_file, tmp_path):
     # 10 poses in 5 columns: two rows of figures, five figure groups across each row.
     rows = np.nonzero(mask.any(axis=1))[0]
     gaps = np.nonzero(np.diff(rows) > 10)[0]
-    assert len(gaps) >= 1  # the legend line, then pose rows separated by white space
-    band = mask[rows[gaps[-1] + 1]:]  # the last row of poses
+    assert len(gaps) >= 2  # the legend line, pose rows separated by white space, the stage from above
+    band = mask[rows[gaps[-2] + 1]:rows[gaps[-1]] + 1]  # the last row of poses, above the stage
     cols = np.nonzero(band.any(axis=0))[0]
     assert 5 <= 1 + np.count_nonzero(np.diff(cols) > 8) <= 10
 

@@ -119,7 +119,9 @@ def cmd_live(args: argparse.Namespace) -> int:
             raise GdanceError("give the SCORE to play")
         duration = args.duration
         if args.midi_file:
-            timeline = midi.read_midi_file(args.midi_file, fps=source.fps, bound=set(source.bindings()))
+            from engine.rendering.controllers import read_midi_file
+
+            timeline = read_midi_file(args.midi_file, fps=source.fps, bound=set(source.bindings()))
             midi_in = live.TimelinePlayer(timeline)
             if duration is None and source.duration is None:
                 duration = timeline.duration
@@ -176,18 +178,19 @@ def cmd_midi_learn(args: argparse.Namespace) -> int:
 
     from corpus.errors import GdanceError
     from engine.live import midi_ports as midi
+    from engine.rendering.controllers import MessageCounts, classify_message
 
     if args.virtual and not args.midi_in:
         raise GdanceError("--virtual needs --midi-in NAME: the name of the port to open")
     name, virtual = (args.midi_in, args.virtual) if args.midi_in else ("gdance-learn", True)
-    counts = midi.MessageCounts()
+    counts = MessageCounts()
     with midi.open_input(name, virtual=virtual) as inp:
         print(f"listening on {'virtual port ' if virtual else ''}{inp.name!r}: move a knob (Ctrl-C stops)", flush=True)
         end = None if args.duration is None else time.monotonic() + args.duration
         try:
             while end is None or time.monotonic() < end:
                 for item in inp.drain():
-                    kind, ev = midi.classify_message(item)
+                    kind, ev = classify_message(item)
                     counts.add(kind)
                     if ev is not None:
                         ch, cc, v = ev
