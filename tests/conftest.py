@@ -75,3 +75,19 @@ def blender_exe() -> str:
     if exe is None:  # pytest_runtest_setup already skipped or failed marked tests
         pytest.skip("Blender is not installed")
     return exe
+
+
+@pytest.fixture(scope="session")
+def corpus():
+    """The embedded default corpus, opened once per test process."""
+    from corpus.store import Corpus
+
+    return Corpus.open("default")
+
+
+@pytest.fixture(scope="session")
+def height(corpus) -> float:
+    """The default corpus figure's height (scene units)."""
+    from corpus import fk
+
+    return fk.figure_height(corpus.skeleton)

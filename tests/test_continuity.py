@@ -19,7 +19,6 @@ import pytest
 from corpus import read_bvh
 from corpus.fk import figure_height, fk_motion
 from corpus.grains import cut_grains, motion_features, prepare_take
-from corpus.store import Corpus
 from engine.api import load_score, render_result, score_from_text
 from engine.rendering import stream as stream_module
 from engine.rendering.controllers import ControllerTimeline
@@ -45,11 +44,6 @@ MATERIAL = {
     ("extrapolation", "beyond_second"): (1.6, ("the decoded extrapolation spins at 10 rad/s at 6 s, "
                                                "every grain there (1.54 times)")),
 }
-
-
-@pytest.fixture(scope="module")
-def corpus() -> Corpus:
-    return Corpus.open("default")
 
 
 @pytest.fixture(scope="module")

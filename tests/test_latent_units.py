@@ -15,7 +15,6 @@ import pytest
 from corpus.errors import CorpusError
 from corpus.fk import figure_height, fk_motion
 from corpus.latent_units import latent_unit, latent_units
-from corpus.store import Corpus
 from engine.api import load_score, score_from_text
 from engine.api import render_result as render
 from engine.cli.main import main
@@ -23,11 +22,6 @@ from engine.rendering.output import write_output
 from engine.views import report as rp
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def corpus() -> Corpus:
-    return Corpus.open("default")
 
 
 def score(body: str, duration: str = "10s") -> str:

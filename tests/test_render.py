@@ -13,7 +13,6 @@ import pytest
 from corpus import fk, quat
 from corpus.grains import prepare_take
 from corpus.bvh import read_bvh
-from corpus.store import Corpus
 from engine.api import load_score, score_from_text
 from engine.api import render_result as render
 from engine.rendering.output import format_dancers_bvh, read_dancers_npz
@@ -23,16 +22,6 @@ SCORES = sorted((ROOT / "scores").glob("*.gds"))
 GOLDEN = ROOT / "tests" / "golden"
 sys.path.insert(0, str(GOLDEN))
 from regenerate import GOLDEN_SECONDS, differences, render_short  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def corpus() -> Corpus:
-    return Corpus.open("default")
-
-
-@pytest.fixture(scope="module")
-def height(corpus) -> float:
-    return fk.figure_height(corpus.skeleton)
 
 
 @pytest.fixture(scope="module")

@@ -25,8 +25,7 @@ import numpy as np
 import pytest
 from score_support import salsa_catalog
 
-from corpus import fk, quat
-from corpus.store import Corpus
+from corpus import quat
 from engine.api import render, score_from_text
 from engine.rendering.controllers import ControllerTimeline
 from engine.rendering.offline import render_program
@@ -37,16 +36,6 @@ ROOT = Path(__file__).resolve().parents[1]
 SCORES = sorted((ROOT / "scores").glob("*.gds"))
 FPS = 50
 VOICE = 'voice v { scale 8 follow take "61_09" 2s..40s resolve match k=1 overlap 2 }'
-
-
-@pytest.fixture(scope="module")
-def corpus() -> Corpus:
-    return Corpus.open("default")
-
-
-@pytest.fixture(scope="module")
-def height(corpus) -> float:
-    return fk.figure_height(corpus.skeleton)
 
 
 @pytest.fixture(scope="module")
