@@ -140,7 +140,7 @@ def test_an_rtmidi_port_takes_sysex_clock_and_active_sensing_and_counts_them_oth
             pass
 
     monkeypatch.setitem(sys.modules, "rtmidi", types.SimpleNamespace(MidiIn=FakeMidiIn, API_UNSPECIFIED=0))
-    with midi_ports._open_rtmidi(None, "burst", True, "gdance-test") as inp:
+    with midi_ports.open_rtmidi(None, "burst", True, "gdance-test") as inp:
         port = FakeMidiIn.last
         assert port.ignored == {"sysex": False, "timing": False, "active_sense": False}
         for msg in ([0xF8], [0xFE], [0xF0, 0x7E, 0x01, 0xF7], [0xB0, 1, 64]):

@@ -18,7 +18,7 @@ from typing import Any
 
 from corpus.errors import GdanceError
 
-__all__ = ["MidiInput", "open_input", "choose_port", "list_ports", "backend_name", "DEFAULT_CLIENT_NAME"]
+__all__ = ["MidiInput", "open_input", "open_rtmidi", "choose_port", "list_ports", "backend_name", "DEFAULT_CLIENT_NAME"]
 
 #: JACK/ALSA client name of gdance's ports. Never "gdance": a JACK client named like the server
 #: (``jackd -n gdance``) removes the server's socket when it closes.
@@ -124,7 +124,7 @@ def open_input(name: str, virtual: bool = False, client_name: str = DEFAULT_CLIE
     except ImportError as e:
         raise GdanceError(f"MIDO_BACKEND names a backend that cannot be loaded ({e})") from None
     if backend.name == "mido.backends.rtmidi":
-        return _open_rtmidi(backend.api, name, virtual, client_name)
+        return open_rtmidi(backend.api, name, virtual, client_name)
     try:
         if virtual:
             port = backend.open_input(name, virtual=True)
@@ -141,7 +141,9 @@ def open_input(name: str, virtual: bool = False, client_name: str = DEFAULT_CLIE
     return inp
 
 
-def _open_rtmidi(api: str | None, name: str, virtual: bool, client_name: str) -> MidiInput:
+def open_rtmidi(api: str | None, name: str, virtual: bool, client_name: str) -> MidiInput:
+    """A :class:`MidiInput` listening through python-rtmidi directly (API ``api``, or the
+    default), so malformed bytes, sysex, clock and active sensing all reach the queue."""
     import rtmidi
 
     rtapi = rtmidi.API_UNSPECIFIED
