@@ -22,6 +22,7 @@ __all__ = [
     # statements
     "Window", "Decode", "Match", "Setting", "SourceStmt", "OffsetStmt", "Voice", "MixEntry", "Mix",
     "Placement", "Root", "Dancer", "Header", "Let", "Include", "Comment", "Score",
+    "Formation", "Around", "Flock", "EnsembleMode", "Member", "Group", "FLOCK_KEYS",
     "SETTING_KEYS", "HEADER_KEYS", "ROOT_MODES",
 ]
 
@@ -351,6 +352,70 @@ class Dancer(Node):
     name: str
     placement: Placement | None = None
     body: tuple = ()  # Voice, Mix, Root, Setting
+
+
+#: The flock settings of a group, in the order ``gdance fmt`` prints them.
+FLOCK_KEYS = ("cohesion", "alignment", "separation", "spread")
+
+
+@dataclass(frozen=True)
+class Formation(Node):
+    """``place circle radius R [center (x, z)]``, ``place line from (x, z) to (x, z)``, ``place grid
+    COLS [spacing S] [center (x, z)]``, ``place scatter (x0..x1, z0..z1)`` or ``place at (x, y, z), ...``,
+    each with an optional ``facing VALUE|center|out``."""
+
+    kind: str  # circle | line | grid | scatter | at
+    radius: "Value | None" = None        # circle
+    center: "tuple | None" = None        # circle, grid: (x, z)
+    start: "tuple | None" = None         # line: (x, z)
+    end: "tuple | None" = None           # line: (x, z)
+    columns: "Value | None" = None       # grid
+    spacing: "Value | None" = None       # grid
+    xrange: "Range | None" = None        # scatter
+    zrange: "Range | None" = None        # scatter
+    spots: tuple = ()                    # at: Placements (x, y, z; facing None)
+    facing: "Value | str | None" = None  # a value, "center" or "out"
+
+
+@dataclass(frozen=True)
+class Around(Node):
+    """``around SOURCE``: the latent source a group's members flock around."""
+
+    source: "Source"
+
+
+@dataclass(frozen=True)
+class Flock(Node):
+    """``cohesion V``, ``alignment V``, ``separation V`` or ``spread V`` in a group."""
+
+    key: str  # one of FLOCK_KEYS
+    value: "Value"
+
+
+@dataclass(frozen=True)
+class EnsembleMode(Node):
+    """``unison`` or ``canon STEP`` (member k starts (k - 1) x STEP later)."""
+
+    mode: str  # unison | canon
+    step: "Value | None" = None
+
+
+@dataclass(frozen=True)
+class Member(Node):
+    """``member K [at (x, y, z) [facing F]] { ... }``: overrides for member K (1-based) of a group."""
+
+    index: float
+    placement: Placement | None = None
+    body: tuple = ()
+
+
+@dataclass(frozen=True)
+class Group(Node):
+    """``group NAME N { ... }``: N dancers ``NAME_1`` .. ``NAME_N`` from one description."""
+
+    name: str
+    size: "Value"
+    body: tuple = ()  # Formation, Around, Flock, EnsembleMode, Member, Voice, Mix, Root, Setting
 
 
 @dataclass(frozen=True)

@@ -215,6 +215,14 @@ def _statement(s) -> str:
                                   for e in s.entries)
     if t is ast.Root:
         return f"root {s.mode}" if s.radius is None else f"root {s.mode} {format_value(s.radius)}"
+    if t is ast.Formation:
+        return _formation(s)
+    if t is ast.Around:
+        return f"around {format_source(s.source)}"
+    if t is ast.Flock:
+        return f"{s.key} {format_value(s.value)}"
+    if t is ast.EnsembleMode:
+        return "unison" if s.step is None else f"canon {format_value(s.step)}"
     if t is ast.Header:
         if s.key == "corpus":
             return "corpus default" if s.value is None else f"corpus {_quote(s.value)}"
@@ -234,6 +242,30 @@ def _statement(s) -> str:
                                                    ast.Offset)) else format_value(v)
         return f"let {s.name} = {text}"
     raise TypeError(f"not a statement: {s!r}")
+
+
+def _pair(p) -> str:
+    return f"({format_value(p[0])}, {format_value(p[1])})"
+
+
+def _formation(f: ast.Formation) -> str:
+    if f.kind == "circle":
+        text = f"place circle radius {format_value(f.radius)}"
+        text += "" if f.center is None else f" center {_pair(f.center)}"
+    elif f.kind == "line":
+        text = f"place line from {_pair(f.start)} to {_pair(f.end)}"
+    elif f.kind == "grid":
+        text = f"place grid {format_value(f.columns)}"
+        text += "" if f.spacing is None else f" spacing {format_value(f.spacing)}"
+        text += "" if f.center is None else f" center {_pair(f.center)}"
+    elif f.kind == "scatter":
+        text = f"place scatter ({_range(f.xrange)}, {_range(f.zrange)})"
+    else:
+        text = "place at " + ", ".join(f"({format_value(p.x)}, {format_value(p.y)}, {format_value(p.z)})"
+                                       for p in f.spots)
+    if f.facing is not None:
+        text += f" facing {f.facing if isinstance(f.facing, str) else format_value(f.facing)}"
+    return text
 
 
 class _Out:
@@ -261,7 +293,8 @@ def _block(out: _Out, depth: int, opener: str, node, body: tuple) -> None:
 
 def _is_block(item) -> bool:
     """Printed on several lines: a dancer with a body, a voice with more than one statement."""
-    return (isinstance(item, ast.Dancer) and bool(item.body)) or (isinstance(item, ast.Voice) and len(item.body) > 1)
+    return ((isinstance(item, (ast.Dancer, ast.Group, ast.Member)) and bool(item.body))
+            or (isinstance(item, ast.Voice) and len(item.body) > 1))
 
 
 def _body(out: _Out, depth: int, items) -> None:
@@ -276,7 +309,17 @@ def _body(out: _Out, depth: int, items) -> None:
 
 
 def _item(out: _Out, depth: int, item) -> None:
-    if isinstance(item, ast.Dancer):
+    if isinstance(item, ast.Group):
+        _block(out, depth, f"group {item.name} {format_value(item.size)}", item, item.body)
+    elif isinstance(item, ast.Member):
+        opener = f"member {_num(item.index)}"
+        pl = item.placement
+        if pl is not None:
+            opener += f" at ({format_value(pl.x)}, {format_value(pl.y)}, {format_value(pl.z)})"
+            if pl.facing is not None:
+                opener += f" facing {format_value(pl.facing)}"
+        _block(out, depth, opener, item, item.body)
+    elif isinstance(item, ast.Dancer):
         opener = f"dancer {item.name}"
         pl = item.placement
         if pl is not None:
@@ -298,7 +341,7 @@ def _item(out: _Out, depth: int, item) -> None:
 
 def _group(item) -> str:
     return {ast.Header: "header", ast.Include: "include", ast.Let: "let", ast.Setting: "setting",
-            ast.Root: "setting", ast.Dancer: "dancer"}.get(type(item), "other")
+            ast.Root: "setting", ast.Dancer: "dancer", ast.Group: "dancer"}.get(type(item), "other")
 
 
 def format_score(score: ast.Score) -> str:

@@ -8,6 +8,7 @@ where and what was expected in words; nothing else escapes.
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 import re
@@ -18,10 +19,12 @@ from pathlib import Path
 from lark import Lark, Token, Transformer
 from lark.exceptions import UnexpectedCharacters, UnexpectedInput, UnexpectedToken
 from lark.lexer import Lexer
+from lark.parsers.lalr_analysis import Shift
 
 from . import ast
 from .diagnostics import SYNTAX, Diagnostic, ScoreError, words
 from .limits import check_lines, read_score_bytes
+from .signatures import signature
 
 __all__ = ["parse", "parse_file", "decode_source", "get_lark", "GRAMMAR_PATH", "MAX_DEPTH", "KEYWORDS"]
 
@@ -43,6 +46,8 @@ class _ParseState(threading.local):
     text: str = ""
     comments: list = []
     depth: dict = {}
+    errors: list | None = None  # while recovering: every diagnostic found so far (else None: raise)
+    too_deep: bool = False
 
 
 _state = _ParseState()
@@ -109,7 +114,16 @@ class _Opt:
 
 def _syntax_error(message: str, pos: ast.Pos, expected: str | None = None) -> ScoreError:
     return ScoreError(Diagnostic(message, pos.path, pos.line, pos.column,
-                                 _line_of(_state.text, pos.line), expected, SYNTAX))
+                                 _line_of(_state.text, pos.line), expected, SYNTAX, pos.end_line, pos.end_column))
+
+
+def _fail(message: str, pos: ast.Pos, expected: str | None = None) -> None:
+    """A mistake found while building a node: raised, or while recovering recorded (the caller
+    then carries on with a stand-in, so the parse can go on to find the next mistake)."""
+    err = _syntax_error(message, pos, expected)
+    if _state.errors is None:
+        raise err
+    _state.errors.extend(err.diagnostics)
 
 
 def _line_of(text: str, line: int | None) -> str | None:
@@ -143,10 +157,13 @@ def _options(opts: list, allowed: tuple[str, ...] | None, what: str) -> dict:
     seen: dict[str, _Opt] = {}
     for o in opts:
         if allowed is not None and o.name not in allowed:
-            raise _syntax_error(f"{what} has no option '{o.name}'", o.pos, words([f"'{a}'" for a in allowed]))
+            _fail(f"{what} has no option '{o.name}'{_did_you_mean(o.name, allowed)}", o.pos,
+                  words([f"'{a}'" for a in allowed]))
+            continue
         if o.name in seen:
-            raise _syntax_error(f"'{o.name}' is given twice in {what}", o.pos,
-                                f"each option once (first given at line {seen[o.name].pos.line})")
+            _fail(f"'{o.name}' is given twice in {what}", o.pos,
+                  f"each option once (first given at line {seen[o.name].pos.line})")
+            continue
         seen[o.name] = o
     return seen
 
@@ -165,9 +182,10 @@ class _Builder(Transformer):
                 if d > depth:
                     depth = d
         depth += 1
-        if depth > MAX_DEPTH:
-            raise _syntax_error(f"this is nested more than {MAX_DEPTH} levels deep", node.pos,
-                                "a flatter expression (use `let` names for parts)")
+        if depth > MAX_DEPTH and not _state.too_deep:
+            _state.too_deep = True  # said once, at the innermost level too deep
+            _fail(f"this is nested more than {MAX_DEPTH} levels deep", node.pos,
+                  "a flatter expression (use `let` names for parts)")
         _state.depth[id(node)] = depth
         return node
 
@@ -229,6 +247,76 @@ class _Builder(Transformer):
         placement = a[2] if len(a) > 2 and isinstance(a[2], ast.Placement) else None
         body = tuple(x for x in a[2:] if not isinstance(x, (ast.Placement, Token)))
         return self._node(ast.Dancer, c, str(a[1]), placement, body)
+
+    # -- groups
+    def group(self, c):
+        a = _args(c)
+        return self._node(ast.Group, c, str(a[1]), a[2], tuple(x for x in a[3:] if not isinstance(x, Token)))
+
+    def _pair(self, items):
+        return (items[0], items[1])
+
+    def circle(self, c):
+        a = _args(c)
+        center = self._pair(a[4:6]) if len(a) > 3 else None
+        return self._node(ast.Formation, c, "circle", radius=a[2], center=center)
+
+    def line(self, c):
+        a = _args(c)
+        return self._node(ast.Formation, c, "line", start=self._pair(a[2:4]), end=self._pair(a[5:7]))
+
+    def grid(self, c):
+        a = _args(c)
+        spacing = center = None
+        i = 2
+        while i < len(a):
+            if isinstance(a[i], Token) and a[i].value == "spacing":
+                spacing, i = a[i + 1], i + 2
+            elif isinstance(a[i], Token) and a[i].value == "center":
+                center, i = self._pair(a[i + 1:i + 3]), i + 3
+            else:
+                i += 1
+        return self._node(ast.Formation, c, "grid", columns=a[1], spacing=spacing, center=center)
+
+    def scatter(self, c):
+        a = _args(c)
+        return self._node(ast.Formation, c, "scatter", xrange=a[1], zrange=a[2])
+
+    def spots(self, c):
+        return self._node(ast.Formation, c, "at", spots=tuple(_args(c)[1:]))
+
+    def spot(self, c):
+        a = _args(c)
+        return self._node(ast.Placement, c, a[0], a[1], a[2], None)
+
+    def facing_value(self, c):
+        x = c[0]
+        return x.value if isinstance(x, Token) else x
+
+    def formation(self, c):
+        a = _args(c)
+        shape = a[1]
+        facing = a[3] if len(a) > 3 else None
+        fields = {k: getattr(shape, k) for k in ("radius", "center", "start", "end", "columns", "spacing",
+                                                 "xrange", "zrange", "spots")}
+        return self._node(ast.Formation, c, shape.kind, facing=facing, **fields)
+
+    def around(self, c):
+        return self._node(ast.Around, c, _args(c)[1])
+
+    def flock(self, c):
+        a = _args(c)
+        return self._node(ast.Flock, c, a[0].value, a[1])
+
+    def ensemble_mode(self, c):
+        a = _args(c)
+        return self._node(ast.EnsembleMode, c, a[0].value, a[1] if len(a) > 1 else None)
+
+    def member(self, c):
+        a = _args(c)
+        placement = a[2] if len(a) > 2 and isinstance(a[2], ast.Placement) else None
+        body = tuple(x for x in a[2:] if not isinstance(x, (ast.Placement, Token)))
+        return self._node(ast.Member, c, self._number(a[1]), placement, body)
 
     def placement(self, c):
         a = _args(c)
@@ -397,7 +485,8 @@ class _Builder(Transformer):
     def _number(self, tok: Token) -> float:
         v = float(tok.value)
         if not math.isfinite(v):
-            raise _syntax_error(f"the number {tok.value} is too large", _span([tok]), "a number below 1e308")
+            _fail(f"the number {tok.value} is too large", _span([tok]), "a number below 1e308")
+            return 0.0
         return v
 
     def literal(self, c):
@@ -539,7 +628,19 @@ class _Lexer(Lexer):
             m = match(text, pos)
             if m is None:
                 acc = states[parser_state.position]
-                raise UnexpectedCharacters(text, pos, line, pos - line_start + 1, allowed=set(acc), state=parser_state)
+                if _state.errors is None:
+                    raise UnexpectedCharacters(text, pos, line, pos - line_start + 1, allowed=set(acc),
+                                               state=parser_state)
+                # recovering: say so, skip the run of characters no token starts with, go on
+                start, col = pos, pos - line_start + 1
+                while pos < n and text[pos] != "\n" and match(text, pos) is None:
+                    pos += 1
+                pos = max(pos, start + 1)
+                expected = expected_words(_state_accepts(parser_state))
+                _state.errors.append(Diagnostic(f"unexpected {_char_words(text[start])}", _state.path, line, col,
+                                                _line_of(text, line), expected or None, SYNTAX, line,
+                                                col + (pos - start)))
+                continue
             kind = m.lastgroup
             value = m.group()
             col = pos - line_start + 1
@@ -696,7 +797,7 @@ def _char_words(ch: str) -> str:
     return f"character U+{ord(ch):04X}"
 
 
-def _state_accepts(parser_state) -> set[str]:
+def _state_accepts(parser_state, only=None) -> set[str]:
     """Terminals that would really advance the parser from ``parser_state``.
 
     The LALR table lists every lookahead of merged states; feeding each candidate to a copy of the
@@ -706,7 +807,7 @@ def _state_accepts(parser_state) -> set[str]:
     try:
         conf = copy(parser_state.parse_conf)
         conf.callbacks = {}
-        candidates = [t for t in parser_state.parse_conf.states[parser_state.position] if t.isupper()]
+        candidates = [t for t in (only or parser_state.parse_conf.states[parser_state.position]) if t.isupper()]
     except Exception:  # not an LALR parser state: nothing better to offer
         return set()
     out = set()
@@ -772,7 +873,9 @@ def parse(source: str | bytes, path: str | os.PathLike | None = None) -> ast.Sco
     """Parse score text (or bytes) into a :class:`~engine.score.ast.Score`.
 
     ``path`` is used in positions and error messages only. Raises ScoreError (exit code 2) on
-    any syntax error, with the position, the line and what was expected.
+    any syntax error, with the position, the line and what was expected; the file is then read
+    again, recovering after each mistake, so the error holds every mistake in the file
+    (at most :data:`MAX_ERRORS`), in the order of the text.
     """
     path = None if path is None else str(path)
     text = decode_source(source, path)
@@ -780,15 +883,275 @@ def parse(source: str | bytes, path: str | os.PathLike | None = None) -> ast.Sco
     lark = get_lark()
     with _lock:
         _state.path, _state.text, _state.comments, _state.depth = path, text, [], {}
+        _state.errors, _state.too_deep = None, False
         try:
             return lark.parse(text)
         except UnexpectedInput as e:
-            raise _lark_error(e, text, path) from None
+            first = _lark_error(e, text, path)
+        except ScoreError as e:
+            first = e
         except RecursionError:
-            raise ScoreError(Diagnostic("the score is nested too deeply to read", path, 1, 1,
-                                        _line_of(text, 1), None, SYNTAX)) from None
+            first = ScoreError(Diagnostic("the score is nested too deeply to read", path, 1, 1,
+                                          _line_of(text, 1), None, SYNTAX))
         finally:
             _state.text, _state.comments, _state.depth = "", [], {}
+        # The fast parse stops at the first mistake: read again, recovering, to find them all.
+        _state.text, _state.comments, _state.depth, _state.errors, _state.too_deep = text, [], {}, [], False
+        try:
+            found = _parse_recovering(lark)
+        except (RecursionError, ScoreError, UnexpectedInput, AssertionError, KeyError, IndexError):
+            found = []  # the recovery lost its way: the first mistake alone is still right
+        finally:
+            _state.text, _state.comments, _state.depth, _state.errors = "", [], {}, None
+        if not found:
+            raise first from None
+        raise ScoreError(found) from None
+
+
+#: Most mistakes reported from one file (the rest are usually consequences of the first ones).
+MAX_ERRORS = 50
+#: Tokens that must be read without a mistake after a recovery before a new mistake is
+#: reported: a mistake right after a recovery is most often the recovery's own consequence.
+_QUIET = 3
+
+# Words that begin a statement: a token the parser did not expect that is one of these, where
+# a block or a call is still open, is taken as a missing `}` or `)` (closed there, then read).
+_STATEMENT_WORDS = frozenset({
+    "corpus", "fps", "duration", "seed", "tempo", "music", "personal", "include", "let", "dancer", "root",
+    "voice", "mix", "source", "follow", "walk", "scale", "density", "hop", "overlap", "on", "jitter",
+    "window", "resolve", "gain"})
+_OPENERS = {"(": ")", "[": "]", "{": "}"}
+
+
+def _parse_recovering(lark: Lark) -> list[Diagnostic]:
+    """Parse ``_state.text`` with the LALR parser driven token by token, recovering after
+    each mistake; the diagnostics found, in the order of the text.
+
+    Recovery, in the spirit of yacc's error rule: a statement keyword (or the end of the file)
+    that arrives while a block or call is open closes what is open (one missing `}` or `)`,
+    named with the line it was opened on); anything else unwinds the parser to the innermost
+    statement list (the body of a voice, a dancer or the file) and skips tokens, brackets
+    balanced, until one that can go on there.
+    """
+    errors = _state.errors
+    ip = lark.parse_interactive(_state.text)
+    ps = ip.parser_state
+    quiet = 0
+    last = None
+    tokens = ip.lexer_thread.lex(ps)
+    pending = None
+    while len(errors) < MAX_ERRORS:
+        if pending is not None:
+            tok, pending = pending, None
+        else:
+            tok = next(tokens, None)
+            if tok is None:
+                break
+        last = tok
+        if _accepts(ps, tok):
+            ps.feed_token(tok)
+            quiet = max(0, quiet - 1)
+            continue
+        tok = _retype(tok, ps)
+        if _accepts(ps, tok):
+            ps.feed_token(tok)
+            quiet = max(0, quiet - 1)
+            continue
+        closers = _closers_before(ps, tok)
+        if not quiet:
+            errors.append(_token_error(ps, tok, closers))
+        quiet = _QUIET
+        if closers:
+            for opener, closer in closers:
+                ps.feed_token(_make_token(closer, tok))
+            ps.feed_token(tok)
+            continue
+        pending = _panic(ps, tok, tokens)
+    else:
+        return errors
+    end = _make_token("$END", last) if last is not None else Token("$END", "", 0, 1, 1, 1, 1, 0)
+    end.line, end.column = _end_position()
+    if not _accepts(ps, end, is_end=True):
+        closers = _closers_before(ps, end)
+        if not quiet or closers:
+            errors.append(_token_error(ps, end, closers))
+    errors.sort(key=lambda d: (d.line or 0, d.column or 0))
+    return errors[:MAX_ERRORS]
+
+
+def _end_position() -> tuple[int, int]:
+    lines = _state.text.split("\n")
+    return len(lines), len(lines[-1]) + 1
+
+
+def _make_token(ttype: str, at: Token) -> Token:
+    """A token the parser is given in place of a missing one, placed where ``at`` is."""
+    value = "" if ttype == "$END" else next((k for k, v in _strings().items() if v == ttype), ttype)
+    return Token(ttype, value, at.start_pos, at.line, at.column, at.line, at.column, at.start_pos)
+
+
+_STRINGS: dict[str, str] = {}
+
+
+def _strings() -> dict[str, str]:
+    """Literal token text -> terminal name (``"{"`` -> ``LBRACE``, ``"density"`` -> ``DENSITY``)."""
+    if not _STRINGS:
+        _STRINGS.update({t.pattern.value: t.name for t in get_lark().terminals if t.pattern.type == "str"})
+    return _STRINGS
+
+
+def _accepts(ps, tok: Token, is_end: bool = False) -> bool:
+    """Whether feeding ``tok`` to ``ps`` goes through (tried on a copy, without building nodes)."""
+    states = ps.parse_conf.states
+    if tok.type not in states[ps.position]:
+        return False
+    return tok.type in _state_accepts(ps, (tok.type,))
+
+
+def _retype(tok: Token, ps) -> Token:
+    """``tok`` as the lexer would have typed it in the parser state ``ps`` (a word may be a
+    keyword in one state and a name in another)."""
+    if not re.fullmatch(_WORD, tok.value or "-"):
+        return tok
+    acc = ps.parse_conf.states[ps.position]
+    kw = _strings().get(tok.value)
+    if kw is not None and kw in acc:
+        ttype = kw
+    elif tok.value in _UNIT_WORDS and "UNIT" in acc:
+        ttype = "UNIT"
+    elif "NAME" in acc or kw is None:
+        ttype = "NAME"
+    else:
+        ttype = kw
+    return tok if ttype == tok.type else Token.new_borrow_pos(ttype, tok.value, tok)
+
+
+def _open_brackets(ps) -> list[tuple[Token, int]]:
+    """The brackets still open on the parser's stack, innermost first, with their stack index."""
+    out = []
+    for i in range(len(ps.value_stack) - 1, -1, -1):
+        v = ps.value_stack[i]
+        if type(v) is Token and v.type != "STRING" and v.value in _OPENERS:
+            out.append((v, i))
+    return out
+
+
+def _closers_before(ps, tok: Token) -> list[tuple[Token, str]]:
+    """The closing brackets that, fed before ``tok``, let the parser take it: only for a
+    statement keyword or the end of the file, and only closers of brackets that are open."""
+    if tok.type != "$END" and tok.value not in _STATEMENT_WORDS and tok.value != "}":
+        return []
+    sim = ps.copy(deepcopy_values=False)
+    conf = copy(ps.parse_conf)
+    conf.callbacks = {}
+    sim.parse_conf = conf
+    out = []
+    for opener, _ in _open_brackets(ps):
+        ttype = _strings()[_OPENERS[opener.value]]
+        if ttype not in sim.parse_conf.states[sim.position]:
+            return []
+        try:
+            sim.feed_token(_make_token(ttype, tok))
+        except UnexpectedToken:
+            return []
+        out.append((opener, ttype))
+        t = _retype(tok, sim)
+        if t.type in _state_accepts(sim, (t.type,)):
+            return out
+    return []
+
+
+def _is_sync(ps) -> bool:
+    """A state that reads statements: the body of a voice, a dancer or the file (each takes
+    settings, so each can shift `density`)."""
+    action = ps.parse_conf.states[ps.position].get(_strings().get("density"))
+    return action is not None and action[0] is Shift
+
+
+def _panic(ps, tok: Token, tokens) -> Token | None:
+    """Unwind ``ps`` to the innermost statement list, then skip tokens from ``tok`` on (brackets
+    balanced) up to one that list can take; that token is returned (None at the end)."""
+    popped = False
+    while len(ps.state_stack) > 1 and not _is_sync(ps):
+        ps.state_stack.pop()
+        ps.value_stack.pop()
+        popped = True
+    depth = 0
+    first = True
+    while tok is not None:
+        tok = _retype(tok, ps)
+        v = tok.value if tok.type != "STRING" else None
+        if depth == 0 and (popped or not first) and _accepts(ps, tok):
+            return tok
+        if v in _OPENERS:
+            depth += 1
+        elif v in (")", "]", "}") and depth > 0:
+            depth -= 1
+        first = False
+        tok = next(tokens, None)
+    return None
+
+
+def _token_error(ps, tok: Token, closers: list) -> Diagnostic:
+    """The diagnostic for ``tok`` arriving where ``ps`` cannot take it, in the composer's words."""
+    accepts = _state_accepts(ps)
+    expected = expected_words(accepts)
+    message = f"unexpected {_token_words(tok)}"
+    line, column = tok.line, tok.column
+    end_line, end_column = tok.end_line, tok.end_column
+    if tok.type == "$END":
+        line, column = _end_position()
+        end_line, end_column = line, column
+    if closers:
+        opener = closers[-1][0]
+        what = _block_name(ps, opener)
+        message += f": {what} opened at line {opener.line} is not closed"
+        expected = f"'{_OPENERS[opener.value]}' to close {what} (opened at {opener.line}:{opener.column})"
+    else:
+        if re.fullmatch(_WORD, tok.value or "-"):
+            words_here = [v for k, v in ((t, _descriptions.get(t, "")) for t in accepts)
+                          if v.startswith("'") and re.fullmatch(_WORD, v[1:-1])]
+            message += _did_you_mean(tok.value, [w[1:-1] for w in words_here])
+        call = _open_call(ps)
+        if call is not None:
+            message += f": {call} is written {signature(call)}"
+    return Diagnostic(message, _state.path, line, column, _line_of(_state.text, line), expected or None,
+                      SYNTAX, end_line, end_column)
+
+
+def _did_you_mean(word: str, candidates) -> str:
+    close = difflib.get_close_matches(word, [c for c in candidates if c != word], n=1, cutoff=0.7)
+    return f" (did you mean '{close[0]}'?)" if close else ""
+
+
+def _block_name(ps, opener: Token) -> str:
+    """``dancer lead``, ``voice v``, ``lfo(`` ...: what the bracket ``opener`` opened."""
+    stack = ps.value_stack
+    i = next(k for k in range(len(stack) - 1, -1, -1) if stack[k] is opener)
+    if opener.value == "{":
+        for k in range(i - 1, -1, -1):
+            v = stack[k]
+            if type(v) is Token and v.type != "NAME" and v.value in ("dancer", "voice"):
+                name = stack[k + 1] if k + 1 < len(stack) and type(stack[k + 1]) is Token else None
+                return f"the block '{v.value} {name}'" if name is not None else f"the {v.value} block"
+        return "the block"
+    before = stack[i - 1] if i > 0 else None
+    if type(before) is Token and before.type != "NAME" and re.fullmatch(_WORD, before.value):
+        return f"'{before.value}{opener.value}'"
+    return f"the '{opener.value}'"
+
+
+def _open_call(ps) -> str | None:
+    """The innermost function whose call is still being read (its keyword is on the stack), if
+    it has a signature; never looks past the block being read."""
+    for v in reversed(ps.value_stack):
+        if type(v) is not Token:
+            continue
+        if v.value == "{":
+            return None
+        if v.type not in ("NAME", "STRING") and signature(v.value) is not None:
+            return v.value
+    return None
 
 
 def parse_file(path: str | os.PathLike) -> ast.Score:
