@@ -111,10 +111,24 @@ def format_value(node, prec: int = 0) -> str:
         if node.phase is not None:
             args.append(f"phase={format_value(node.phase)}")
         return f"lfo({', '.join(args)})"
+    if t is ast.Dotted:
+        return f"{node.name}.{node.attr}"
+    if t is ast.Trig:
+        return f"{node.fn}({format_value(node.operand)})"
+    if t is ast.Delay:
+        inner = node.operand
+        text = format_value(inner) if type(inner).__name__ in _VALUE_NODES else format_source(inner)
+        return f"delay({text}, {format_value(node.time)})"
     raise TypeError(f"not a value node: {node!r}")
 
 
-def _range(r: ast.Range) -> str:
+#: Value node types (a delay holds a value or a latent source).
+_VALUE_NODES = frozenset(getattr(ast.Value, "__args__", None) and (c.__name__ for c in ast.Value.__args__) or ())
+
+
+def _range(r) -> str:
+    if isinstance(r, ast.SectionRef):
+        return r.name
     return f"{format_value(r.lo, 3)}..{format_value(r.hi, 3)}"
 
 
@@ -163,6 +177,12 @@ def format_source(node) -> str:
         return f"{name}({format_source(node.a)}, {format_source(node.b)}, {format_value(node.t)})"
     if t is ast.Offset:
         return f"offset({format_source(node.source)}, {_amount(node.amount)})"
+    if t is ast.Delay:
+        return format_value(node)
+    if t is ast.Name:  # a voice or let inside a delay
+        return node.name
+    if t is ast.Dotted:
+        return f"{node.name}.{node.attr}"
     raise TypeError(f"not a source node: {node!r}")
 
 
@@ -177,6 +197,8 @@ def _amount(a) -> str:
 def _setting(s: ast.Setting) -> str:
     if s.key == "scale":
         name = s.value
+        if not isinstance(name, str):  # a value: the scale of each event
+            return f"scale {format_value(name)}"
         return f"scale {name}" if _NUMBER.fullmatch(name) else f"scale {_quote(name)}"
     if s.key == "window":
         w: ast.Window = s.value
@@ -241,6 +263,8 @@ def _statement(s) -> str:
         text = format_source(v) if isinstance(v, (ast.Follow, ast.Walk, ast.Point, ast.Origin, ast.Interpolate,
                                                    ast.Offset)) else format_value(v)
         return f"let {s.name} = {text}"
+    if t is ast.Section:
+        return f"section {s.name} {_range(s.span)}"
     raise TypeError(f"not a statement: {s!r}")
 
 
@@ -293,7 +317,7 @@ def _block(out: _Out, depth: int, opener: str, node, body: tuple) -> None:
 
 def _is_block(item) -> bool:
     """Printed on several lines: a dancer with a body, a voice with more than one statement."""
-    return ((isinstance(item, (ast.Dancer, ast.Group, ast.Member)) and bool(item.body))
+    return ((isinstance(item, (ast.Dancer, ast.Group, ast.Member, ast.Repeat)) and bool(item.body))
             or (isinstance(item, ast.Voice) and len(item.body) > 1))
 
 
@@ -319,8 +343,10 @@ def _item(out: _Out, depth: int, item) -> None:
             if pl.facing is not None:
                 opener += f" facing {format_value(pl.facing)}"
         _block(out, depth, opener, item, item.body)
+    elif isinstance(item, ast.Repeat):
+        _block(out, depth, f"repeat {item.name} in {_range(item.span)}", item, item.body)
     elif isinstance(item, ast.Dancer):
-        opener = f"dancer {item.name}"
+        opener = f"dancer {item.name}" + ("" if item.index is None else f"[{item.index}]")
         pl = item.placement
         if pl is not None:
             opener += f" at ({format_value(pl.x)}, {format_value(pl.y)}, {format_value(pl.z)})"
@@ -341,7 +367,8 @@ def _item(out: _Out, depth: int, item) -> None:
 
 def _group(item) -> str:
     return {ast.Header: "header", ast.Include: "include", ast.Let: "let", ast.Setting: "setting",
-            ast.Root: "setting", ast.Dancer: "dancer", ast.Group: "dancer"}.get(type(item), "other")
+            ast.Root: "setting", ast.Dancer: "dancer", ast.Group: "dancer",
+            ast.Section: "section", ast.Repeat: "dancer"}.get(type(item), "other")
 
 
 def format_score(score: ast.Score) -> str:
