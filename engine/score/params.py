@@ -82,7 +82,17 @@ PARAMS = {
     "seed": Param("seed", NUM, 0, 2 ** 63 - 1, whole=True),
     "tempo": Param("tempo", NUM, 0, 1000, lo_open=True),
     "music start": Param("music start", TIME, 0, 3 * 3600.0),
+    "group size": Param("a group's number of members", NUM, 1, 64, whole=True),
+    "columns": Param("grid columns", NUM, 1, 64, whole=True),
+    "spacing": Param("grid spacing", NUM, 0, 1000, lo_open=True),
+    "cohesion": Param("cohesion", NUM, 0, 1000, lo_open=True, clip=(1e-3, 1000)),
+    "alignment": Param("alignment", NUM, 0, 1),
+    "separation": Param("separation", NUM, 0, 1000),
+    "spread": Param("spread", NUM, 0, 1000),
+    "canon": Param("canon step", TIME, 0, 3600.0),
 }
+#: A group's flock settings when the score gives none (latent units; alignment 0..1).
+FLOCK_DEFAULTS = {"cohesion": 1.5, "alignment": 0.5, "separation": 0.25, "spread": 0.5}
 
 RATE_KEYS = ("density", "hop", "overlap", "on")
 DEFAULT_OVERLAP = 4.0

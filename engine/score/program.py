@@ -30,7 +30,7 @@ from engine.score.signals import Const, Midi, Signal
 __all__ = [
     "FollowSource", "PointSource", "OriginSource", "WalkSource", "OffsetSource", "InterpolateSource",
     "VoiceSource", "SourceSpec", "WindowSpec", "MatchSpec", "DecodeSpec", "VoiceProgram", "MixEntry",
-    "RootMode", "DancerProgram", "MidiBinding", "ScoreProgram", "source_voices",
+    "RootMode", "DancerProgram", "MidiBinding", "ScoreProgram", "source_voices", "FlockSource", "GroupProgram",
 ]
 
 
@@ -112,10 +112,23 @@ class VoiceSource:
     """The latent trajectory of another voice (``dancer.voice``): where its events aim."""
 
     voice: str
+    #: Seconds the trajectory is read late (a canon's member ``k`` reads ``(k - 1) x step`` late).
+    delay: float = 0.0
+
+
+@dataclass(frozen=True, eq=False)
+class FlockSource:
+    """A group member's source: ``source`` plus the member's place in its group's flock
+    (:class:`GroupProgram`; the renderer's :mod:`engine.rendering.flock` moves it, in latent
+    units of the voice's scale). ``member``: 0-based."""
+
+    source: "SourceSpec"
+    group: str
+    member: int
 
 
 SourceSpec = Union[FollowSource, PointSource, OriginSource, WalkSource, OffsetSource, InterpolateSource,
-                   VoiceSource]
+                   VoiceSource, FlockSource]
 
 
 def source_voices(src: SourceSpec) -> list[str]:
@@ -128,7 +141,7 @@ def source_voices(src: SourceSpec) -> list[str]:
             out.append(s.voice)
         elif isinstance(s, WalkSource):
             stack.append(s.origin)
-        elif isinstance(s, OffsetSource):
+        elif isinstance(s, (OffsetSource, FlockSource)):
             stack.append(s.source)
         elif isinstance(s, InterpolateSource):
             stack.extend([s.b, s.a])
@@ -207,6 +220,9 @@ class VoiceProgram:
     #: ``on beats|downbeats|onsets``: the score times of the voice's onsets, sorted (seconds);
     #: None: onsets from ``density``.
     onsets: tuple[float, ...] | None = None
+    #: The name the voice's random streams are derived from (None: its qualified name). The
+    #: members of a group in unison share their group's voice name, hence every draw.
+    seed_name: str | None = None
 
     @property
     def qualname(self) -> str:
@@ -233,6 +249,8 @@ class VoiceProgram:
             elif isinstance(s, InterpolateSource):
                 out.append(s.t)
                 stack += [s.a, s.b]
+            elif isinstance(s, FlockSource):
+                stack.append(s.source)
         return out
 
 
@@ -283,6 +301,33 @@ class DancerProgram:
         raise KeyError(name)
 
 
+@dataclass(frozen=True, eq=False)
+class GroupProgram:
+    """A group of dancers (``group NAME N { ... }``): its members' dancer names and its flock.
+
+    The flock (:mod:`engine.rendering.flock`) moves each member's latent targets around the
+    shared source, in latent units of each voice's scale: ``cohesion`` the radius members stay
+    within around the group's centre, ``alignment`` (0..1) how much their latent velocities
+    agree, ``separation`` the distance below which two members push apart, ``spread`` each
+    member's own drift (latent units per second). ``mode``: ``free`` (each member its own
+    random streams), ``unison`` (members share their voices' random streams) or ``canon``
+    (member ``k`` reads its source ``(k - 1) x step`` seconds late).
+    """
+
+    name: str
+    members: tuple[str, ...]
+    cohesion: Signal
+    alignment: Signal
+    separation: Signal
+    spread: Signal
+    mode: str = "free"
+    step: float = 0.0
+
+    def signals(self) -> dict[str, Signal]:
+        return {"cohesion": self.cohesion, "alignment": self.alignment, "separation": self.separation,
+                "spread": self.spread}
+
+
 @dataclass(frozen=True)
 class MidiBinding:
     """A controller the score listens to, and which parameters it moves."""
@@ -322,6 +367,8 @@ class ScoreProgram:
     #: What the checker warns about (:data:`engine.score.diagnostics.WARNING` diagnostics): the
     #: score renders, but perhaps not as meant (e.g. windows that leave frames thinly covered).
     warnings: tuple = ()
+    #: The score's groups (``group NAME N { ... }``); their members are among ``dancers``.
+    groups: tuple = ()
 
     def voices(self) -> list[VoiceProgram]:
         return [v for d in self.dancers for v in d.voices]
@@ -356,4 +403,7 @@ class ScoreProgram:
                     visit(s, f"{v.qualname}")
             for m in d.mix:
                 visit(m.weight, f"{d.name} mix {m.voice}")
+        for g in self.groups:
+            for key, s in g.signals().items():
+                visit(s, f"group {g.name} {key}")
         return tuple(MidiBinding(ch, cc, tuple(u), tuple(s)) for (ch, cc), (u, s) in found.items())

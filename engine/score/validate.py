@@ -189,7 +189,10 @@ class _Checker:
                     continue
                 self.dancer_nodes[it.name] = it
                 dancers.append(it)
+            elif isinstance(it, ast.Group):
+                dancers.append(it)
         self.header(headers)
+        dancers = self.expand_groups(dancers)
         self.register_voices(dancers)
         for name, let in self.lets.items():
             clash = [q for q in self.voices if q.split(".", 1)[1] == name]
@@ -208,12 +211,71 @@ class _Checker:
                        "at least one `dancer NAME at (x, y, z) { voice ... }`")
         for d in dancers:
             self.voice_scales(d, top)
-        progs = [self.dancer(d, top) for d in dancers]
+        progs = [self.member_dancer(d, top) for d in dancers]
+        groups = self.finish_groups(progs)
         order = self.voice_order(progs)
         if self.diags:
             return None
         return P.ScoreProgram(self.loaded.path, self.corpus, self.fps, self.duration or 0.0, self.seed,
-                              self.tempo, tuple(progs), tuple(order), self.personal_space, self.music_spec)
+                              self.tempo, tuple(progs), tuple(order), self.personal_space, self.music_spec,
+                              groups=tuple(groups))
+
+    # -- groups (engine/score/groups.py)
+    def expand_groups(self, items: list) -> list[ast.Dancer]:
+        """Dancers, each group replaced by its members (in written order)."""
+        from .groups import expand_group
+
+        self.group_infos = []
+        self.member_of: dict[str, tuple] = {}  # member dancer -> (group info, index)
+        out = []
+        for it in items:
+            if not isinstance(it, ast.Group):
+                out.append(it)
+                continue
+            members, info = expand_group(self, it)
+            if info is not None:
+                self.group_infos.append(info)
+            for k, d in enumerate(members):
+                if d.name in self.dancer_nodes:
+                    self.error(it, f"group {it.name}'s member {d.name} has the name of another dancer",
+                               f"distinct dancer names (dancer {d.name} at {_where(self.dancer_nodes[d.name].pos)})")
+                    continue
+                self.dancer_nodes[d.name] = d
+                self.member_of[d.name] = (info, k)
+                out.append(d)
+        return out
+
+    def member_dancer(self, d: ast.Dancer, top: dict) -> P.DancerProgram:
+        """A dancer's program; a group member's problems are said once for the group (the first
+        member's), not once per member, where they are at the same place."""
+        where = getattr(self, "member_of", {}).get(d.name)
+        if where is None or where[1] == 0:
+            n0 = len(self.diags)
+            prog = self.dancer(d, top)
+            if where is not None:
+                self._group_diag_places = getattr(self, "_group_diag_places", set())
+                self._group_diag_places.update((x.path, x.line, x.column) for x in self.diags[n0:])
+            return prog
+        n0 = len(self.diags)
+        prog = self.dancer(d, top)
+        seen = getattr(self, "_group_diag_places", set())
+        self.diags[n0:] = [x for x in self.diags[n0:] if (x.path, x.line, x.column) not in seen]
+        return prog
+
+    def finish_groups(self, progs: list[P.DancerProgram]) -> list[P.GroupProgram]:
+        from .groups import finish_group
+
+        infos = getattr(self, "group_infos", [])
+        if not infos:
+            return []
+        by_name = {d.name: d for d in progs}
+        out = []
+        for info in infos:
+            g = finish_group(self, info, by_name)
+            if g is not None:
+                out.append(g)
+        progs[:] = [by_name[d.name] for d in progs]
+        return out
 
     def header(self, headers: dict[str, ast.Header]) -> None:
         if "music" in headers:
@@ -782,8 +844,10 @@ class _Checker:
         # source
         source = None
         if not sources:
+            in_group = d.name in getattr(self, "member_of", {})
             self.error(v, f"voice {qual} has no latent source",
-                       "follow take \"...\", walk from ..., or source ... in the voice")
+                       "follow take \"...\", walk from ..., or source ... in the voice"
+                       + (", or `around SOURCE` in the group" if in_group else ""))
         else:
             if len(sources) > 1:
                 self.error(sources[1][2], f"voice {qual} has two latent sources",
