@@ -87,6 +87,8 @@ class LatentContext:
         event times are frames of it.
     unit : ``unit(scale) -> float`` the scale's latent unit (:mod:`corpus.latent_units`): walk
         steps and limits and offsets are counted in it (``None``: 1, raw latent distances).
+    flock : ``flock(group, member, scale, times) -> (E, D)`` a group member's flock offsets at
+        event times of this block, latent units (:mod:`engine.rendering.flock`); ``None``: 0.
     """
 
     take_trajectory: Callable[[str, str], tuple[np.ndarray, np.ndarray]]
@@ -100,6 +102,7 @@ class LatentContext:
     carry: dict | None = None
     block: tuple[int, int] | None = None
     unit: Callable[[str], float] | None = None
+    flock: Callable[[str, int, str, np.ndarray], np.ndarray] | None = None
 
     def latent_unit(self, scale: str) -> float:
         """The latent distance one unit of ``scale`` is (1 without :attr:`unit`)."""
@@ -165,7 +168,15 @@ def evaluate_source(src: P.SourceSpec, times: np.ndarray, scale: str, ctx: Laten
         if traj.z.shape[1] != dim:
             raise GdanceError(f"voice {src.voice!r} has {traj.z.shape[1]}-dimensional latents, "
                               f"this voice's scale {scale!r} needs {dim}: follow a voice of the same scale")
-        return traj.at(t), None
+        return traj.at(t - src.delay if src.delay else t), None
+    if isinstance(src, P.FlockSource):
+        # A group member: the shared source plus the member's flock offset (an offset follow
+        # keeps its followed take, as `offset` does, for match's exact grain).
+        base, follow = evaluate_source(src.source, t, scale, ctx, dim, path + ".source")
+        if ctx.flock is None or e == 0:
+            return base, follow
+        off = ctx.flock(src.group, src.member, scale, t) * ctx.latent_unit(scale)
+        return base + off, follow
     if isinstance(src, P.OffsetSource):
         base, follow = evaluate_source(src.source, t, scale, ctx, dim, path + ".source")
         unit = ctx.latent_unit(scale)

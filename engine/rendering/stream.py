@@ -58,6 +58,7 @@ from corpus.store import Corpus
 from engine.rendering.latent import LatentContext, VoiceTrajectory, evaluate_source, signal_values
 from engine.rendering.decode import DECODE_MIN_ROWS, decode_latents, slice_grains
 from engine.rendering.events import RenderStats, VoiceEvents, VoiceRandom, event_windows, keep_events, match_request
+from engine.rendering.flock import Flock
 from engine.rendering.mix import BasePose, GrainBatch, MixStream
 from engine.rendering.resolve import chosen_shifts, match_events
 from engine.rendering.scheduler import SchedulerState, jitter_delays, onsets_at_times, onsets_in_block
@@ -81,6 +82,14 @@ class _VoiceState:
     carry: dict = field(default_factory=dict)      # latent source carries by path
     last: tuple | None = None                      # (time, z (D,)) latest event
     match: dict = field(default_factory=dict)
+    history: tuple | None = None                   # (times, z) recent events, for delayed reads (canon)
+
+
+@dataclass
+class _FlockState:
+    flock: Flock                                   # a group's flock in one scale's latent space
+    gens: dict = field(default_factory=dict)       # setting -> Generator (random settings)
+    signals: dict = field(default_factory=dict)    # setting -> signal state dict
 
 
 @dataclass
@@ -101,6 +110,7 @@ class _State:
     dancers: dict = field(default_factory=dict)
     space: PersonalSpace | None = None
     stats: RenderStats = field(default_factory=RenderStats)
+    flocks: dict = field(default_factory=dict)  # (group, scale) -> _FlockState
 
 
 
@@ -247,6 +257,28 @@ class StreamRender:
             self.state.dancers[d.name] = _DancerState()
         if self.personal_space > 0 and len(program.dancers) > 1:
             self.state.space = PersonalSpace(self.personal_space, len(program.dancers), self.fps)
+        # Groups: one flock per group and scale of its members' voices; unison members draw
+        # from their group voice's streams; voices read late (a canon) keep their recent events.
+        self._seed_names = {v.qualname: v.seed_name or v.qualname for v in program.voices()}
+        self._groups = {g.name: g for g in getattr(program, "groups", ())}
+        self._history_keep: dict[str, float] = {}
+        for v in program.voices():
+            stack = [v.source]
+            while stack:
+                s = stack.pop()
+                if isinstance(s, P.VoiceSource) and s.delay > 0:
+                    self._history_keep[s.voice] = max(self._history_keep.get(s.voice, 0.0), s.delay)
+                elif isinstance(s, P.FlockSource):
+                    key = (s.group, v.scale)
+                    if key not in self.state.flocks:
+                        g = self._groups[s.group]
+                        rng = VoiceRandom(self.seed, f"group {g.name}")(f"flock {v.scale}")
+                        self.state.flocks[key] = _FlockState(Flock(len(g.members), v.latent_dim, self.fps, rng))
+                for attr in ("source", "origin", "a", "b"):
+                    if hasattr(s, attr):
+                        stack.append(getattr(s, attr))
+        self._flock_block: dict = {}
+        self._block_a = 0
 
     # --- state ------------------------------------------------------------------------------
     @property
@@ -300,7 +332,7 @@ class StreamRender:
     def _rng(self, vs: _VoiceState, qn: str, purpose: str) -> np.random.Generator:
         g = vs.gens.get(purpose)
         if g is None:
-            g = vs.gens[purpose] = VoiceRandom(self.seed, qn)(purpose)
+            g = vs.gens[purpose] = VoiceRandom(self.seed, self._seed_names.get(qn, qn))(purpose)
         return g
 
     def _sigstate(self, vs: _VoiceState, qn: str, purpose: str, sig) -> dict:
@@ -329,6 +361,7 @@ class StreamRender:
         trajectories: dict[str, VoiceTrajectory] = {}
         events: dict[str, VoiceEvents] = {}
         pause = self.pause
+        self._advance_flocks(a, b)
         for qn in self.program.voice_order:
             if pause is not None:
                 pause()
@@ -354,6 +387,34 @@ class StreamRender:
         st.out = out0 + m
         st.stats.frames = st.out
         return out0, frames
+
+    def _advance_flocks(self, a: int, b: int) -> None:
+        """Every group's flock over frames ``a..b`` (engine.rendering.flock), its settings read at every frame."""
+        self._block_a = a
+        self._flock_block = {}
+        if not self.state.flocks:
+            return
+        times = np.arange(a, b) / self.fps
+        for key, fs in self.state.flocks.items():
+            g = self._groups[key[0]]
+            vals = {}
+            for name, sig in g.signals().items():
+                if not sig.is_random:
+                    vals[name] = signal_values(sig, times, None, self.controllers)
+                    continue
+                st = fs.signals.get(name)
+                if st is None:
+                    fs.gens[name] = VoiceRandom(self.seed, f"group {g.name}")(f"flock.{name}")
+                    st = fs.signals[name] = assign_generators(sig, fs.gens[name], {})
+                vals[name] = signal_values(sig, times, fs.gens[name], self.controllers, st)
+            self._flock_block[key] = fs.flock.advance(vals["cohesion"], vals["alignment"], vals["separation"],
+                                                      vals["spread"])
+
+    def _flock_at(self, group: str, member: int, scale: str, times: np.ndarray) -> np.ndarray:
+        """``(E, D)`` a member's flock offsets (latent units) at event times of this block."""
+        off = self._flock_block[(group, scale)]
+        idx = np.clip(np.rint(np.asarray(times) * self.fps).astype(np.int64) - self._block_a, 0, off.shape[0] - 1)
+        return off[idx, member]
 
     def _empty(self):
         j = self.corpus.skeleton.num_joints
@@ -383,7 +444,8 @@ class StreamRender:
         ctx = LatentContext(self._take_trajectory, self._point, trajectories,
                             lambda p: self._rng(vs, qn, p), self.controllers, fps, self.num_frames,
                             states=lambda p, sig: self._sigstate(vs, qn, p, sig), carry=vs.carry, block=(a, b),
-                            unit=self._latent_unit)
+                            unit=self._latent_unit, flock=self._flock_at)
+        keep = self._history_keep.get(qn)
         if t.size == 0:
             # Most blocks of a live performance (1-4 frames) hold no event of a voice. Only the
             # latent source still runs: a followed take moves on frame by frame (its carry);
@@ -392,6 +454,8 @@ class StreamRender:
             evaluate_source(voice.source, t, scale.name, ctx, scale.latent_dim)
             trajectories[qn] = (VoiceTrajectory(np.array([vs.last[0]]), vs.last[1][None]) if vs.last is not None
                                 else VoiceTrajectory(t, np.zeros((0, scale.latent_dim))))
+            if keep:
+                trajectories[qn] = self._with_history(vs, t, np.zeros((0, scale.latent_dim)), a, keep)
             none = np.zeros(0, np.int64)
             return VoiceEvents(voice, frames, t, np.zeros(0), np.zeros((0, scale.length), np.float32),
                                  np.zeros((0, scale.latent_dim)), none, none.copy(), np.zeros(0))
@@ -424,10 +488,21 @@ class StreamRender:
             tr = VoiceTrajectory(np.concatenate([[vs.last[0]], t]), np.concatenate([vs.last[1][None], z]))
         else:
             tr = VoiceTrajectory(t, z)
-        trajectories[qn] = tr
+        trajectories[qn] = tr if not keep else self._with_history(vs, t, z, a, keep)
         if t.size:
             vs.last = (float(t[-1]), z[-1].copy())
         return VoiceEvents(voice, frames, t, gains, np.asarray(win, np.float32), z, exact, exact_shift, exact_dist)
+
+    def _with_history(self, vs: _VoiceState, t: np.ndarray, z: np.ndarray, a: int, keep: float) -> VoiceTrajectory:
+        """The voice's events of the last ``keep`` seconds before the block and the block's own
+        (what a voice reading it ``keep`` seconds late needs), carried in ``vs.history``."""
+        if vs.history is not None:
+            t = np.concatenate([vs.history[0], t])
+            z = np.concatenate([vs.history[1], z])
+        # Keep every event after the block's start minus keep, and the one before (held there).
+        first = max(int(np.searchsorted(t, a / self.fps - keep, side="right")) - 1, 0)
+        vs.history = (t[first:], z[first:])
+        return VoiceTrajectory(t, z)
 
     def _resolve(self, events: dict[str, VoiceEvents]) -> None:
         stats = self.state.stats

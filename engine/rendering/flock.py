@@ -1,0 +1,112 @@
+"""Flocking in latent space: a group's members as boids around their shared source.
+
+Each member ``k`` of a group (:class:`engine.score.program.GroupProgram`) carries an offset
+``x_k`` from the group's shared source in the latent space of a scale, in latent units
+(:mod:`corpus.latent_units`); its voices aim at ``source(t) + x_k(t) x unit``
+(:class:`engine.score.program.FlockSource`). The offsets evolve frame by frame, every member
+at once (arrays ``(members, D)``), with ``dt = 1 / fps``:
+
+* **spread** ``s`` (latent units per second): each member's own wandering velocity ``w_k`` is an
+  Ornstein-Uhlenbeck process, ``w <- r w + sqrt(1 - r^2) s xi / sqrt(D)`` with ``xi ~ N(0, I)``
+  and ``r = exp(-dt / WANDER_TIME)``: RMS speed ``s``, direction kept for about a second;
+* **alignment** ``a`` (0..1): the velocity a member moves with is ``(1 - a) w_k + a mean(w)``,
+  so ``a = 1`` moves every member the same way and ``a = 0`` each its own;
+* **separation** ``d`` (latent units): two members closer than ``d`` push each other apart,
+  each by half of ``(d - distance)`` per :data:`SEPARATION_TIME` seconds, along their
+  difference (along a fixed random direction per member where they coincide);
+* **cohesion** ``R`` (latent units): the group's centre (the members' mean offset) returns to
+  the source with time constant :data:`CENTRE_TIME`, and both each member's distance from the
+  centre and the centre's from the source are softly capped below ``R`` (inside half of ``R``
+  left alone, beyond it ``k + (R - k) tanh((r - k) / (R - k))``, ``k = R / 2``, as the
+  stage's tether), so members stay within ``R`` of the group centre.
+
+Every setting is a value evaluated at every frame (ramps, MIDI). The noise of a block is drawn
+at once from the group's own generator (``numpy``'s draws in pieces equal one long draw), and
+the state ``(x, w)`` is carried from block to block, so the flock is causal and any partition
+into blocks gives the same bits.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["CENTRE_TIME", "SEPARATION_TIME", "WANDER_TIME", "Flock", "soft_cap"]
+
+#: Seconds a member's own wandering keeps its direction (the velocity's correlation time).
+WANDER_TIME = 1.0
+#: Seconds in which the group's centre returns toward the shared source (time constant).
+CENTRE_TIME = 2.0
+#: Seconds in which two members closer than the separation push apart (time constant).
+SEPARATION_TIME = 0.25
+#: Inside this fraction of the cohesion radius distances are not capped.
+COHESION_KNEE = 0.5
+
+
+def soft_cap(e: np.ndarray, radius: float) -> np.ndarray:
+    """``e (..., D)`` pulled inside ``radius``: unchanged within the knee, then
+    ``k + (R - k) tanh((r - k) / (R - k))`` (never ``R``) along the same direction."""
+    r = np.sqrt(np.einsum("...i,...i->...", e, e))
+    k = COHESION_KNEE * radius
+    out = r > k
+    if not out.any():
+        return e
+    w = radius - k
+    capped = k + w * np.tanh((r - k) / w)
+    scale = np.where(out, capped / np.where(out, r, 1.0), 1.0)
+    return e * scale[..., None]
+
+
+class Flock:
+    """One group's flock in one latent space of ``dim`` dimensions, ``n`` members.
+
+    ``rng``: the group's generator for this scale (noise and the members' tie-break
+    directions). State: ``x`` offsets and ``w`` wandering velocities, ``(n, dim)``, latent units.
+    """
+
+    def __init__(self, n: int, dim: int, fps: float, rng: np.random.Generator):
+        self.n, self.dim, self.fps = int(n), int(dim), float(fps)
+        self.rng = rng
+        e = rng.standard_normal((self.n, self.dim))
+        self.dirs = e / np.linalg.norm(e, axis=1, keepdims=True)
+        self.x = np.zeros((self.n, self.dim))
+        self.w = np.zeros((self.n, self.dim))
+
+    def advance(self, cohesion: np.ndarray, alignment: np.ndarray, separation: np.ndarray,
+                spread: np.ndarray) -> np.ndarray:
+        """Offsets ``(m, n, dim)`` (latent units) at the next ``m`` frames, settings ``(m,)`` each."""
+        m = int(np.asarray(cohesion).shape[0])
+        n, dim = self.n, self.dim
+        dt = 1.0 / self.fps
+        r = math.exp(-dt / WANDER_TIME)
+        kick = math.sqrt(1.0 - r * r) / math.sqrt(dim)
+        centre_keep = math.exp(-dt / CENTRE_TIME)
+        sep_rate = dt / SEPARATION_TIME
+        noise = self.rng.standard_normal((m, n, dim))  # the whole block at once: same draws as frame by frame
+        out = np.empty((m, n, dim))
+        x, w = self.x, self.w
+        tie = self.dirs[:, None, :] - self.dirs[None, :, :]
+        tie = tie / np.maximum(np.linalg.norm(tie, axis=-1, keepdims=True), 1e-12)
+        for f in range(m):  # a recurrence: one step per frame, every member at once
+            w = r * w + (kick * spread[f]) * noise[f]
+            a = alignment[f]
+            v = w if a == 0 else (1.0 - a) * w + a * w.mean(axis=0)
+            x = x + v * dt
+            sep = separation[f]
+            if sep > 0 and n > 1:
+                diff = x[:, None, :] - x[None, :, :]                    # (n, n, D)
+                dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+                close = dist < sep
+                np.fill_diagonal(close, False)
+                if close.any():
+                    u = np.where((dist > 1e-9)[..., None], diff / np.maximum(dist, 1e-300)[..., None], tie)
+                    push = np.where(close, 0.5 * (sep - dist), 0.0)
+                    x = x + sep_rate * np.einsum("ij,ijk->ik", push, u)
+            c = x.mean(axis=0)
+            rel = soft_cap(x - c, cohesion[f])
+            c = soft_cap(c * centre_keep, cohesion[f])
+            x = c + rel
+            out[f] = x
+        self.x, self.w = x, w
+        return out
