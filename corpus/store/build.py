@@ -78,7 +78,7 @@ def _check_not_read_only(target: Path) -> None:
 
 
 def _load_take(path: Path, skeleton: Skeleton | None, source_fps: float | None, fps: float,
-               trim_start: int) -> tuple[Skeleton, _NewTake]:
+               trim_start: int, clean: bool = True) -> tuple[Skeleton, _NewTake]:
     from ..bvh import BVHError, parse_bvh
     from ..descriptors import take_floor
     from ..grains import motion_features, prepare_take
@@ -101,6 +101,12 @@ def _load_take(path: Path, skeleton: Skeleton | None, source_fps: float | None, 
     if motion.num_frames - trim_start < 2:
         raise CorpusError(f"too short: {motion.num_frames} frames, {trim_start} of them trimmed", path=str(path))
     prepared = prepare_take(motion, fps, trim_start)
+    repairs = np.zeros((0, 2), np.int32)
+    if clean:
+        from ..glitches import clean_motion, repaired_pairs
+
+        motion, glitches = clean_motion(motion, start=trim_start)
+        repairs = repaired_pairs(glitches)
     if prepared.num_frames < 2:
         raise CorpusError(f"too short at its frame rate: {motion.num_frames - trim_start} frames at {motion.fps:g} fps "
                           f"are {(motion.num_frames - trim_start) / motion.fps:.3g} s, less than two frames at "
@@ -109,7 +115,7 @@ def _load_take(path: Path, skeleton: Skeleton | None, source_fps: float | None, 
     heading = quat.yaw(prepared.rotations[:, 0].astype(np.float64)).astype(np.float32)
     take = Take(name=take_name(path), source_file=path.name, source_sha256=hashlib.sha256(data).hexdigest(),
                 source_fps=float(motion.fps), frames=prepared.num_frames, frame_offset=0,
-                floor=take_floor(prepared))
+                floor=take_floor(prepared), repairs=repairs, cleaned=clean)
     return (skeleton or sk), _NewTake(take, feats, prepared.root_positions.copy(), heading, feats.rotations[0].copy())
 
 
@@ -217,7 +223,8 @@ def _assemble(corpus: Corpus, new: list[_NewTake]) -> tuple[Corpus, list[Feature
         rot[:, animated_arr] = f.rotations[:, animated_arr]
         compact_feats.append(Features(rot, f.root_height, f.root_velocity, f.yaw_rate, f.fps))
         t = nt.take
-        takes.append(Take(t.name, t.source_file, t.source_sha256, t.source_fps, t.frames, offset, t.floor))
+        takes.append(Take(t.name, t.source_file, t.source_sha256, t.source_fps, t.frames, offset, t.floor,
+                          t.repairs, t.cleaned))
         offset += t.frames
     cat = lambda old, new_parts: np.concatenate([old] + new_parts, axis=0)  # noqa: E731
     full = cat(old_full, [f.rotations for f in compact_feats])
@@ -296,6 +303,7 @@ def build_corpus(
     trim_start: int = DEFAULT_TRIM_START,
     progress: bool = False,
 ) -> Path:
+    clean: bool = True,
     """Build a corpus file from BVH recordings and one model per grain scale.
 
     Parameters
@@ -310,6 +318,9 @@ def build_corpus(
     progress : show tqdm progress bars on stderr.
     """
     # Before any work. (A build may write the embedded corpus's path: docs/corpus.md rebuilds it so.)
+    clean : repair tracking glitches (:mod:`corpus.glitches`) before cutting grains; the
+        take records which values were replaced (``Take.repairs``). ``False`` keeps every
+        take as recorded.
     _check_not_read_only(resolve_corpus(output))
     sources = [m if isinstance(m, ScaleSource) else ScaleSource(m) for m in models]
     if not sources:
@@ -323,7 +334,7 @@ def build_corpus(
         raise CorpusError("no recordings given")
     skeleton, new = None, []
     for p in progress_bar(paths, desc="read", total=len(paths), unit="take", enabled=progress):
-        skeleton, nt = _load_take(p, skeleton, source_fps, fps, trim_start)
+        skeleton, nt = _load_take(p, skeleton, source_fps, fps, trim_start, clean)
         new.append(nt)
     _check_duplicates(new, [], paths)
     by_name = _ordered_sources(sources)
@@ -367,11 +378,13 @@ def add_takes(
         raise CorpusError("no recordings given")
     new = []
     for p in progress_bar(paths, desc="read", total=len(paths), unit="take", enabled=progress):
-        _, nt = _load_take(p, old.skeleton, source_fps, old.fps, old.trim_start)
+        _, nt = _load_take(p, old.skeleton, source_fps, old.fps, old.trim_start, clean)
         new.append(nt)
     _check_duplicates(new, old.takes, paths)
     sources = {name: ScaleSource(old.model(name), blob=s.model_blob, hop=s.hop) for name, s in old.scales.items()}
+    clean: bool = True,
     corpus, feats, _ = _assemble(old, new)
     corpus.scales = {n: None for n in sources}  # type: ignore[misc]
     target = path if output is None else Path(output)
     return write_corpus(corpus, target, _scale_generator(corpus, old, sources, feats, len(old.takes), progress))
+    ``clean``: repair the new takes' tracking glitches (as :func:`build_corpus`).
