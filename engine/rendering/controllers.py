@@ -197,15 +197,7 @@ class ControllerTimeline:
         when the controller has no value at any of those times, so the binding's default
         applies. Where only some times precede the first event the array holds ``NaN`` there.
         """
-        t = np.asarray(times, dtype=np.float64)
-
-        def lookup(channel: int, cc: int):
-            v = self.value_at(channel, cc, t)
-            if v is None or np.isnan(v).all():
-                return None
-            return v
-
-        return lookup
+        return _Bound(self, np.asarray(times, dtype=np.float64))
 
     def snapshot(self, time: float) -> dict[tuple[int, int], int]:
         """``{(channel, cc): value}`` of every controller that has a value at ``time``."""
@@ -221,6 +213,25 @@ class ControllerTimeline:
         if self.duration is not None:
             return self.duration
         return float(self._t[self._n - 1]) if self._n else 0.0
+
+
+class _Bound:
+    """A timeline read at fixed times: ``f(channel, cc)`` as :meth:`ControllerTimeline.controllers`
+    describes; ``at(times)`` reads the same timeline at other times (a delayed binding)."""
+
+    __slots__ = ("timeline", "times")
+
+    def __init__(self, timeline: ControllerTimeline, times: np.ndarray):
+        self.timeline, self.times = timeline, times
+
+    def __call__(self, channel: int, cc: int):
+        v = self.timeline.value_at(channel, cc, self.times)
+        if v is None or np.isnan(v).all():
+            return None
+        return v
+
+    def at(self, times) -> "_Bound":
+        return _Bound(self.timeline, np.asarray(times, dtype=np.float64))
 
 
 def _grown(buf: np.ndarray) -> np.ndarray:

@@ -483,6 +483,14 @@ class StreamRender:
             first = np.rint(starts[idx] * self.fps).astype(np.int64)
             last_start = self.corpus.takes[self.corpus.take_index(take)].frames - scale.length
             exact_shift = np.clip(frame, 0, max(last_start, 0)) - first
+        if voice.scale_signal is not None and t.size:
+            # One scale of a voice whose scale changes: every scale's program runs the voice's one
+            # schedule and draws (shared streams); each keeps the events whose scale, read at
+            # the onset, snaps to its own.
+            picked = P.snap_scales(self._ev(vs, qn, "scale", voice.scale_signal, t), voice.scale_options)
+            mine = picked == [name for name, _ in voice.scale_options].index(voice.scale)
+            frames, t, gains, win, z = frames[mine], t[mine], gains[mine], np.asarray(win)[mine], z[mine]
+            exact, exact_shift, exact_dist = exact[mine], exact_shift[mine], exact_dist[mine]
         # What a voice following this one reads in this block: its latest earlier event, then these.
         if vs.last is not None:
             tr = VoiceTrajectory(np.concatenate([[vs.last[0]], t]), np.concatenate([vs.last[1][None], z]))

@@ -30,7 +30,7 @@ from engine.score.signals import Const, Midi, Signal
 __all__ = [
     "FollowSource", "PointSource", "OriginSource", "WalkSource", "OffsetSource", "InterpolateSource",
     "VoiceSource", "SourceSpec", "WindowSpec", "MatchSpec", "DecodeSpec", "VoiceProgram", "MixEntry",
-    "RootMode", "DancerProgram", "MidiBinding", "ScoreProgram", "source_voices", "FlockSource", "GroupProgram",
+    "RootMode", "DancerProgram", "MidiBinding", "ScoreProgram", "source_voices", "snap_scales", "FlockSource", "GroupProgram",
 ]
 
 
@@ -109,10 +109,13 @@ class InterpolateSource:
 
 @dataclass(frozen=True, eq=False)
 class VoiceSource:
-    """The latent trajectory of another voice (``dancer.voice``): where its events aim."""
+    """The latent trajectory of another voice (``dancer.voice``): where its events aim, ``delay``
+    seconds later (``delay(lead.phrase, 4s)``: at ``t`` the target its latest event at or before
+    ``t - delay`` aimed at; its first event's before it has any)."""
 
     voice: str
-    #: Seconds the trajectory is read late (a canon's member ``k`` reads ``(k - 1) x step`` late).
+    #: Seconds the trajectory is read late (``delay(lead.phrase, 4s)``; a canon's member ``k``
+    #: reads ``(k - 1) x step`` late).
     delay: float = 0.0
 
 
@@ -129,6 +132,17 @@ class FlockSource:
 
 SourceSpec = Union[FollowSource, PointSource, OriginSource, WalkSource, OffsetSource, InterpolateSource,
                    VoiceSource, FlockSource]
+
+
+def snap_scales(values: np.ndarray, options: tuple[tuple[str, int], ...]) -> np.ndarray:
+    """Index into ``options`` ((name, grain frames), by length) of the scale each value picks:
+    the nearest grain length as a ratio (between 8 and 64 the choice turns at 22.6). ``values``
+    ``(E,)`` float64 grain lengths in frames; returns ``(E,)`` int64."""
+    lengths = np.log(np.array([n for _, n in options], dtype=np.float64))
+    v = np.log(np.maximum(np.asarray(values, dtype=np.float64), 1e-9))
+    # the boundaries between neighbouring lengths, at their geometric means
+    edges = (lengths[1:] + lengths[:-1]) / 2
+    return np.searchsorted(edges, v, side="right").astype(np.int64)
 
 
 def source_voices(src: SourceSpec) -> list[str]:
@@ -220,8 +234,15 @@ class VoiceProgram:
     #: ``on beats|downbeats|onsets``: the score times of the voice's onsets, sorted (seconds);
     #: None: onsets from ``density``.
     onsets: tuple[float, ...] | None = None
+    #: A scale that changes (``scale seq(8, 64)``): the written voice is one program per scale it
+    #: can take, all on one schedule; each keeps the events whose ``scale_signal`` at the onset
+    #: snaps (:func:`snap_scales`) to its own ``scale`` among ``scale_options`` ((name, grain
+    #: frames) of those scales, by length). None: the scale is ``scale`` throughout.
+    scale_signal: Signal | None = None
+    scale_options: tuple[tuple[str, int], ...] = ()
     #: The name the voice's random streams are derived from (None: its qualified name). The
-    #: members of a group in unison share their group's voice name, hence every draw.
+    #: members of a group in unison share their group's voice name, hence every draw; the
+    #: programs of a voice whose scale changes share the written voice's (one schedule).
     seed_name: str | None = None
 
     @property
@@ -231,6 +252,8 @@ class VoiceProgram:
     def signals(self) -> list[Signal]:
         """Every signal of this voice (parameters, window, resolve and source tree)."""
         out = [self.density, self.jitter, self.gain] + list(self.window.params.values())
+        if self.scale_signal is not None:
+            out.append(self.scale_signal)
         r = self.resolve
         if isinstance(r, MatchSpec):
             out += [r.k, r.taboo, r.join, r.latent] + ([r.radius] if r.radius is not None else [])

@@ -37,7 +37,7 @@ import numpy as np
 
 __all__ = [
     "Signal", "Const", "BinOp", "Neg", "Clip", "Round", "Curve", "Env", "Seq", "Uniform", "Gauss",
-    "Brown", "Lfo", "Midi", "Music", "Controllers", "ramp", "as_times", "controller_value", "assign_generators",
+    "Brown", "Lfo", "Midi", "Music", "Delay", "Trig", "Controllers", "ramp", "as_times", "controller_value", "assign_generators",
 ]
 
 Controllers = Union[None, Mapping, Callable[[int, int], Any]]
@@ -678,3 +678,53 @@ class Music(Signal):
             bpm = 60.0 / np.diff(self.analysis.beats)
             return (float(bpm.min()), float(bpm.max()))
         return (min(self.lo, self.hi), max(self.lo, self.hi))
+
+
+# ---- time and angles -----------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class Delay(Signal):
+    """``operand`` ``seconds`` later: the value at ``t`` is the operand's at ``t - seconds``.
+
+    Shifted times are held inside the score, ``0 .. end`` (before the start the operand's first
+    value holds; a negative delay reads ahead and holds the last value past the end). Controllers
+    bound to the evaluated times (an object with ``at(times)``, as
+    :meth:`engine.rendering.controllers.ControllerTimeline.controllers` returns) are read at the
+    shifted times, so a delayed MIDI binding plays back what the controller did ``seconds`` ago.
+    Signals that step per event (``every=event``) step at the same events: only time moves.
+    """
+
+    operand: Signal
+    seconds: float
+    end: float = _INF
+
+    def _eval(self, t, rng, controllers, state):
+        shifted = np.clip(t - self.seconds, 0.0, self.end)
+        rebind = getattr(controllers, "at", None)
+        if rebind is not None:
+            controllers = rebind(shifted)
+        return self.operand._eval(shifted, rng, controllers, state)
+
+    def bounds(self):
+        return self.operand.bounds()
+
+    def children(self):
+        return (self.operand,)
+
+
+@dataclass(frozen=True, eq=False)
+class Trig(Signal):
+    """``cos`` or ``sin`` of an angle signal in degrees."""
+
+    fn: str  # cos | sin
+    operand: Signal
+
+    def _eval(self, t, rng, controllers, state):
+        r = np.radians(self.operand._eval(t, rng, controllers, state))
+        return np.cos(r) if self.fn == "cos" else np.sin(r)
+
+    def bounds(self):
+        return (-1.0, 1.0)
+
+    def children(self):
+        return (self.operand,)

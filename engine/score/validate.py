@@ -22,6 +22,8 @@ import os
 import re
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from corpus.catalog import Catalog
 from engine.score import signals as S
 from engine.score.windows import window_params
@@ -88,6 +90,11 @@ class _Checker:
         self.edges: dict[str, list] = {}  # voice -> [(followed voice, position of the reference)]
         self.warnings: list[Diagnostic] = []
         self.rate_nodes: dict[str, object] = {}  # voice -> the setting that gives its rate (or the voice)
+        self.sections: dict[str, ast.Section] = {}
+        self.section_spans: dict[str, tuple[float, float] | None] = {}
+        self.section_stack: list[str] = []
+        self.repeat_names: set[str] = set()  # index names of repeats (substituted in their copies)
+        self.scale_parts: dict[str, list[str]] = {}  # voice whose scale changes -> its per-scale voice names
 
     # -- reporting
     def error(self, node, message: str, expected: str | None = None) -> None:
@@ -183,6 +190,10 @@ class _Checker:
                 else:
                     self.top_root = it
             elif isinstance(it, ast.Dancer):
+                if it.index is not None:
+                    self.error(it, f"dancer {it.name}[{it.index}] outside a repeat",
+                               f"repeat {it.index} in 1..N {{ dancer {it.name}[{it.index}] ... }}, or a plain name")
+                    continue
                 if it.name in self.dancer_nodes:
                     self.error(it, f"dancer {it.name} is defined twice",
                                f"distinct dancer names (first at {_where(self.dancer_nodes[it.name].pos)})")
@@ -191,6 +202,23 @@ class _Checker:
                 dancers.append(it)
             elif isinstance(it, ast.Group):
                 dancers.append(it)
+            elif isinstance(it, ast.Section):
+                if it.name in self.sections:
+                    self.error(it, f"section {it.name} is defined twice",
+                               f"one definition (first at {_where(self.sections[it.name].pos)})")
+                else:
+                    self.sections[it.name] = it
+            elif isinstance(it, ast.Repeat):
+                for copy in self.repeat(it):
+                    if copy.name in self.dancer_nodes:
+                        self.error(copy, f"dancer {copy.name} is defined twice",
+                                   f"distinct dancer names (first at {_where(self.dancer_nodes[copy.name].pos)})")
+                        continue
+                    self.dancer_nodes[copy.name] = copy
+                    dancers.append(copy)
+        for name in self.repeat_names & set(self.lets):
+            self.error(self.lets[name], f"let {name} has the name of a repeat's index",
+                       "another name: inside the repeat the index would hide it")
         self.header(headers)
         dancers = self.expand_groups(dancers)
         self.register_voices(dancers)
@@ -199,7 +227,7 @@ class _Checker:
             if clash:
                 self.error(let, f"let {name} has the same name as voice {clash[0]}", "a let name that no voice uses")
         for name, let in self.lets.items():  # check every let, used or not
-            if not _is_source(let.value):
+            if not self.is_source(let.value):
                 try:
                     self.let_value(name, let)
                 except _Fail:
@@ -380,6 +408,166 @@ class _Checker:
             raise _Fail
         return result
 
+    # -- composing: sections, repeats, delays
+    def is_source(self, node) -> bool:
+        """Whether a let's (or a delay's) node is a latent source rather than a value."""
+        if isinstance(node, ast.Delay):
+            op = node.operand
+            if isinstance(op, ast.Name):
+                let = self.lets.get(op.name)
+                if let is not None:
+                    return self.is_source(let.value)
+                return any(q.split(".", 1)[1] == op.name for q in self.voices)
+            if isinstance(op, ast.Dotted):
+                return op.name not in self.sections and op.name not in self.repeat_names
+            return self.is_source(op)
+        return _is_source(node)
+
+    def range_ends(self, rng):
+        """The ends of a range as nodes; a section's name gives its span in seconds."""
+        if isinstance(rng, ast.SectionRef):
+            lo, hi = self.section_span(rng.name, rng)
+            return ast.Number(lo, "s", pos=rng.pos), ast.Number(hi, "s", pos=rng.pos)
+        return _range_ends(rng)
+
+    def section_span(self, name: str, node) -> tuple[float, float]:
+        sec = self.sections.get(name)
+        if sec is None:
+            self.fail(node, f"unknown section {name}", "a section: " + self.suggest(name, self.sections)
+                      + " (`section NAME START..END` at the top)")
+        if name in self.section_spans:
+            if self.section_spans[name] is None:
+                raise _Fail
+            return self.section_spans[name]
+        if name in self.section_stack:
+            cycle = self.section_stack[self.section_stack.index(name):] + [name]
+            self.fail(sec, f"section {name} is defined in terms of itself: {' -> '.join(cycle)}",
+                      "sections that do not refer back to themselves")
+        self.section_stack.append(name)
+        try:
+            if isinstance(sec.span, ast.SectionRef):
+                span = self.section_span(sec.span.name, sec.span)
+            else:
+                span = self.span(sec.span, f"section {name}")
+        except _Fail:
+            span = None
+        finally:
+            self.section_stack.pop()
+        self.section_spans[name] = span
+        if span is None:
+            raise _Fail
+        return span
+
+    def v_Dotted(self, n: ast.Dotted):
+        if n.name in self.sections:
+            lo, hi = self.section_span(n.name, n)
+            attrs = {"start": lo, "end": hi, "length": hi - lo}
+            if n.attr not in attrs:
+                self.fail(n, f"a section has no {n.attr}", f"{n.name}.start, {n.name}.end or {n.name}.length")
+            return S.Const(attrs[n.attr]), TIME
+        if n.name in self.repeat_names:
+            self.fail(n, f"a repeat's index has no {n.attr}", f"{n.name} (the index) or {n.name}.count")
+        if any(q.split(".", 1)[0] == n.name for q in self.voices):
+            self.fail(n, f"{n.name}.{n.attr} is a voice, a latent source, not a value", "a number or a signal")
+        self.fail(n, f"unknown section {n.name}", "a section: " + self.suggest(n.name, self.sections)
+                  + " (`section NAME START..END` at the top), then NAME.start, NAME.end or NAME.length")
+
+    def v_Trig(self, n: ast.Trig):
+        sig, dim = self.val(n.operand)
+        if dim not in (ANGLE, NUM):
+            self.fail(n.operand, f"{n.fn} takes an angle, but this is {dimension_words(dim)}", "an angle (deg or rad)")
+        if isinstance(sig, S.Const):
+            r = math.radians(sig.value)
+            return S.Const(math.cos(r) if n.fn == "cos" else math.sin(r)), NUM
+        return S.Trig(n.fn, sig), NUM
+
+    def delay_time(self, node: ast.Delay) -> float:
+        sig, dim = self.val(node.time)
+        if dim not in (TIME, NUM) or not isinstance(sig, S.Const):
+            self.fail(node.time, "a delay must be a constant time", "a time such as 4s or 2 beats")
+        d = sig.value
+        if abs(d) > PARAMS["duration"].hi:
+            self.fail(node.time, f"a delay of {format_number(d)}s is longer than any score", "a delay of at most 24 h")
+        return d
+
+    def v_Delay(self, n: ast.Delay):
+        if self.is_source(n.operand):
+            self.fail(n, "this delays a latent source, not a value", "a value here; a delayed source goes where a "
+                      "source goes (voice v = delay(a, 4s))")
+        sig, dim = self.val(n.operand)
+        d = self.delay_time(n)
+        if d < 0 and sig.midi_bindings():
+            self.fail(n.time, f"a negative delay reads a MIDI controller {format_number(-d)}s ahead, before it is played",
+                      "a delay of 0s or more for a value bound to MIDI")
+        if d == 0 or isinstance(sig, S.Const):
+            return sig, dim
+        return S.Delay(sig, d, self.duration if self.duration is not None else math.inf), dim
+
+    def delay_source(self, node: ast.Delay, ctx: "_VoiceCtx", unused_let: bool):
+        op = node.operand
+        if isinstance(op, ast.Name):
+            op = ast.Ref(op.name, pos=op.pos)
+        elif isinstance(op, ast.Dotted):
+            op = ast.Ref(op.attr, op.name, pos=op.pos)
+        d = self.delay_time(node)
+        if d < 0:
+            self.fail(node.time, "a latent source can only be delayed, not read ahead", "a delay of 0s or more")
+        src = self.source(op, ctx, unused_let)
+        return self.shifted(src, d, node)
+
+    def shifted(self, src, d: float, node):
+        """``src`` ``d`` seconds later (a program source tree)."""
+        later = lambda sig: sig if isinstance(sig, S.Const) or d == 0 else S.Delay(  # noqa: E731
+            sig, d, self.duration if self.duration is not None else math.inf)
+        if isinstance(src, P.FollowSource):  # waits d longer at its start, then runs the same way
+            return dataclasses.replace(src, rate=later(src.rate), at=src.at + d)
+        if isinstance(src, (P.PointSource, P.OriginSource)):
+            return src
+        if isinstance(src, P.VoiceSource):
+            return P.VoiceSource(src.voice, src.delay + d)
+        if isinstance(src, P.OffsetSource):
+            amount = tuple(later(a) for a in src.amount) if isinstance(src.amount, tuple) else later(src.amount)
+            return P.OffsetSource(self.shifted(src.source, d, node), amount)
+        if isinstance(src, P.InterpolateSource):
+            return P.InterpolateSource(self.shifted(src.a, d, node), self.shifted(src.b, d, node), later(src.t),
+                                       src.written_as)
+        self.fail(node, "a walk takes its random steps at its voice's own events and cannot be delayed",
+                  "a delayed voice that walks: voice echo = delay(walker, 4s)")
+
+    def repeat(self, r: ast.Repeat) -> list[ast.Dancer]:
+        """The dancers of ``repeat i in LO..HI { ... }``, one copy per whole number, ``i`` (and
+        ``i.count``) replaced by numbers and ``d[i]`` named ``d_<i>``."""
+        self.repeat_names.add(r.name)
+        try:
+            if isinstance(r.span, ast.SectionRef):
+                self.fail(r.span, "a repeat counts whole numbers, not a section", "a range such as 1..4")
+            ends = []
+            for end in (r.span.lo, r.span.hi):
+                sig, dim = self.val(end)
+                if dim != NUM or not isinstance(sig, S.Const) or not float(sig.value).is_integer():
+                    self.fail(end, "a repeat counts whole numbers", "a range of whole numbers such as 1..4")
+                ends.append(int(sig.value))
+        except _Fail:
+            return []
+        lo, hi = ends
+        count = hi - lo + 1
+        if not 1 <= count <= 1000:
+            self.error(r.span, f"repeat {r.name} in {lo}..{hi} makes {count} copies", "1 to 1000 copies, low..high")
+            return []
+        out = []
+        for d in r.body:
+            if d.index is None:
+                self.error(d, f"dancer {d.name} in a repeat needs its copies named apart",
+                           f"dancer {d.name}[{r.name}] (named {d.name}_{lo}, {d.name}_{lo + 1}, ...)")
+                continue
+            if d.index != r.name:
+                self.error(d, f"dancer {d.name}[{d.index}]: the repeat's index is {r.name}", f"dancer {d.name}[{r.name}]")
+                continue
+            for k in range(lo, hi + 1):
+                copy = _substitute(d, r.name, float(k), float(count))
+                out.append(dataclasses.replace(copy, name=f"{d.name}_{k}", index=None))
+        return out
+
     # -- values
     def value(self, node, param: Param, as_int: bool = False) -> S.Signal | None:
         """A checked, clipped signal for a parameter, or None (problem recorded)."""
@@ -480,7 +668,7 @@ class _Checker:
         let = self.lets.get(n.name)
         if let is None:
             self.fail(n, f"unknown name '{n.name}'", "a let name: " + self.suggest(n.name, self.lets))
-        if _is_source(let.value):
+        if self.is_source(let.value):
             self.fail(n, f"'{n.name}' is a latent source, not a value", "a let name that holds a value")
         return self.let_value(n.name, let)
 
@@ -533,7 +721,7 @@ class _Checker:
         return v
 
     def span(self, rng: ast.Range, what: str) -> tuple[float, float]:
-        lo_node, hi_node = _range_ends(rng)
+        lo_node, hi_node = self.range_ends(rng)
         lo = self.time_const(lo_node, f"the start of {what}")
         hi = self.time_const(hi_node, f"the end of {what}")
         if hi < lo:
@@ -598,7 +786,7 @@ class _Checker:
         return S.Seq(tuple(sigs), order, self.every(n.every)), dim
 
     def range_vals(self, rng: ast.Range, what: str):
-        lo_node, hi_node = _range_ends(rng)
+        lo_node, hi_node = self.range_ends(rng)
         lo, dl = self.val(lo_node)
         hi, dh = self.val(hi_node)
         dim = self.unify(rng, [(lo_node, dl), (hi_node, dh)], what)
@@ -664,7 +852,7 @@ class _Checker:
         ch = 1.0 if n.channel is None else n.channel.value
         if not ch.is_integer() or not 1 <= ch <= 16:
             self.fail(n.channel, f"a MIDI channel must be a whole number 1..16, got {format_number(ch)}", "ch 1..16")
-        lo_node, hi_node = _range_ends(n.range)
+        lo_node, hi_node = self.range_ends(n.range)
         lo, dl = self.val(lo_node)
         hi, dh = self.val(hi_node)
         dim = self.unify(n.range, [(lo_node, dl), (hi_node, dh)], "the controller's range")
@@ -694,7 +882,7 @@ class _Checker:
             return S.Music(self.music, "tempo", self.music_start), NUM
         if n.range is None:
             return S.Music(self.music, n.feature, self.music_start, 0.0, 1.0, self.curve(n.curve)), NUM
-        lo_node, hi_node = _range_ends(n.range)
+        lo_node, hi_node = self.range_ends(n.range)
         lo, dl = self.val(lo_node)
         hi, dh = self.val(hi_node)
         if not isinstance(lo, S.Const) or not isinstance(hi, S.Const):
@@ -776,7 +964,9 @@ class _Checker:
         for item in d.body:
             if isinstance(item, ast.Voice) and self.voices.get(f"{d.name}.{item.name}", (None, None))[1] is item:
                 v = self.voice(d, item, [layer, top])
-                if v is not None:
+                if isinstance(v, list):  # a voice whose scale changes: one program per scale
+                    voices.extend(v)
+                elif v is not None:
                     voices.append(v)
         names = [item.name for item in d.body if isinstance(item, ast.Voice)]
         if not names:
@@ -799,6 +989,9 @@ class _Checker:
                 mix.append(P.MixEntry(e.name, w or S.Const(1.0)))
         else:
             mix = [P.MixEntry(n, S.Const(1.0)) for n in names]
+        # a voice whose scale changes sounds through each of its scales' programs, at its weight
+        mix = [P.MixEntry(part, m.weight) for m in mix
+               for part in self.scale_parts.get(f"{d.name}.{m.voice}", [m.voice])]
         return P.DancerProgram(d.name, pos, facing, tuple(voices), tuple(mix), root)
 
     def root(self, r: ast.Root | None) -> P.RootMode:
@@ -826,7 +1019,19 @@ class _Checker:
         # scale
         scale_name = self.voice_scale.get(qual)
         scale = None
-        if scale_name is None:
+        scale_signal, scale_options = None, ()
+        if scale_name is not None and not isinstance(scale_name, str):  # a value: the scale of each event
+            picked = self.scale_value(scale_name)
+            if isinstance(picked, str):
+                scale_name = picked
+            elif picked is not None:
+                scale_signal, scale_options = picked
+                scale_name = scale_options[-1][0]  # the longest grain: take ranges must hold one
+            else:
+                scale_name = ""
+        if scale_name == "":
+            pass
+        elif scale_name is None:
             if len(self.catalog.scales) == 1:
                 scale = next(iter(self.catalog.scales.values()))
             else:
@@ -890,10 +1095,75 @@ class _Checker:
         gain = self.param_setting(layers, "gain", S.Const(1.0))
         window = self.window(self.effective(layers, "window"))
         resolve = self.resolve(self.effective(layers, "resolve"), ctx)
+        if scale_signal is not None:
+            self.changing_scale(v, qual, ctx, source, rate_setting, layers)
         if len(self.diags) > n_before or scale is None or source is None or density is None:
             return None
+        if scale_signal is not None:  # one program per scale the voice can take, on one schedule
+            parts = [P.VoiceProgram(d.name, f"{v.name}@{name}", name, self.catalog.scales[name].length,
+                                    self.catalog.scales[name].latent_dim, density, rate_from, jitter, window, gain,
+                                    source, resolve, onsets, scale_signal=scale_signal,
+                                    scale_options=scale_options, seed_name=qual)
+                     for name, _ in scale_options]
+            self.scale_parts[qual] = [p.name for p in parts]
+            return parts
         return P.VoiceProgram(d.name, v.name, scale.name, scale.length, scale.latent_dim, density, rate_from,
                               jitter, window, gain, source, resolve, onsets)
+
+    def scale_value(self, node):
+        """A scale written as a value: a scale name (a constant), ``(signal, options)`` for a scale
+        that changes, or None (problem recorded). Values are grain lengths in frames; constants
+        must be the length of one of the corpus's scales, other values snap to the nearest."""
+        by_length = sorted(((sc.length, name) for name, sc in self.catalog.scales.items()))
+        lengths = {length: name for length, name in by_length}
+        listing = _listing([str(n) for _, n in by_length])
+        try:
+            sig, dim = self.val(node)
+            if dim != NUM:
+                self.fail(node, f"a scale is a grain length in frames, a plain number, but this is {dimension_words(dim)}",
+                          f"a scale of the corpus: {listing}")
+            consts = [sig] if isinstance(sig, S.Const) else [
+                c for c in (sig.items if isinstance(sig, S.Seq) else sig.levels if isinstance(sig, S.Env) else ())
+                if isinstance(c, S.Const)]
+            for c in consts:
+                if c.value not in lengths:
+                    self.fail(node, f"the corpus has no scale {format_number(c.value)}", f"a scale of the corpus: {listing}")
+        except _Fail:
+            return None
+        if isinstance(sig, S.Const):
+            return lengths[sig.value]
+        options = tuple((name, length) for length, name in by_length)
+        lo, hi = sig.bounds()
+        probe = np.array([lo if math.isfinite(lo) else 0.0, hi if math.isfinite(hi) else 1e9])
+        first, last = P.snap_scales(probe, options)
+        options = options[first:last + 1]
+        if len(options) == 1:
+            return options[0][0]
+        return sig, options
+
+    def changing_scale(self, v: ast.Voice, qual: str, ctx, source, rate_setting, layers) -> None:
+        """What a voice whose scale changes cannot do: follow voices or be followed (they live in one
+        latent space each), offset by vectors (one length per scale), or count its rate in grains."""
+        node = self.effective(layers, "scale")
+        if ctx.edges:
+            self.error(ctx.edges[0][1], f"voice {qual} changes its scale, so it cannot follow a voice",
+                       "a source of its own (follow take, walk from a take, ...), or one scale")
+        stack = [source]
+        while stack:
+            s_ = stack.pop()
+            if isinstance(s_, P.OffsetSource):
+                if isinstance(s_.amount, tuple):
+                    self.error(node, f"voice {qual} changes its scale, so its offset cannot be a vector "
+                               "(each scale has its own number of latent dimensions)", "an offset along the diagonal")
+                stack.append(s_.source)
+            elif isinstance(s_, P.WalkSource):
+                stack.append(s_.origin)
+            elif isinstance(s_, P.InterpolateSource):
+                stack += [s_.a, s_.b]
+        if rate_setting is None or rate_setting.key == "overlap":
+            self.error(rate_setting.value if rate_setting is not None else node,
+                       f"voice {qual} changes its scale, so its events need a rate in time",
+                       "density RATE, hop TIME or on beats (overlap counts grains of one length)")
 
     def param_setting(self, layers, key: str, default: S.Signal) -> S.Signal:
         s = self.effective(layers, key)
@@ -974,10 +1244,15 @@ class _Checker:
     def source(self, node, ctx: _VoiceCtx, unused_let: bool = False):
         if isinstance(node, ast.Ref):
             return self.ref(node, ctx, unused_let)
+        if isinstance(node, ast.Delay):
+            return self.delay_source(node, ctx, unused_let)
         if isinstance(node, ast.Follow):
             take = self.take(node, node.take)
+            if isinstance(node.span, ast.SectionRef):
+                self.fail(node.span, "a take range is in the take's own time; a section is score time",
+                          "a take range such as 10s..30s")
             if node.span is not None:
-                lo_node, hi_node = _range_ends(node.span)
+                lo_node, hi_node = self.range_ends(node.span)
                 start = self.take_time(lo_node, take, "the start of the take range")
                 end = self.take_time(hi_node, take, "the end of the take range")
             else:
@@ -1066,7 +1341,7 @@ class _Checker:
             return self.voice_ref(node, f"{ctx.dancer}.{node.name}", ctx)
         let = self.lets.get(node.name)
         if let is not None:
-            if not _is_source(let.value):
+            if not self.is_source(let.value):
                 self.fail(node, f"'{node.name}' is a value, not a latent source",
                           "a voice or a let that holds a source")
             if node.name in self.let_stack:
@@ -1087,6 +1362,9 @@ class _Checker:
         if qual == ctx.qualname:
             self.fail(node, f"voice {qual} follows itself", "another voice")
         theirs = self.voice_scale.get(qual)
+        if theirs is not None and not isinstance(theirs, str):
+            self.fail(node, f"voice {qual} changes its scale, so it cannot be followed",
+                      "a voice of one scale (each scale has its own latent space)")
         if ctx.scale is not None and theirs is not None and theirs != ctx.scale.name:
             self.fail(node, f"voice {ctx.qualname} (scale {ctx.scale.name}) follows {qual}, whose scale is {theirs}: "
                             "different scales have different latent spaces", f"a voice of scale {ctx.scale.name}")
@@ -1122,7 +1400,32 @@ class _Checker:
         for q in self.voices:
             visit(q, [(q, None)])
         built = {v.qualname for d in progs for v in d.voices}
+        order = [p for q in order for p in ([f"{q.split('.', 1)[0]}.{n}" for n in self.scale_parts[q]]
+                                            if q in self.scale_parts else [q])]
         return [q for q in order if q in built]
+
+
+def _substitute(node, name: str, value: float, count: float):
+    """``node`` with every value name ``name`` replaced by ``value`` and ``name.count`` by ``count``
+    (a copy of a repeat's dancer); everything else, positions included, is kept."""
+    if isinstance(node, ast.Name) and node.name == name:
+        return ast.Number(value, None, pos=node.pos)
+    if isinstance(node, ast.Dotted) and node.name == name and node.attr == "count":
+        return ast.Number(count, None, pos=node.pos)
+    if isinstance(node, tuple):
+        items = tuple(_substitute(x, name, value, count) for x in node)
+        return items if any(a is not b for a, b in zip(items, node)) else node
+    if isinstance(node, ast.Node):
+        changes = {}
+        for f in dataclasses.fields(node):
+            if f.name == "pos":
+                continue
+            old = getattr(node, f.name)
+            new = _substitute(old, name, value, count)
+            if new is not old:
+                changes[f.name] = new
+        return dataclasses.replace(node, **changes) if changes else node
+    return node
 
 
 def _is_source(node) -> bool:
