@@ -174,7 +174,9 @@ def read_info(path_or_default: str | os.PathLike) -> dict[str, Any]:
     Keys: ``file``, ``format_version``, ``fps``, ``takes`` (count), ``frames``,
     ``duration_s``, ``size_bytes``, ``trim_start``, ``writer``, ``scales`` (per name:
     ``grains``, ``latent_dim``, ``grain_length``, ``hop``, ``model_sha256``) and
-    ``take_list`` (per take: ``name``, ``frames``, ``source_file``, ``source_sha256``).
+    ``take_list`` (per take: ``name``, ``frames``, ``source_file``, ``source_sha256``,
+    ``cleaned``: whether glitches were looked for, ``repaired_frames``: the source frames
+    glitch cleaning changed).
     """
     path = resolve_corpus(path_or_default)
     cat = read_catalog(path)
@@ -183,6 +185,8 @@ def read_info(path_or_default: str | os.PathLike) -> dict[str, Any]:
         version = _check_format(f, path)
         files = _strings(_read(f, "takes/source_file", path))
         shas = _strings(_read(f, "takes/source_sha256", path))
+        repairs = _read_repairs(f, path, len(files))
+        cleaned = _read_cleaned(f, path, len(files))
         scales = {}
         for name, s in cat.scales.items():
             scales[name] = {"grains": s.grains, "latent_dim": s.latent_dim, "grain_length": s.length,
@@ -199,11 +203,32 @@ def read_info(path_or_default: str | os.PathLike) -> dict[str, Any]:
             "trim_start": _attr(f, "trim_start", path, int),
             "writer": _attr(f, "writer", path, str),
             "scales": scales,
-            "take_list": [{"name": t.name, "frames": t.frames, "source_file": fl, "source_sha256": sh}
-                          for t, fl, sh in zip(cat.takes.values(), files, shas)],
+            "take_list": [{"name": t.name, "frames": t.frames, "source_file": fl, "source_sha256": sh,
+                           "cleaned": bool(cl), "repaired_frames": np.unique(rp[:, 0]).astype(int).tolist()}
+                          for t, fl, sh, rp, cl in zip(cat.takes.values(), files, shas, repairs, cleaned)],
         }
     finally:
         f.close()
+
+
+def _read_repairs(f, path: Path, nt: int) -> list[np.ndarray]:
+    """Per take, its ``(R, 2)`` glitch repairs; empty for every take of a file without them."""
+    if "repair_count" not in f["takes"]:
+        return [np.zeros((0, 2), np.int32) for _ in range(nt)]
+    counts = _read(f, "takes/repair_count", path).astype(np.int64)
+    rows = _read(f, "takes/repairs", path).reshape(-1, 2).astype(np.int32)
+    _expect(counts.shape == (nt,) and counts.min(initial=0) >= 0 and int(counts.sum()) == len(rows),
+            "takes/repair_count does not add up to takes/repairs", path)
+    return np.split(rows, np.cumsum(counts)[:-1]) if nt else []
+
+
+def _read_cleaned(f, path: Path, nt: int) -> np.ndarray:
+    """Per take, whether the build cleaned its glitches (all False for older files)."""
+    if "cleaned" not in f["takes"]:
+        return np.zeros(nt, bool)
+    c = _read(f, "takes/cleaned", path)
+    _expect(c.shape == (nt,), f"takes/cleaned has {c.shape} rows for {nt} takes", path)
+    return c.astype(bool)
 
 
 def _scale_names(f, path: Path) -> list[str]:
@@ -280,8 +305,11 @@ def _read_open(f, path: Path) -> dict[str, Any]:
     expected_off = np.concatenate([[0], np.cumsum(t_cnt)[:-1]]) if nt else np.zeros(0)
     _expect(np.array_equal(t_off, expected_off) and int(np.sum(t_cnt)) == nf,
             "take frame offsets/counts do not tile the frame tables", path)
-    takes = [Take(n, fl, sh, float(sf), int(c), int(o), float(fo))
-             for n, fl, sh, sf, c, o, fo in zip(t_names, t_files, t_sha, t_fps, t_cnt, t_off, t_floor)]
+    repairs = _read_repairs(f, path, nt)
+    cleaned = _read_cleaned(f, path, nt)
+    takes = [Take(n, fl, sh, float(sf), int(c), int(o), float(fo), rp, bool(cl))
+             for n, fl, sh, sf, c, o, fo, rp, cl in zip(t_names, t_files, t_sha, t_fps, t_cnt, t_off, t_floor,
+                                                       repairs, cleaned)]
     desc_joints = r("descriptor_joints").astype(np.int64)
 
     scales: dict[str, Scale] = {}

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -16,7 +16,11 @@ class Take:
 
     ``frames`` at the corpus fps after the trim; ``frame_offset`` is its first row in the
     frame tables; ``floor`` (file units) is the lowest any joint or end site reaches (what
-    the ``root_height`` descriptor is measured from).
+    the ``root_height`` descriptor is measured from). ``repairs`` ``(R, 2)`` int32 lists the
+    values the build's glitch cleaning replaced, as ``(source frame, joint)`` with joint
+    ``-1`` for the root position (:func:`corpus.glitches.repaired_pairs`); empty when the
+    take was clean or kept as recorded; ``cleaned`` whether the build looked for glitches
+    (``False`` for a take kept as recorded and for files older than the repair tables).
     """
 
     name: str
@@ -26,6 +30,13 @@ class Take:
     frames: int
     frame_offset: int
     floor: float
+    repairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int32), compare=False)
+    cleaned: bool = False
+
+    @property
+    def repaired_frames(self) -> np.ndarray:
+        """``(n,)`` sorted source frames where anything was repaired."""
+        return np.unique(np.asarray(self.repairs).reshape(-1, 2)[:, 0]).astype(np.int64)
 
 
 @dataclass

@@ -103,6 +103,12 @@ def _write_header(f, c: Corpus) -> None:
     _put(g, "frame_count", np.array([t.frames for t in c.takes], dtype=np.int64))
     _put(g, "floor", np.array([t.floor for t in c.takes], dtype=np.float32))
     _put(g, "constant_rotations", c.constant_rotations.astype(np.float32), compress=True)
+    # Glitch repairs (optional in the format: older files have none): per take a count, and
+    # every take's (source frame, joint) rows end to end.
+    reps = [np.asarray(t.repairs, dtype=np.int32).reshape(-1, 2) for t in c.takes]
+    _put(g, "cleaned", np.array([bool(t.cleaned) for t in c.takes], dtype=np.uint8))
+    _put(g, "repair_count", np.array([len(r) for r in reps], dtype=np.int64))
+    _put(g, "repairs", np.concatenate(reps + [np.zeros((0, 2), np.int32)]), compress=True)
 
     g = f.create_group("frames")
     _put(g, "animated_joints", c.animated_joints.astype(np.int32))

@@ -37,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="source frames dropped from the start of each recording (default 8: the CMU blend-in)")
     b.add_argument("--hop", action="append", default=[], metavar="SCALE=N",
                    help="frames between grain starts for a scale (default: the model's hop)")
+    b.add_argument("--keep-glitches", action="store_true",
+                   help="keep every take as recorded (default: repair tracking glitches, short spikes in the "
+                        "root's motion, and record which frames were repaired)")
     b.set_defaults(func=cmd_build)
 
     a = csub.add_parser("add", help="add recordings to a corpus (encodes only the new takes)",
@@ -50,6 +53,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="write the extended corpus here (atomically) and leave FILE.h5 as it is")
     a.add_argument("--source-fps", type=float, default=None, metavar="N",
                    help="true frame rate of the recordings when their headers lie")
+    a.add_argument("--keep-glitches", action="store_true",
+                   help="keep the new takes as recorded (default: repair tracking glitches)")
     a.set_defaults(func=cmd_add)
 
     i = csub.add_parser("info", help="takes, frames, scales and grains of a corpus")
@@ -109,6 +114,33 @@ def _summary(path, seconds: float) -> str:
             f"({frames / cat.fps / 60:.1f} min); {scales}; {_mb(os.path.getsize(path))} in {seconds:.1f} s")
 
 
+def _frame_ranges(frames: list[int]) -> str:
+    """``[3, 4, 5, 9]`` -> ``"3-5, 9"``."""
+    out, i = [], 0
+    while i < len(frames):
+        k = i
+        while k + 1 < len(frames) and frames[k + 1] == frames[k] + 1:
+            k += 1
+        out.append(str(frames[i]) if k == i else f"{frames[i]}-{frames[k]}")
+        i = k + 1
+    return ", ".join(out)
+
+
+def _cleaning_summary(path, names: set[str] | None = None) -> str:
+    """What glitch cleaning did to the takes ``names`` (default: all) of the corpus at ``path``."""
+    from corpus.store import read_info
+
+    takes = [t for t in read_info(path)["take_list"] if names is None or t["name"] in names]
+    if not any(t["cleaned"] for t in takes):
+        return "tracking glitches kept as recorded (--keep-glitches)"
+    fixed = [t for t in takes if t["repaired_frames"]]
+    head = (f"cleaned tracking glitches (--keep-glitches keeps takes as recorded): {len(fixed)} of {len(takes)} "
+            f"take(s) repaired")
+    lines = [f"  {t['name']}: {len(t['repaired_frames'])} frame(s) {_frame_ranges(t['repaired_frames'])}"
+             for t in fixed]
+    return "\n".join([head] + lines)
+
+
 def cmd_build(args: argparse.Namespace) -> int:
     from corpus.errors import GdanceError
     from corpus.grains import DEFAULT_TRIM_START
@@ -123,8 +155,9 @@ def cmd_build(args: argparse.Namespace) -> int:
     sources = load_scale_sources(args.model or ["default"], _hops(args.hop))
     out = resolve_corpus(args.output)
     build_corpus(args.inputs, out, sources, fps=args.fps, source_fps=args.source_fps, trim_start=trim,
-                 progress=True)
+                 progress=True, clean=not args.keep_glitches)
     print(_summary(out, time.perf_counter() - t0))
+    print(_cleaning_summary(out))
     return 0
 
 
@@ -136,10 +169,12 @@ def cmd_add(args: argparse.Namespace) -> int:
     path = resolve_corpus(args.corpus)
     out = path if args.output is None else resolve_corpus(args.output)
     check_add_target(path, out)  # before any work: the default corpus and read-only files stay as they are
-    before = len(read_catalog(path).takes)
-    add_takes(path, args.inputs, source_fps=args.source_fps, progress=True, output=out)
-    after = len(read_catalog(out).takes)
-    print(f"added {after - before} take(s); " + _summary(out, time.perf_counter() - t0))
+    before = set(read_catalog(path).takes)
+    add_takes(path, args.inputs, source_fps=args.source_fps, progress=True, output=out,
+              clean=not args.keep_glitches)
+    after = set(read_catalog(out).takes)
+    print(f"added {len(after - before)} take(s); " + _summary(out, time.perf_counter() - t0))
+    print(_cleaning_summary(out, after - before))
     return 0
 
 

@@ -9,8 +9,11 @@ import json
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("inspect", help="show joints, frames, fps, duration and height of a BVH file")
+    p = sub.add_parser("inspect", help="show joints, frames, fps, duration, height and suspected tracking "
+                                       "glitches of a BVH file")
     p.add_argument("file", help="BVH file")
+    p.add_argument("--trim-start", type=int, default=None, metavar="N",
+                   help="frames before N are not searched for glitches (default 8, as corpus build trims)")
     p.add_argument("--source-fps", type=float, default=None, help="true frame rate when the header lies")
     p.add_argument("--json", action="store_true", help="print a JSON object")
     p.set_defaults(func=cmd_inspect)
@@ -28,10 +31,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def cmd_inspect(args: argparse.Namespace) -> int:
     from corpus import figure_height, read_bvh
+    from corpus.errors import GdanceError
+    from corpus.glitches import find_glitches
+    from corpus.grains import DEFAULT_TRIM_START
 
     check_rate(args.source_fps, "--source-fps")
     m = read_bvh(args.file, fps=args.source_fps)
     sk = m.skeleton
+    trim = DEFAULT_TRIM_START if args.trim_start is None else args.trim_start
+    if trim < 0:
+        raise GdanceError(f"--trim-start must be >= 0, got {trim}")
+    glitches = [{"frames": [g.start, g.stop - 1], "score": round(g.score, 1), "jump": round(g.jump, 5),
+                 "offset": round(g.offset, 5), "joints": [sk.names[j] for j in g.joints]}
+                for g in find_glitches(m, start=trim)]
     animated = [sk.names[j] for j in m.animated_joints()]
     info = {
         "file": args.file,
@@ -47,6 +59,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         "header_fps": 1.0 / m.meta["header_frame_time"],
         "duration_s": m.duration,
         "height": figure_height(sk),
+        "glitches": glitches,
     }
     if args.json:
         print(json.dumps(info, indent=2))
@@ -59,6 +72,14 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     print(f"  height      {info['height']:.4f} (rest pose, file units)")
     # Names come from the file: escape codes in them are printed as escapes, never sent raw.
     print(f"  animated    {', '.join(printable(n) for n in animated)}")
+    if not glitches:
+        print(f"  glitches    none suspected (from frame {trim})")
+    for g in glitches:
+        a, b = g["frames"]
+        where = f"frame {a}" if a == b else f"frames {a}-{b}"
+        spread = f", offset {g['offset']:.4f} spread around it" if g["offset"] else ""
+        print(f"  glitch      {where}: root step {g['jump']:.4f} ({g['jump'] / info['height']:.1%} of the height), "
+              f"score {g['score']:g}{spread}; rotations off: {', '.join(printable(n) for n in g['joints'])}")
     return 0
 
 
