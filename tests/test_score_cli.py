@@ -54,7 +54,7 @@ def test_syntax_errors_exit_2(tmp_path):
     bad.write_text("fps 50\ndancer d { voice v { density 8/s window hann( } }\n")
     r, _ = run_gdance(["check", "-q", str(bad)], tmp_path)
     assert r.returncode == 2 and r.stdout == ""
-    assert r.stderr.splitlines()[0] == f"{bad}:2:47: unexpected '}}'"
+    assert r.stderr.splitlines()[0] == f"{bad}:2:47: unexpected '}}': 'hann(' opened at line 2 is not closed"
     assert "  expected ')', 'alpha', 'floor' or 'sigma'" in r.stderr.splitlines()
 
 
@@ -75,3 +75,26 @@ def test_fmt_prints_checks_and_writes(tmp_path):
     broken.write_bytes(b"fps (\n")
     r, _ = run_gdance(["fmt", "--write", str(broken)], tmp_path)
     assert r.returncode == 2 and broken.read_bytes() == b"fps (\n"
+
+
+def test_check_reports_every_syntax_mistake_and_json_for_editors(tmp_path):
+    import json
+
+    six = ROOT / "tests" / "data" / "six_mistakes.gds"
+    r, heavy = run_gdance(["check", str(six)], tmp_path)
+    assert r.returncode == 2 and heavy == [] and "Traceback" not in r.stderr
+    located = [line for line in r.stderr.splitlines() if line.startswith(str(six) + ":")]
+    assert [tuple(map(int, line.split(":")[1:3])) for line in located] == [
+        (10, 5), (11, 25), (15, 23), (16, 16), (20, 1), (21, 25)]
+    r, _ = run_gdance(["check", "--json", str(six), str(SCORES / "duet.gds")], tmp_path)
+    assert r.returncode == 2 and r.stderr == ""
+    found = json.loads(r.stdout)
+    assert [(d["line"], d["col"]) for d in found] == [(10, 5), (11, 25), (15, 23), (16, 16), (20, 1), (21, 25)]
+    assert found[0] == {"file": str(six), "line": 10, "col": 5, "end_line": 10, "end_col": 11, "severity": "error",
+                        "message": "unexpected name 'densty' (did you mean 'density'?)", "hint": found[0]["hint"]}
+    assert "density" in found[0]["hint"]
+    bad = tmp_path / "bad.gds"
+    bad.write_text('fps 50\nduration 60s\ndancer d {\n  voice v { scale 8 follow take "61_08" gain 2 }\n}\n')
+    r, _ = run_gdance(["check", "--json", str(bad)], tmp_path)
+    found = json.loads(r.stdout)
+    assert r.returncode == 1 and [(d["line"], d["col"], d["end_col"]) for d in found] == [(4, 21, 40), (4, 46, 47)]

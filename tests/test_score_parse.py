@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import pytest
 
@@ -220,3 +221,63 @@ def test_nesting_is_limited():
     err = syntax_error(f"let a = {deep}")
     assert "nested more than" in err.diagnostics[0].message
     parse("let a = " + "-(" * 50 + "x" + ")" * 50)  # deep enough for any real score
+
+
+# ---- every mistake at once ----------------------------------------------------------------------
+
+SIX = Path(__file__).parent / "data" / "six_mistakes.gds"
+
+
+def test_six_different_mistakes_are_reported_in_one_run_each_where_it_is():
+    err = syntax_error(SIX.read_text(encoding="utf-8"))
+    got = [(d.line, d.column, d.message) for d in err.diagnostics]
+    assert [(line, col) for line, col, _ in got] == [(10, 5), (11, 25), (15, 23), (16, 16), (20, 1), (21, 25)], got
+    messages = [m for _, _, m in got]
+    assert messages[0] == "unexpected name 'densty' (did you mean 'density'?)"
+    assert messages[1] == "unexpected ')': lfo is written lfo(SHAPE, RATE, LO..HI [, phase=])"
+    assert messages[2].startswith("unexpected ')': window is written window FAMILY")
+    assert messages[3] == "unexpected character '%'"
+    assert messages[4] == "unexpected 'dancer': the block 'dancer lead' opened at line 6 is not closed"
+    assert messages[5] == "unexpected number 61"
+    assert err.diagnostics[4].expected == "'}' to close the block 'dancer lead' (opened at 6:26)"
+    rendered = err.render().splitlines()
+    assert [ln for ln in rendered if ln.startswith("t.gds:")] == [f"t.gds:{a}:{b}: {m}" for a, b, m in got]
+    for d in err.diagnostics:  # each has its caret under the column
+        src, caret = d.detail_lines()[:2]
+        assert caret.index("^") - 4 == d.column - 1 and src[4:] == SIX.read_text().splitlines()[d.line - 1]
+    assert err.detail.endswith("(and 5 more errors)")
+
+
+@pytest.mark.parametrize("text,line,col,message", [
+    ("dancer d {\n  voice v { scale 8 }\n", 3, 1, "the block 'dancer d' opened at line 1 is not closed"),
+    ("dancer d {\n  voice v {\n    gain 1\n", 4, 1,
+     "the block 'voice v' opened at line 2 and the block 'dancer d' opened at line 1 are not closed"),
+    ("let a = lfo(sine, 1/s, 0..1\nfps 50\n", 2, 1, "'lfo(' opened at line 1 is not closed"),
+    ("dancer d { voice v { resolve match k=4 taboo=2s radus=1 } }", 1, 49, "(did you mean 'radius'?)"),
+    ("fps 50\ndurration 10s\n", 2, 1, "(did you mean 'duration'?)"),
+    ("let a = ramp(0, 1)", 1, 15, "ramp is written ramp(FROM -> TO [, START..END] [, curve=CURVE])"),
+    ("let a = uniform(0, 1)", 1, 18, "uniform is written uniform(LO..HI [, every=event|TIME])"),
+])
+def test_messages_name_the_open_block_the_close_keyword_or_the_call(text, line, col, message):
+    d = syntax_error(text).diagnostics[0]
+    assert (d.line, d.column) == (line, col) and message in d.message, d.render()
+
+
+def test_mistakes_after_the_first_are_found_in_every_part_of_the_file():
+    text = "fps 50 %\nlet x = (1 +)\ndancer d {\n  voice v { gain 1 2 }\n  mix v=\n}\nseed 1e999\n"
+    err = syntax_error(text)
+    assert [(d.line, d.column) for d in err.diagnostics] == [(1, 8), (2, 13), (4, 20), (6, 1), (7, 6)], err.render()
+    assert "too large" in err.diagnostics[-1].message
+
+
+def test_a_mistake_is_reported_once_and_a_clean_file_still_parses_after_one():
+    err = syntax_error("dancer d { voice v { densty 8/s 9 10 11 } }")
+    assert len(err.diagnostics) == 1
+    parse("dancer d { voice v { density 8/s } }")  # the recovery leaves nothing behind
+
+
+def test_diagnostics_as_json_have_ranges():
+    d = syntax_error("fps 50\ndancer d { voice v { densty 8/s } }").diagnostics[0]
+    assert d.to_json() == {"file": "t.gds", "line": 2, "col": 22, "end_line": 2, "end_col": 28,
+                           "severity": "error", "message": "unexpected name 'densty' (did you mean 'density'?)",
+                           "hint": d.expected}

@@ -19,6 +19,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--corpus", metavar="PATH|default", default=None,
                    help="check against this corpus instead of the one the score's corpus line names")
     p.add_argument("-q", "--quiet", action="store_true", help="print nothing for scores that check clean")
+    p.add_argument("--json", action="store_true",
+                   help="print every diagnostic (errors and warnings) as one JSON list on stdout, for editors: "
+                        "file, line, col, end_line, end_col (1-based, end exclusive), severity, message, hint")
     p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("fmt", help="print scores in canonical form (or rewrite them)",
@@ -47,10 +50,11 @@ def _report(command: str, err) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     from corpus.errors import GdanceError
-    from engine.score import catalog_for, compile_score, load
+    from engine.score import ScoreError, catalog_for, compile_score, load
 
     rc = 0
     catalogs: dict = {}
+    found: list[dict] = []  # for --json
     for path in args.scores:
         try:
             loaded = load(path)
@@ -59,7 +63,17 @@ def cmd_check(args: argparse.Namespace) -> int:
                 catalogs[key] = catalog_for(loaded, args.corpus)
             prog = compile_score(loaded, catalogs[key], args.corpus)
         except GdanceError as e:
-            rc = max(rc, _report("check", e))
+            if args.json:
+                rc = max(rc, getattr(e, "exit_code", 1))
+                if isinstance(e, ScoreError):
+                    found.extend(d.to_json() for d in e.diagnostics)
+                else:
+                    found.append(_error_json(path, e))
+            else:
+                rc = max(rc, _report("check", e))
+            continue
+        if args.json:
+            found.extend(w.to_json() for w in getattr(prog, "warnings", ()))
             continue
         for w in getattr(prog, "warnings", ()):  # warnings never fail the check
             print(w.render(), file=sys.stderr)
@@ -67,7 +81,19 @@ def cmd_check(args: argparse.Namespace) -> int:
             voices = sum(len(d.voices) for d in prog.dancers)
             print(f"{path}: ok ({len(prog.dancers)} dancer{'s' * (len(prog.dancers) != 1)}, "
                   f"{voices} voice{'s' * (voices != 1)}, {prog.duration:g} s at {prog.fps:g} fps)")
+    if args.json:
+        import json
+
+        print(json.dumps(found, indent=1))
     return rc
+
+
+def _error_json(path: str, err) -> dict:
+    """A GdanceError that is not about a place in a score (a file that cannot be read), for --json."""
+    line, col = getattr(err, "line", None) or 1, getattr(err, "column", None) or 1
+    return {"file": getattr(err, "path", None) or path, "line": line, "col": col, "end_line": line,
+            "end_col": col + 1, "severity": "error", "message": getattr(err, "message", str(err)),
+            "hint": getattr(err, "detail", None)}
 
 
 def _corpus_key(loaded) -> tuple:

@@ -43,6 +43,8 @@ class Diagnostic:
     source_line: str | None = None  # the text of line `line`, without its newline
     expected: str | None = None     # what would have been right, in words
     kind: str = MEANING
+    end_line: int | None = None     # where the faulty text ends (exclusive column), if known
+    end_column: int | None = None
 
     def __post_init__(self):
         # messages quote what the user wrote (take names, paths): keep them on one printable line
@@ -53,6 +55,18 @@ class Diagnostic:
     def location(self) -> str:
         parts = [str(p) for p in (self.path or "<score>", self.line, self.column) if p is not None]
         return ":".join(parts)
+
+    def to_json(self) -> dict:
+        """The diagnostic for editors: file, line, col, end_line, end_col (1-based, the end
+        exclusive; one character past the start when the end is not known), severity
+        (``error`` or ``warning``), message, hint (what was expected, or None)."""
+        line, col = self.line or 1, self.column or 1
+        end_line, end_col = self.end_line, self.end_column
+        if end_line is None or end_col is None or (end_line, end_col) <= (line, col):
+            end_line, end_col = line, col + 1
+        return {"file": self.path or "<score>", "line": line, "col": col, "end_line": end_line,
+                "end_col": end_col, "severity": "warning" if self.kind == WARNING else "error",
+                "message": self.message, "hint": self.expected}
 
     def render(self) -> str:
         """``file:line:col: message`` (``warning: message`` for a warning), then the line with a

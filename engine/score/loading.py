@@ -207,7 +207,8 @@ def diagnostic(texts: dict, pos: ast.Pos, message: str, expected: str | None = N
     if text is not None and pos.line:
         lines = text.split("\n")
         line = lines[pos.line - 1] if pos.line <= len(lines) else ""
-    return Diagnostic(message, pos.path or "<score>", pos.line or None, pos.column or None, line, expected, MEANING)
+    return Diagnostic(message, pos.path or "<score>", pos.line or None, pos.column or None, line, expected, MEANING,
+                      pos.end_line or None, pos.end_column or None)
 
 
 

@@ -910,9 +910,9 @@ def parse(source: str | bytes, path: str | os.PathLike | None = None) -> ast.Sco
 
 #: Most mistakes reported from one file (the rest are usually consequences of the first ones).
 MAX_ERRORS = 50
-#: Tokens that must be read without a mistake after a recovery before a new mistake is
-#: reported: a mistake right after a recovery is most often the recovery's own consequence.
-_QUIET = 3
+#: Tokens that must be read without a mistake after a skip before a new mistake is reported
+#: (a mistake on the very token a skip stopped at is the skip's own consequence).
+_QUIET = 1
 
 # Words that begin a statement: a token the parser did not expect that is one of these, where
 # a block or a call is still open, is taken as a missing `}` or `)` (closed there, then read).
@@ -960,7 +960,7 @@ def _parse_recovering(lark: Lark) -> list[Diagnostic]:
         closers = _closers_before(ps, tok)
         if not quiet:
             errors.append(_token_error(ps, tok, closers))
-        quiet = _QUIET
+        quiet = 0 if closers else _QUIET  # a closed block is a sure recovery; a skip is not
         if closers:
             for opener, closer in closers:
                 ps.feed_token(_make_token(closer, tok))
@@ -971,7 +971,9 @@ def _parse_recovering(lark: Lark) -> list[Diagnostic]:
         return errors
     end = _make_token("$END", last) if last is not None else Token("$END", "", 0, 1, 1, 1, 1, 0)
     end.line, end.column = _end_position()
-    if not _accepts(ps, end, is_end=True):
+    if _accepts(ps, end, is_end=True):
+        ps.feed_token(end, is_end=True)  # the last reductions can find mistakes too (a number too large)
+    else:
         closers = _closers_before(ps, end)
         if not quiet or closers:
             errors.append(_token_error(ps, end, closers))
@@ -1029,11 +1031,13 @@ def _retype(tok: Token, ps) -> Token:
 def _open_brackets(ps) -> list[tuple[Token, int]]:
     """The brackets still open on the parser's stack, innermost first, with their stack index."""
     out = []
-    for i in range(len(ps.value_stack) - 1, -1, -1):
-        v = ps.value_stack[i]
-        if type(v) is Token and v.type != "STRING" and v.value in _OPENERS:
-            out.append((v, i))
-    return out
+    for i, v in enumerate(ps.value_stack):  # a closer shifted but not yet reduced closes its opener
+        if type(v) is Token and v.type != "STRING":
+            if v.value in _OPENERS:
+                out.append((v, i))
+            elif v.value in (")", "]", "}") and out:
+                out.pop()
+    return out[::-1]
 
 
 def _closers_before(ps, tok: Token) -> list[tuple[Token, str]]:
@@ -1103,10 +1107,11 @@ def _token_error(ps, tok: Token, closers: list) -> Diagnostic:
         line, column = _end_position()
         end_line, end_column = line, column
     if closers:
-        opener = closers[-1][0]
-        what = _block_name(ps, opener)
-        message += f": {what} opened at line {opener.line} is not closed"
-        expected = f"'{_OPENERS[opener.value]}' to close {what} (opened at {opener.line}:{opener.column})"
+        opened = [(o, _block_name(ps, o)) for o, _ in closers]  # innermost first
+        message += ": " + words([f"{what} opened at line {o.line}" for o, what in opened], "and")
+        message += " is not closed" if len(opened) == 1 else " are not closed"
+        if all(o.value == "{" for o, _ in opened):  # else what the call could take says more
+            expected = ", then ".join(f"'}}' to close {what} (opened at {o.line}:{o.column})" for o, what in opened)
     else:
         if re.fullmatch(_WORD, tok.value or "-"):
             words_here = [v for k, v in ((t, _descriptions.get(t, "")) for t in accepts)
