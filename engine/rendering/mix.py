@@ -69,11 +69,11 @@ from dataclasses import dataclass
 from typing import Iterable, Sequence
 
 import numpy as np
-import scipy.sparse as sp
 
 from corpus import quat
 from corpus.grains import Features, Grains, features_to_motion
 from corpus.motion import Motion, Skeleton
+from engine.rendering.kernels import csr_matmul  # scipy.sparse's product, without its import
 
 __all__ = ["BasePose", "GrainEvent", "GrainBatch", "Mix", "mix", "batches_from_events", "BASE_RULES"]
 
@@ -597,8 +597,7 @@ def _mix_prepared(t_len: int, base: BasePose, prepared: list[_Batch], fps: float
             continue
         srt = np.argsort(fr, kind="stable")  # rows by frame; canonical order kept within a frame
         indptr = np.concatenate([[0], np.cumsum(np.bincount(fr, minlength=t_len))])
-        w = sp.csr_matrix((am[srt].astype(np.float32), cl[srt], indptr), shape=(t_len, b.rot.shape[0]))
-        acc += w @ b.rot
+        acc += csr_matmul(am[srt].astype(np.float32), cl[srt], indptr, (t_len, b.rot.shape[0]), b.rot)
 
     acc = acc.reshape(t_len, j, 4)
     ref3 = ref.reshape(t_len, j, 4)
@@ -941,7 +940,7 @@ def _before_edges(edges: np.ndarray, kind_before: np.ndarray, prepared: Sequence
         keep = am > 0
         e, ei, lag, am = e[keep], ei[keep], lag[keep], am[keep]
         indptr = np.concatenate([[0], np.cumsum(np.bincount(ei, minlength=n))])
-        acc += sp.csr_matrix((am.astype(np.float32), e * b.length + lag, indptr), shape=(n, b.rot.shape[0])) @ b.rot
+        acc += csr_matmul(am.astype(np.float32), e * b.length + lag, indptr, (n, b.rot.shape[0]), b.rot)
         cov += np.bincount(ei, weights=am, minlength=n)
         num_h += np.bincount(ei, weights=am * b.height[e, lag], minlength=n)
         for c in range(3):

@@ -22,6 +22,8 @@ import math
 
 import numpy as np
 
+from engine.rendering.kernels import lfilter  # scipy's, without importing scipy.signal
+
 __all__ = ["WALK_MODES", "random_walk", "random_walk_chunk", "offset_trajectory", "interpolate", "sample_trajectory",
            "unit_directions", "noise_gain", "limited_walk"]
 
@@ -125,8 +127,6 @@ def _leaky(x: np.ndarray, s: float) -> np.ndarray:
     """``y_t = s y_{t-1} + x_t`` along axis 0, from rest (the recurrence of the loop below)."""
     if x.shape[0] == 0:
         return x.copy()
-    from scipy.signal import lfilter  # here, not at import: scipy.signal takes 1.5 s to import
-
     return lfilter([1.0], [1.0, -s], x, axis=0)
 
 
@@ -189,8 +189,6 @@ def random_walk_chunk(state: dict, steps: int, step, rng: np.random.Generator, d
     v = state.get("v", np.zeros(dim))
     a = state.get("a", np.zeros(dim))
     if lim_arr is None or np.all(np.isinf(lim_arr[skip:])):
-        from scipy.signal import lfilter
-
         sm = smoothing
         if mode == "position":
             moves = noise

@@ -16,7 +16,7 @@ The root mode ``T`` (``root travel | in place | tether R``, :class:`engine.score
 * ``travel``: ``T(D) = D``, the takes' own travel;
 * ``in place``: ``T(D) = 0``, the travel removed exactly: the hip is on its spot;
 * ``tether R``: a leaky integral of the steps, ``E(t+1) = a E(t) + step(t)`` with
-  ``a = exp(-1 / (tau fps))`` (``scipy.signal.lfilter``, its state carried): a spring that
+  ``a = exp(-1 / (tau fps))`` (``lfilter``, its state carried): a spring that
   returns the hip toward its spot, at :data:`TETHER_RETURN` figure heights per second from
   the edge of the tether (``tau`` is the longest radius the score can give over that speed,
   :func:`tether_time`), slower closer in. Then a soft cap: inside :data:`TETHER_KNEE` of ``R`` the travel is left as it is,
@@ -48,9 +48,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 
 from corpus import quat
+from engine.rendering.kernels import lfilter  # scipy's, without importing scipy.signal
 
 __all__ = [
     "BODY_RADIUS",
