@@ -119,8 +119,9 @@ def expand_group(ck, g: ast.Group) -> tuple[list[ast.Dancer], GroupInfo | None]:
         placement = spots[k] if spots is not None else None
         if over is not None:
             body = _override(body, over.body)
-            if over.placement is not None:
-                placement = over.placement
+            if over.placement is not None:  # its own spot; the group's facing unless it gives one
+                keep = placement.facing if placement is not None and over.placement.facing is None else None
+                placement = over.placement if keep is None else dataclasses.replace(over.placement, facing=keep)
         if around is not None:  # voices without a source of their own flock around the group's
             body = [dataclasses.replace(v, source=around.source)
                     if isinstance(v, ast.Voice) and v.source is None

@@ -234,7 +234,7 @@ class _Checker:
                     pass
             else:
                 self.source_safe(let.value, _VoiceCtx(None, None, None, None), unused_let=True)
-        if not dancers:
+        if not dancers and not any(isinstance(it, ast.Group) for it in items):  # (a failed group said why)
             self.error(self.loaded.main.pos, "the score has no dancer",
                        "at least one `dancer NAME at (x, y, z) { voice ... }`")
         for d in dancers:
