@@ -230,7 +230,7 @@ class _Bound:
             return None
         return v
 
-    def at(self, times) -> "_Bound":
+    def at(self, times) -> _Bound:
         return _Bound(self.timeline, np.asarray(times, dtype=np.float64))
 
 

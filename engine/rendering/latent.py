@@ -168,8 +168,9 @@ def evaluate_source(src: P.SourceSpec, times: np.ndarray, scale: str, ctx: Laten
         if traj.z.shape[1] != dim:
             raise GdanceError(f"voice {src.voice!r} has {traj.z.shape[1]}-dimensional latents, "
                               f"this voice's scale {scale!r} needs {dim}: follow a voice of the same scale")
-        # read late: before the score's start, its first target holds
-        return traj.at(np.maximum(t - src.delay, 0.0) if src.delay else t), None
+        # read late (an event exactly delay earlier counts, whatever the rounding of t - delay);
+        # before the score's start, its first target holds
+        return traj.at(np.maximum(t - src.delay + 1e-9, 0.0) if src.delay else t), None
     if isinstance(src, P.FlockSource):
         # A group member: the shared source plus the member's flock offset (an offset follow
         # keeps its followed take, as `offset` does, for match's exact grain).

@@ -63,6 +63,7 @@ class _VoiceCtx:
     scale: object | None  # ScaleInfo
     grain_seconds: float | None
     edges: list = field(default_factory=list)  # (target qualname, pos)
+    performer: str | None = None  # `performer NAME`: only that performer's takes
 
 
 class _Checker:
@@ -226,6 +227,11 @@ class _Checker:
             clash = [q for q in self.voices if q.split(".", 1)[1] == name]
             if clash:
                 self.error(let, f"let {name} has the same name as voice {clash[0]}", "a let name that no voice uses")
+        for name, sec in self.sections.items():  # check every section, used or not
+            try:
+                self.section_span(name, sec)
+            except _Fail:
+                pass
         for name, let in self.lets.items():  # check every let, used or not
             if not self.is_source(let.value):
                 try:
@@ -503,7 +509,7 @@ class _Checker:
             return sig, dim
         return S.Delay(sig, d, self.duration if self.duration is not None else math.inf), dim
 
-    def delay_source(self, node: ast.Delay, ctx: "_VoiceCtx", unused_let: bool):
+    def delay_source(self, node: ast.Delay, ctx: _VoiceCtx, unused_let: bool):
         op = node.operand
         if isinstance(op, ast.Name):
             op = ast.Ref(op.name, pos=op.pos)
@@ -517,8 +523,11 @@ class _Checker:
 
     def shifted(self, src, d: float, node):
         """``src`` ``d`` seconds later (a program source tree)."""
-        later = lambda sig: sig if isinstance(sig, S.Const) or d == 0 else S.Delay(  # noqa: E731
-            sig, d, self.duration if self.duration is not None else math.inf)
+        end = self.duration if self.duration is not None else math.inf
+
+        def later(sig):
+            return sig if isinstance(sig, S.Const) or d == 0 else S.Delay(sig, d, end)
+
         if isinstance(src, P.FollowSource):  # waits d longer at its start, then runs the same way
             return dataclasses.replace(src, rate=later(src.rate), at=src.at + d)
         if isinstance(src, (P.PointSource, P.OriginSource)):
@@ -1045,7 +1054,7 @@ class _Checker:
                 self.error(node, f"unknown scale {scale_name}", "a scale of the corpus: "
                            + self.suggest(scale_name, self.catalog.scales))
         grain_seconds = scale.length / self.catalog.fps if scale is not None else None
-        ctx = _VoiceCtx(d.name, qual, scale, grain_seconds)
+        ctx = _VoiceCtx(d.name, qual, scale, grain_seconds, performer=self.performer(layers))
         # source
         source = None
         if not sources:
@@ -1195,9 +1204,14 @@ class _Checker:
 
     def resolve(self, s: ast.Setting | None, ctx: _VoiceCtx) -> P.MatchSpec | P.DecodeSpec:
         if s is None:
-            return P.MatchSpec()
+            own = None if ctx.performer is None else self.catalog.performers[ctx.performer]
+            return P.MatchSpec(takes=own)
         r = s.value
         if isinstance(r, ast.Decode):
+            if ctx.performer is not None:
+                self.warn(s, f"voice {ctx.qualname} decodes its grains: performer {ctx.performer} restricts "
+                          "its takes, but the model's poses are no one performer's",
+                          "resolve match for only the performer's own grains")
             return P.DecodeSpec()
         kw = {}
         for name, val in r.options:
@@ -1232,6 +1246,12 @@ class _Checker:
                     self.error(r, f"unknown take \"{t}\" in takes(...)", "a take of the corpus: "
                                + self.suggest(t, self.catalog.takes))
             takes = tuple(r.takes)
+        if ctx.performer is not None:  # only the performer's grains are candidates
+            own = self.catalog.performers[ctx.performer]
+            if takes is not None and not set(takes) & set(own):
+                self.error(r, f"takes(...) names no take of performer {ctx.performer}",
+                           f"a take of {ctx.performer}: " + self.suggest(takes[0], own))
+            takes = own if takes is None else tuple(t for t in takes if t in own)
         return P.MatchSpec(targets=targets, weights=weights, takes=takes, **kw)
 
     # -- latent sources
@@ -1247,7 +1267,7 @@ class _Checker:
         if isinstance(node, ast.Delay):
             return self.delay_source(node, ctx, unused_let)
         if isinstance(node, ast.Follow):
-            take = self.take(node, node.take)
+            take = self.take(node, node.take, ctx)
             if isinstance(node.span, ast.SectionRef):
                 self.fail(node.span, "a take range is in the take's own time; a section is score time",
                           "a take range such as 10s..30s")
@@ -1269,7 +1289,7 @@ class _Checker:
                 raise _Fail
             return P.FollowSource(take.name, start, end, rate, at, node.loop)
         if isinstance(node, ast.Point):
-            take = self.take(node, node.take)
+            take = self.take(node, node.take, ctx)
             return P.PointSource(take.name, self.take_time(node.time, take, "the grain's time"))
         if isinstance(node, ast.Origin):
             return P.OriginSource()
@@ -1309,12 +1329,36 @@ class _Checker:
             return None if any(s is None for s in sigs) else tuple(sigs)
         return self.value(node, PARAMS["offset"])
 
-    def take(self, node, name: str):
+    def take(self, node, name: str, ctx: _VoiceCtx | None = None):
         take = self.catalog.takes.get(name)
         if take is None:
             self.fail(node, f"unknown take \"{name}\"",
                       "a take of the corpus: " + self.suggest(name, self.catalog.takes))
+        if ctx is not None and ctx.performer is not None and take.performer != ctx.performer:
+            own = self.catalog.performers.get(ctx.performer, ())
+            self.fail(node, f"take \"{name}\" is {take.performer or 'of an unknown performer'}'s, but voice "
+                      f"{ctx.qualname} dances only {ctx.performer}'s takes (performer {ctx.performer})",
+                      f"a take of {ctx.performer}: " + self.suggest(name, own))
         return take
+
+    def performer(self, layers) -> str | None:
+        """The performer a voice is restricted to (``performer NAME``), checked once per setting."""
+        s = self.effective(layers, "performer")
+        if s is None:
+            return None
+        known = self.catalog.performers
+        checked = self.__dict__.setdefault("_performers_checked", {})
+        if id(s) not in checked:
+            ok = s.value in known
+            if not ok and known:
+                self.error(s, f"the corpus has no performer {s.value}",
+                           "a performer of the corpus: " + self.suggest(s.value, known))
+            elif not ok:
+                self.error(s, f"the corpus has no performer {s.value}: its takes name no performers",
+                           "a corpus built with performers (gdance corpus build --performer NAME, or a "
+                           "takes.csv beside the recordings; docs/corpus.md)")
+            checked[id(s)] = ok
+        return s.value if checked[id(s)] else None
 
     def take_time(self, node, take, what: str) -> float:
         sig, dim = self.val(node)
