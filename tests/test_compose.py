@@ -209,3 +209,21 @@ def test_scale_value_mistakes_are_check_errors():
     # a constant is a scale like any other: `scale 4 * 16` is scale 64
     p = check_text(base + f"dancer d {{ voice v {{ scale 4 * 16 {src} }} }}\n", salsa_catalog())
     assert p.voice("d.v").scale == "64"
+
+
+# ---- the documentation's examples render ---------------------------------------------------------
+
+def _doc_examples():
+    from test_score_docs import EXAMPLES, _complete
+
+    words = ("delay(", "section ", "repeat ", "cos(", "scale env(", "scale seq(")
+    return [(line, body if kind == "score" else _complete(kind, body))
+            for kind, body, line in EXAMPLES if any(w in body for w in words)]
+
+
+@pytest.mark.parametrize("line,text", _doc_examples(), ids=lambda x: f"line{x}" if isinstance(x, int) else "")
+def test_the_composing_examples_of_the_docs_render(corpus, line, text):
+    result = render(score_from_text(text), corpus, duration=3)
+    assert result.stats.events > 0
+    for m in result.dancers.values():
+        assert m.num_frames == 150 and np.all(np.isfinite(m.root_positions))

@@ -94,7 +94,8 @@ _CONSTRUCTS = ["corpus", "fps", "duration", "seed", "tempo", "include", "let", "
                "walk from", "smooth", "limit", "offset", "interpolate(", "extrapolate(", "mix", "ramp(", "env(",
                "seq(", "order=", "every=", "uniform(", "gauss(", "brown(", "lfo(", "midi cc", "curve", "beats",
                "frames", "ms", "/s", "deg", "loop", "rate", "tukey", "gaussian(", "triangle", "rectangle", "hann",
-               "root tether", "root in place", "root travel", "personal space"]
+               "root tether", "root in place", "root travel", "personal space", "delay(", "section ", "repeat ",
+               "cos(", ".start", "i.count"]
 
 
 @pytest.mark.parametrize("construct", _CONSTRUCTS)
