@@ -62,11 +62,20 @@ def load_takes(paths: list[str | os.PathLike], fps: float, source_fps: float | N
                trim_start: int = 8) -> list[Take]:
     """Read BVH files/directories; trim ``trim_start`` source frames, resample to ``fps``.
 
-    All takes must share one skeleton (:class:`GdanceError` naming the odd file otherwise).
+    Every recording goes through the check ``corpus build`` makes (:func:`corpus.layout.corpus_motion`:
+    rotation-only joints, an upright rest pose; a moving non-root joint is refused), its
+    notes printed on stderr. All takes must share one skeleton (:class:`GdanceError` naming
+    the odd file otherwise).
     """
+    from .layout import corpus_motion
+    from .progress import note
+
     takes: list[Take] = []
     for path in expand_inputs(paths):
-        m = prepare_take(read_bvh(path, fps=source_fps), fps, trim_start)
+        m, notes = corpus_motion(read_bvh(path, fps=source_fps), str(path))
+        for n in notes:
+            note(f"{path.name}: {n}")
+        m = prepare_take(m, fps, trim_start)
         if takes and not takes[0].motion.skeleton.same_hierarchy(m.skeleton):
             raise GdanceError(f"skeleton differs from {takes[0].name}'s", path=str(path))
         takes.append(Take(path.stem, m, motion_features(m)))

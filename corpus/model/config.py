@@ -56,6 +56,11 @@ class ModelConfig:
     (geodesic angle + ``refine_w_pos`` x FK position + ``refine_w_root`` x root channels +
     ``refine_prior`` x mean ``z**2``), starting from the encoder's output; see
     :mod:`corpus.refine`. 0 = the encoder's output as is.
+    Kind: ``kind`` is ``"raae"`` (the autoencoder above) or ``"pca"``: a linear model, the
+    whitened PCA projection of the normalized grain channels as its encoder and the PCA
+    inverse as its decoder (no LSTM, nothing to train; :func:`corpus.store.quick_sources`
+    fits one per scale in seconds). Both are saved in the same file format and used by the
+    same code.
     Plausible random latents: ``w_speed`` > 0 also decodes a batch of random latents every
     step, drawn from ``N(0, speed_draw_std**2 I)`` (a little wider than the prior, so that
     its tails are covered), and penalizes, per animated joint, the squared excess of its angular speed
@@ -65,6 +70,7 @@ class ModelConfig:
     """
 
     name: str = "8"
+    kind: str = "raae"
     grain_length: int = 8
     hop: int = 2
     latent_dim: int = 16
@@ -119,7 +125,10 @@ class ModelConfig:
         return 4 * len(self.joint_indices) + len(ROOT_CHANNELS)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        if d["kind"] == "raae":  # files of the autoencoder read as they did before there were kinds
+            del d["kind"]
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "ModelConfig":
@@ -131,6 +140,10 @@ class ModelConfig:
         cfg.joint_indices = [int(j) for j in cfg.joint_indices]
         cfg.speeds = [float(s) for s in cfg.speeds]
         cfg.parts = [int(p) for p in cfg.parts]
+        if cfg.kind not in ("raae", "pca"):
+            raise CorpusError(f"unknown model config kind {cfg.kind!r}; use 'raae' or 'pca'")
+        if cfg.kind == "pca" and not cfg.pca_skip:
+            raise CorpusError("model config kind 'pca' needs pca_skip (the linear path is the whole model)")
         if cfg.decoder not in ("body", "parts"):
             raise CorpusError(f"unknown model config decoder {cfg.decoder!r}; use 'body' or 'parts'")
         if (cfg.part_bidirectional or cfg.part_layers or cfg.part_context) and cfg.decoder != "parts":
@@ -198,6 +211,15 @@ PRESETS: dict[str, ModelConfig] = {
                       decoder="parts", part_hidden=64, part_bidirectional=True, part_layers=1, part_context=8,
                       disc_noise=0.5),
 }
+# "pca8"/"pca64": the linear models of `gdance corpus build --quick`, with the grain lengths,
+# hops and latent sizes of the default scales (so a score written for the default corpus
+# finds the same scales); "dense" only sizes the unused discriminator.
+for _name in ("8", "64"):
+    PRESETS["pca" + _name] = ModelConfig(
+        name=_name, kind="pca", grain_length=PRESETS[_name].grain_length, hop=PRESETS[_name].hop,
+        latent_dim=PRESETS[_name].latent_dim, fps=PRESETS[_name].fps, hidden=8, dense=8, layers=1,
+        pca_skip=True, train_hop=PRESETS[_name].train_hop, dropout=0.0, input_noise=0.0, epochs=0)
+del _name
 
 
 def preset(name: str) -> ModelConfig:

@@ -13,7 +13,7 @@ from ..errors import CorpusError
 from ..motion import EndSite, Skeleton
 
 __all__ = ["MODEL_FORMAT", "MODEL_FORMAT_VERSION", "skeleton_to_dict", "skeleton_from_dict",
-           "read_safetensors_metadata"]
+           "read_safetensors_metadata", "canonical_safetensors"]
 
 #: Value of the ``format`` metadata key every model file carries.
 MODEL_FORMAT = "gdance-raae"
@@ -61,3 +61,18 @@ def read_safetensors_metadata(data: bytes, source: str = "<bytes>") -> dict[str,
     if not isinstance(meta, dict):
         raise CorpusError("safetensors file has no gdance model metadata", path=source)
     return meta
+
+
+def canonical_safetensors(data: bytes) -> bytes:
+    """``data`` (a safetensors blob) with its JSON header written with sorted keys.
+
+    The safetensors writer lays out the header's keys in hash-map order, which changes from
+    run to run; the tensors' bytes and offsets do not. Sorted, the same model gives the same
+    bytes (and the same checksum in a corpus) every time. The header stays padded with
+    spaces to a multiple of 8 bytes, as the format asks.
+    """
+    (n,) = struct.unpack("<Q", data[:8])
+    header = json.loads(data[8:8 + n].decode("utf-8"))
+    text = json.dumps(header, sort_keys=True, separators=(",", ":")).encode("utf-8")
+    text += b" " * (-len(text) % 8)
+    return struct.pack("<Q", len(text)) + text + bytes(data[8 + n:])

@@ -84,12 +84,16 @@ class GrainModel:
 
     @classmethod
     def from_training_grains(cls, config: ModelConfig, skeleton: Skeleton, grains: Grains,
-                             seed: int = 0) -> "GrainModel":
-        """Detect animated joints (if ``config.joint_indices`` is empty), fit stats, create."""
+                             seed: int = 0, solver: str = "eigh") -> "GrainModel":
+        """Detect animated joints (if ``config.joint_indices`` is empty), fit stats, create.
+
+        ``solver``: how the PCA is computed (:func:`corpus.model.fit_stats`). A model of kind
+        ``"pca"`` made so is complete: its encoder and decoder are that PCA.
+        """
         config = config.replace(num_joints=skeleton.num_joints)
         if not config.joint_indices:
             config.joint_indices = detect_animated_joints(grains.rotations)
-        stats = fit_stats(config, grains)
+        stats = fit_stats(config, grains, solver=solver)
         model = cls.create(config, skeleton, stats, seed)
         x = model.normalize(torch.as_tensor(grain_channels(grains, config.joint_indices)))
         stats.joint_speed_max = model.fastest_turns(x).numpy()
@@ -109,8 +113,9 @@ class GrainModel:
             enc.skip.bias.copy_(-(comps @ pmean) / scale)
             dec.skip.weight.copy_(comps.T * scale[None, :])
             dec.skip.bias.copy_(pmean)
-            enc.fc2.weight.zero_()
-            enc.fc2.bias.zero_()
+            if hasattr(enc, "fc2"):  # kind "pca" has the linear path only
+                enc.fc2.weight.zero_()
+                enc.fc2.bias.zero_()
         dec.zero_corrections()
 
     # --- array plumbing ---------------------------------------------------------------------
@@ -357,19 +362,27 @@ class GrainModel:
         return t
 
     def metadata(self) -> dict[str, str]:
-        return {
+        """The safetensors metadata: format, version, config, skeleton, info, and ``kind``
+        for a model that is not the autoencoder (``"pca"``; absent means ``"raae"``)."""
+        meta = {
             "format": MODEL_FORMAT,
             "format_version": str(MODEL_FORMAT_VERSION),
             "config": json.dumps(self.config.to_dict()),
             "skeleton": json.dumps(skeleton_to_dict(self.skeleton)),
             "info": json.dumps(self.info),
         }
+        if self.config.kind != "raae":
+            meta["kind"] = self.config.kind
+        return meta
 
     def to_bytes(self, half: bool = False) -> bytes:
-        """The model as a safetensors blob (``half``: network weights in float16)."""
+        """The model as a safetensors blob (``half``: network weights in float16); the same
+        model gives the same bytes (:func:`corpus.model.fileformat.canonical_safetensors`)."""
         from safetensors.torch import save
 
-        return save(self.tensors(half), metadata=self.metadata())
+        from .fileformat import canonical_safetensors
+
+        return canonical_safetensors(save(self.tensors(half), metadata=self.metadata()))
 
     @classmethod
     def from_bytes(cls, data: bytes, source: str = "<model bytes>") -> "GrainModel":
@@ -390,6 +403,9 @@ class GrainModel:
             raise CorpusError(e.message, path=source) from None
         except Exception as e:  # corrupt header/tensors: one clear message
             raise CorpusError(f"corrupt model file: {e}", path=source) from None
+        if meta.get("kind", "raae") != config.kind:
+            raise CorpusError(f"corrupt model file: kind {meta.get('kind', 'raae')!r} but its config says "
+                              f"{config.kind!r}", path=source)
         with torch.random.fork_rng():
             ae, disc = Autoencoder(config), Discriminator(config)
         try:
@@ -408,6 +424,9 @@ class GrainModel:
 
     def __repr__(self) -> str:
         c = self.config
+        if c.kind == "pca":
+            return (f"GrainModel(name={c.name!r}, kind='pca', L={c.grain_length}, latent={c.latent_dim}, "
+                    f"joints={len(c.joint_indices)}/{c.num_joints})")
         return (f"GrainModel(name={c.name!r}, L={c.grain_length}, latent={c.latent_dim}, "
                 f"joints={len(c.joint_indices)}/{c.num_joints}, hidden={c.hidden})")
 

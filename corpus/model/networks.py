@@ -10,7 +10,7 @@ from ..errors import CorpusError
 from ..motion import Skeleton
 from .config import ModelConfig
 
-__all__ = ["DENSE_MIN_ROWS", "Encoder", "Decoder", "limb_parts", "PartsDecoder", "Autoencoder", "Discriminator"]
+__all__ = ["DENSE_MIN_ROWS", "Encoder", "Decoder", "LinearEncoder", "LinearDecoder", "limb_parts", "PartsDecoder", "Autoencoder", "Discriminator"]
 
 #: Rows a decoder's dense layer on latents computes at least: fewer are padded with zeros and
 #: the padding dropped. BLAS multiplies 1 to 3 rows with other kernels than more (measured:
@@ -245,9 +245,41 @@ class PartsDecoder(nn.Module):
                 out.bias.zero_()
 
 
+class LinearEncoder(nn.Module):
+    """Model kind ``"pca"``: normalized grain ``(N, L, C)`` -> latent ``(N, D)``, the linear
+    path alone (:meth:`GrainModel.reset_skip_to_pca` sets it to the whitened PCA projection,
+    so training grains encode to latents of about unit variance)."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.skip = nn.Linear(cfg.grain_length * cfg.channels, cfg.latent_dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return _dense(self.skip, x.flatten(1))
+
+
+class LinearDecoder(nn.Module):
+    """Model kind ``"pca"``: latent ``(N, D)`` -> normalized grain ``(N, L, C)``, the PCA inverse."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.length, self.c = cfg.grain_length, cfg.channels
+        self.skip = nn.Linear(cfg.latent_dim, cfg.grain_length * cfg.channels)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return _dense(self.skip, z).view(-1, self.length, self.c)
+
+    def zero_corrections(self) -> None:
+        """Nothing to zero: the decoder is its linear path."""
+
+
 class Autoencoder(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
+        if cfg.kind == "pca":
+            self.encoder: nn.Module = LinearEncoder(cfg)
+            self.decoder: nn.Module = LinearDecoder(cfg)
+            return
         self.encoder = Encoder(cfg)
         self.decoder = PartsDecoder(cfg) if cfg.decoder == "parts" else Decoder(cfg)
 

@@ -82,11 +82,14 @@ class ModelStats:
                       if f"stats.{f.name}" in t or f.default is MISSING})
 
 
-def fit_stats(config: ModelConfig, grains: Grains, constant_rotations: np.ndarray | None = None) -> ModelStats:
+def fit_stats(config: ModelConfig, grains: Grains, constant_rotations: np.ndarray | None = None,
+              solver: str = "eigh") -> ModelStats:
     """Normalization and PCA statistics of training ``grains`` for ``config``.
 
-    PCA is exact (eigendecomposition of the covariance of the normalized, flattened grains,
-    float64). ``constant_rotations`` defaults to the first frame of the first grain.
+    PCA is exact, in float64: ``solver="eigh"`` is the eigendecomposition of the covariance
+    of the normalized, flattened grains; ``"svd"`` the singular value decomposition of the
+    centred grains themselves (the same components, faster when there are fewer grains than
+    channels x frames). ``constant_rotations`` defaults to the first frame of the first grain.
     """
     x = grain_channels(grains, config.joint_indices).astype(np.float64)
     c = x.shape[-1]
@@ -95,12 +98,25 @@ def fit_stats(config: ModelConfig, grains: Grains, constant_rotations: np.ndarra
     flat = ((x - mean) / std).reshape(len(x), -1)
     pmean = flat.mean(axis=0)
     centered = flat - pmean
-    cov = centered.T @ centered / max(len(flat) - 1, 1)
-    dim = cov.shape[0]
+    dim = centered.shape[1]
     k = min(config.latent_dim, dim)
-    from scipy.linalg import eigh  # only the top-k eigenpairs: much faster for long grains
+    if solver == "svd":
+        # The same components from the data matrix: O(N^2 C L) instead of O((C L)^3), what
+        # makes a linear model of long grains (C L ~ 10^4) fit in seconds from a few
+        # thousand grains.
+        from scipy.linalg import svd
 
-    evals, evecs = eigh(cov, subset_by_index=[dim - k, dim - 1])
+        _, sv, vt = svd(centered, full_matrices=False, lapack_driver="gesdd")
+        k = min(k, len(sv))
+        evals = sv[:k][::-1] ** 2 / max(len(flat) - 1, 1)
+        evecs = vt[:k][::-1].T
+    elif solver == "eigh":
+        cov = centered.T @ centered / max(len(flat) - 1, 1)
+        from scipy.linalg import eigh  # only the top-k eigenpairs: much faster for long grains
+
+        evals, evecs = eigh(cov, subset_by_index=[dim - k, dim - 1])
+    else:
+        raise ValueError(f"unknown PCA solver {solver!r}; use 'eigh' or 'svd'")
     order = np.argsort(evals)[::-1]
     comps = evecs[:, order].T
     # Deterministic sign: the largest-magnitude entry of each component is positive.

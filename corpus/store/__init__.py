@@ -40,7 +40,7 @@ The package, one idea per module:
 * :mod:`~corpus.store.read` -- reading and validating a file (whole, or only its catalog);
 * :mod:`~corpus.store.write` -- writing a file, atomically and reproducibly;
 * :mod:`~corpus.store.build` -- building a corpus from recordings, and adding recordings to one;
-* :mod:`~corpus.store.sources` -- the models a build encodes with.
+* :mod:`~corpus.store.sources` -- the models a build encodes with (or fits: quick linear models).
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ from .fileformat import FORMAT_NAME, FORMAT_VERSION
 from .paths import DEFAULT_CORPUS, expand_inputs, resolve_corpus, take_name
 from .read import read_catalog, read_info
 from .records import Scale, ScaleSource, Take
-from .sources import load_corpus_models, load_scale_sources
+from .sources import QUICK_PRESETS, load_corpus_models, load_scale_sources, quick_sources
 from .write import write_corpus
 
 __all__ = [
@@ -73,6 +73,8 @@ __all__ = [
     "check_add_target",
     "load_corpus_models",
     "load_scale_sources",
+    "quick_sources",
+    "QUICK_PRESETS",
     "expand_inputs",
     "write_corpus",
 ]
