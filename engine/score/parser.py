@@ -745,9 +745,9 @@ KEYWORDS = frozenset(re.findall(r'"([a-z]+)"', GRAMMAR_PATH.read_text(encoding="
 # Groups of tokens that begin one kind of thing: named as that thing in "expected ...".
 _GROUPS = [
     ({"a number", "a name", "'('", "'-'", "'ramp'", "'env'", "'seq'", "'uniform'", "'gauss'", "'brown'",
-      "'lfo'", "'midi'"},
-     "a value (a number, a name, '(', ramp(...), env(...), seq(...), uniform(...), gauss(...), brown(...), "
-     "lfo(...) or midi ...)"),
+      "'lfo'", "'midi'", "'delay'", "'cos'", "'sin'", "dancer.voice"},
+     "a value (a number, a name, section.start, '(', ramp(...), env(...), seq(...), uniform(...), gauss(...), "
+     "brown(...), lfo(...), midi ..., delay(...), cos(...) or sin(...))"),
     ({"'follow'", "'walk'", "'take'", "'origin'", "'interpolate'", "'extrapolate'", "'offset'"},
      "a latent source (follow take ..., walk from ..., take \"...\" @ time, origin, interpolate(...), "
      "extrapolate(...) or offset(...))"),
