@@ -195,6 +195,9 @@ def _spots(ck, g: ast.Group, n: int, f: ast.Formation | None) -> list[ast.Placem
     elif f.kind == "scatter":
         rngs = []
         for r in (f.xrange, f.zrange):
+            if isinstance(r, ast.SectionRef):  # a name where a range goes: a section, a span of time
+                ck.error(r, "a scatter's ranges are positions, not a section of time", "x0..x1 in scene units")
+                return None
             lo, hi = _const(ck, r.lo, "position"), _const(ck, r.hi, "position")
             if lo is None or hi is None:
                 return None
