@@ -2,11 +2,12 @@
 
 Real material: scores/music/no-frills-salsa.ogg ("No Frills Salsa", Kevin MacLeod, CC BY 4.0;
 scores/music/CREDITS.md). Its analysis is cached by content in the user's cache, so only the
-first test run pays for it (about 10 s on two cores).
+first test run pays for it (a few seconds on two cores).
 """
 
 from __future__ import annotations
 
+import os
 import re
 import subprocess
 import sys
@@ -16,12 +17,14 @@ import numpy as np
 import pytest
 
 import engine
-from engine.music.analysis import FEATURES
+from engine.music.analysis import ANALYSIS_VERSION, FEATURES
 from engine.music.cache import analyze
 from engine.score import ScoreError, format_score, parse
 
 ROOT = Path(__file__).resolve().parents[1]
 SALSA = ROOT / "scores" / "music" / "no-frills-salsa.ogg"
+#: "Downtown Boogie" (Bryan Teoh, CC0), in the data folder beside the repository (as in CI).
+BOOGIE = ROOT.parent / "shared" / "data" / "music" / "FreePD_-_Bryan_Teoh_-_Downtown_Boogie.mp3"
 
 
 @pytest.fixture(scope="module")
@@ -63,6 +66,59 @@ def test_a_second_analysis_reads_the_cache_without_an_audio_library(salsa, monke
     monkeypatch.setitem(sys.modules, "soundfile", None)
     again = analyze(SALSA)
     assert np.array_equal(again.beats, salsa.beats) and again.sha256 == salsa.sha256
+
+
+def _f_measure(found: np.ndarray, reference: np.ndarray, window: float = 0.07) -> float:
+    # Beat-tracking F-measure (mir_eval's): a found beat within `window` s of a reference beat,
+    # each reference beat matched once.
+    used = np.zeros(reference.shape[0], dtype=bool)
+    hits = 0
+    for t in found:  # one step per beat
+        gaps = np.where(used, np.inf, np.abs(reference - t))
+        j = int(np.argmin(gaps))
+        if gaps[j] <= window:
+            used[j] = True
+            hits += 1
+    return 2.0 * hits / (found.shape[0] + reference.shape[0])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", [SALSA, BOOGIE], ids=["salsa", "boogie"])
+def test_the_beats_and_tempo_agree_with_librosas_tracker(path):
+    """The analysis's own numpy beat tracker against librosa.beat.beat_track on the same mel
+    onset strength computed by librosa from the same signal: beats within 70 ms (F-measure),
+    the tempo within 2 %, the onsets' count within 2 %."""
+    if not path.is_file():
+        pytest.skip(f"{path.name} is not beside the repository")
+    librosa = pytest.importorskip("librosa")
+    from engine.music.analysis import HOP, analyze_signal
+    from engine.music.audio import read_audio
+
+    y, sr = read_audio(path)
+    ours = analyze_signal(y, sr)
+    spec = np.abs(librosa.stft(y, n_fft=2048, hop_length=HOP))
+    mel = librosa.feature.melspectrogram(S=spec ** 2, sr=sr, n_mels=128)
+    onset = librosa.onset.onset_strength(S=librosa.power_to_db(mel), sr=sr, hop_length=HOP)
+    _, frames = librosa.beat.beat_track(onset_envelope=onset, sr=sr, hop_length=HOP)
+    beats = librosa.frames_to_time(frames, sr=sr, hop_length=HOP)
+    onsets = librosa.onset.onset_detect(onset_envelope=onset, sr=sr, hop_length=HOP, units="time")
+    assert _f_measure(ours.beats, beats) >= 0.95
+    assert ours.tempo == pytest.approx(60.0 / np.median(np.diff(beats)), rel=0.02)
+    assert abs(len(ours.onsets) - len(onsets)) <= 0.02 * len(onsets)
+
+
+def test_a_first_analysis_imports_no_librosa_numba_or_scipy(tmp_path):
+    """Importing librosa (numba compiling its kernels) takes longer than the whole analysis, so
+    a first analysis in a fresh process reads with soundfile and computes with numpy alone."""
+    code = ("import sys\nfrom engine.music.cache import analyze\n"
+            f"a = analyze({str(SALSA)!r}, use_cache=False)\n"
+            "print(len(a.beats), sorted(m for m in ('librosa', 'numba', 'scipy') if m in sys.modules))\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                       env={**os.environ, "GDANCE_CACHE": str(tmp_path)})
+    assert r.returncode == 0, r.stderr
+    beats, modules = r.stdout.split(maxsplit=1)
+    assert int(beats) > 350 and modules.strip() == "[]", r.stdout
+    assert list((tmp_path / "music").glob(f"*-v{ANALYSIS_VERSION}.npz"))  # cached under this version
 
 
 def test_the_beat_map_inverts_and_follows_local_tempo(salsa):

@@ -1,8 +1,9 @@
 """What a score hears in a recording: beats, downbeats, onsets, tempo and five smooth features.
 
-:func:`analyze_signal` turns a mono signal into a :class:`MusicAnalysis` with librosa. Every
-feature is a curve over the recording's time, sampled at :data:`FEATURE_RATE` per second and
-normalized *per recording* so that 0..1 means something for any track:
+:func:`analyze_signal` turns a mono signal into a :class:`MusicAnalysis` with librosa's
+algorithms written in numpy (:mod:`.dsp`: importing librosa itself would take longer than the
+analysis). Every feature is a curve over the recording's time, sampled at :data:`FEATURE_RATE`
+per second and normalized *per recording* so that 0..1 means something for any track:
 
 =============  =====================================================================================
 ``onset``      onset strength (spectral flux of the mel spectrogram): 0 = nothing new, 1 = the
@@ -17,9 +18,11 @@ normalized *per recording* so that 0..1 means something for any track:
 ``beat``       a pulse: 1 on every beat, decaying with a half-life of 0.1 s
 =============  =====================================================================================
 
-Beats come from librosa's dynamic-programming beat tracker on the onset strength; the tempo at a
-time is 60 / the length of the beat interval it falls in (beats per minute), so a recording
-whose tempo changes changes ``beats`` and ``/beat`` with it. Downbeats are every fourth beat,
+Beats come from Ellis's dynamic-programming beat tracker on the onset strength, at the tempo
+the onset strength's autocorrelation suggests under a log-normal prior around 120 BPM (both as
+librosa's ``beat_track``); the tempo at a time is 60 / the length of the beat interval it falls
+in (beats per minute), so a recording whose tempo changes changes ``beats`` and ``/beat`` with
+it. Downbeats are every fourth beat,
 starting at the beat among the first four whose every-fourth beats carry the most low-frequency
 onset energy (kick and bass mark the one in most dance music): a heuristic, stated as such.
 """
@@ -29,6 +32,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from engine.music import dsp
 
 __all__ = ["FEATURES", "FEATURE_RATE", "HOP", "BEATS_PER_BAR", "ANALYSIS_VERSION", "MusicAnalysis",
            "analyze_signal"]
@@ -41,8 +46,9 @@ HOP = 512
 FEATURE_RATE = 22050 / HOP
 #: Beats per bar assumed for downbeats.
 BEATS_PER_BAR = 4
-#: Bumped whenever the analysis changes what it computes (cached results of older versions are redone).
-ANALYSIS_VERSION = 1
+#: Bumped whenever the analysis changes what it computes (cached results of older versions are redone;
+#: 2: librosa's algorithms in numpy, :mod:`.dsp`).
+ANALYSIS_VERSION = 2
 _SMOOTH_S = 0.5
 _BEAT_HALF_LIFE_S = 0.1
 
@@ -138,31 +144,28 @@ def _db(power: np.ndarray) -> np.ndarray:
 
 
 def analyze_signal(y: np.ndarray, sr: int) -> MusicAnalysis:
-    """Analyse the mono signal ``y`` at ``sr`` Hz (:func:`engine.music.audio.read_audio`)."""
-    import librosa
-
+    """Analyse the mono signal ``y`` ``(n,)`` at ``sr`` Hz (:func:`engine.music.audio.read_audio`)."""
     y = np.asarray(y, dtype=np.float32)
-    spec = np.abs(librosa.stft(y, n_fft=2048, hop_length=HOP))                 # (1025, n)
-    mel = librosa.feature.melspectrogram(S=spec ** 2, sr=sr, n_mels=128)       # power
+    spec = dsp.stft_magnitude(y, n_fft=2048, hop=HOP)                           # (1025, n)
+    mel = dsp.mel_filters(sr, n_fft=2048, n_mels=128) @ (spec ** 2)            # (128, n) power
     n = spec.shape[1]
-    onset_raw = librosa.onset.onset_strength(S=librosa.power_to_db(mel), sr=sr, hop_length=HOP)[:n]
-    tempo, beat_frames = librosa.beat.beat_track(onset_envelope=onset_raw, sr=sr, hop_length=HOP, units="frames")
-    beats = librosa.frames_to_time(beat_frames, sr=sr, hop_length=HOP)
+    onset_raw = dsp.onset_strength(dsp.power_to_db(mel), n_fft=2048, hop=HOP)
+    bpm = dsp.tempo(onset_raw, sr, hop=HOP) if onset_raw.any() else 120.0
+    beats = dsp.beat_track(onset_raw, bpm, sr / HOP) * HOP / sr if onset_raw.any() else np.zeros(0)
     if beats.shape[0] < 2:  # no pulse found: a steady grid at the tracker's tempo estimate
-        bpm = float(np.atleast_1d(tempo)[0]) or 120.0
         beats = np.arange(0.0, y.shape[0] / sr, 60.0 / bpm)
-    onsets = librosa.onset.onset_detect(onset_envelope=onset_raw, sr=sr, hop_length=HOP, units="time")
+    onsets = dsp.onset_detect(onset_raw, sr, hop=HOP) * HOP / sr
 
     # Downbeats: the phase whose every-fourth beats carry the most low-frequency onset energy.
-    low = librosa.onset.onset_strength(S=librosa.power_to_db(mel[:12]), sr=sr, hop_length=HOP)[:n]
+    low = dsp.onset_strength(dsp.power_to_db(mel[:12]), n_fft=2048, hop=HOP)
     frames = np.clip(np.round(beats * FEATURE_RATE).astype(np.int64), 0, n - 1)
     scores = [low[frames[p::BEATS_PER_BAR]].mean() if frames[p::BEATS_PER_BAR].size else -1.0
               for p in range(min(BEATS_PER_BAR, frames.shape[0]))]
     downbeats = beats[int(np.argmax(scores))::BEATS_PER_BAR]
 
-    harmonic, percussive = librosa.decompose.hpss(mel, kernel_size=17)
-    rms = librosa.feature.rms(S=spec, frame_length=2048)[0][:n]
-    centroid = librosa.feature.spectral_centroid(S=spec, sr=sr)[0][:n]
+    harmonic, percussive = dsp.hpss(mel, kernel_size=17)
+    rms = dsp.rms(spec)
+    centroid = dsp.spectral_centroid(spec, sr)
     times = np.arange(n) / FEATURE_RATE
     since = times - beats[np.clip(np.searchsorted(beats, times, side="right") - 1, 0, None)]
     pulse = np.where(times >= beats[0], 0.5 ** (since / _BEAT_HALF_LIFE_S), 0.0)
