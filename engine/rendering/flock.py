@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.signal import lfilter
 
 __all__ = ["CENTRE_TIME", "SEPARATION_TIME", "WANDER_TIME", "Flock", "soft_cap"]
 
@@ -84,29 +85,45 @@ class Flock:
         centre_keep = math.exp(-dt / CENTRE_TIME)
         sep_rate = dt / SEPARATION_TIME
         noise = self.rng.standard_normal((m, n, dim))  # the whole block at once: same draws as frame by frame
+        # The wandering velocities are linear: one filter over the block, its state carried
+        # (lfilter runs sample after sample, so any partition gives the same bits).
+        drive = (kick * np.asarray(spread, np.float64))[:, None, None] * noise
+        w, zi = lfilter([1.0], [1.0, -r], drive.reshape(m, n * dim), axis=0, zi=(r * self.w).reshape(1, n * dim))
+        w = w.reshape(m, n, dim)
+        a = np.asarray(alignment, np.float64)[:, None, None]
+        step = ((1.0 - a) * w + a * w.mean(axis=1, keepdims=True)) * dt  # (m, n, D) the moves
         out = np.empty((m, n, dim))
-        x, w = self.x, self.w
+        x = self.x
         tie = self.dirs[:, None, :] - self.dirs[None, :, :]
         tie = tie / np.maximum(np.linalg.norm(tie, axis=-1, keepdims=True), 1e-12)
-        for f in range(m):  # a recurrence: one step per frame, every member at once
-            w = r * w + (kick * spread[f]) * noise[f]
-            a = alignment[f]
-            v = w if a == 0 else (1.0 - a) * w + a * w.mean(axis=0)
-            x = x + v * dt
+        off_diag = ~np.eye(n, dtype=bool)
+        knee = COHESION_KNEE * np.asarray(cohesion, np.float64)
+        for f in range(m):  # the rest is a recurrence: one step per frame, every member at once
+            x = x + step[f]
             sep = separation[f]
             if sep > 0 and n > 1:
-                diff = x[:, None, :] - x[None, :, :]                    # (n, n, D)
-                dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-                close = dist < sep
-                np.fill_diagonal(close, False)
+                # Pairwise distances from the Gram matrix (no (n, n, D) array on the common path);
+                # sum_j push_ij (x_i - x_j) / d_ij = (sum_j W_ij) x_i - (W x)_i, W = push / d.
+                sq = np.einsum("ij,ij->i", x, x)
+                dist = np.sqrt(np.maximum(sq[:, None] + sq[None, :] - 2.0 * (x @ x.T), 0.0))
+                close = (dist < sep) & off_diag
                 if close.any():
-                    u = np.where((dist > 1e-9)[..., None], diff / np.maximum(dist, 1e-300)[..., None], tie)
                     push = np.where(close, 0.5 * (sep - dist), 0.0)
-                    x = x + sep_rate * np.einsum("ij,ijk->ik", push, u)
+                    apart = dist > 1e-6
+                    wgt = np.where(apart, push / np.where(apart, dist, 1.0), 0.0)
+                    move = wgt.sum(axis=1)[:, None] * x - wgt @ x
+                    if not apart[close].all():  # members that coincide part along fixed directions
+                        move = move + np.einsum("ij,ijk->ik", np.where(apart, 0.0, push), tie)
+                    x = x + sep_rate * move
             c = x.mean(axis=0)
-            rel = soft_cap(x - c, cohesion[f])
-            c = soft_cap(c * centre_keep, cohesion[f])
+            rel = x - c
+            c = c * centre_keep
+            k = knee[f]
+            if np.einsum("ij,ij->i", rel, rel).max() > k * k:
+                rel = soft_cap(rel, cohesion[f])
+            if c @ c > k * k:
+                c = soft_cap(c, cohesion[f])
             x = c + rel
             out[f] = x
-        self.x, self.w = x, w
+        self.x, self.w = x, w[-1].copy()
         return out
