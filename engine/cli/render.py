@@ -20,10 +20,88 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "duration is rendered: past the file's end each controller holds its last value; "
                         "--duration renders a recorded take at its own length)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--watch", action="store_true",
+                   help="keep running: render again every time the score (or a file it includes) is saved; "
+                        "a score with errors prints them and leaves the last output as it was")
+    # Hidden, for tests: stop --watch after N renders (successful or not) / after T seconds.
+    p.add_argument("--watch-renders", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--watch-seconds", type=float, default=None, help=argparse.SUPPRESS)
     p.set_defaults(func=cmd_render)
 
 
+#: How often ``--watch`` looks at the score's files (seconds).
+WATCH_POLL_S = 0.2
+
+
+def _stamps(paths) -> dict:
+    """``{path: (mtime_ns, size)}`` of the files a watch looks at (None for a missing one)."""
+    import os
+
+    out = {}
+    for p in paths:
+        try:
+            st = os.stat(p)
+            out[p] = (st.st_mtime_ns, st.st_size)
+        except OSError:
+            out[p] = None
+    return out
+
+
+def _score_files(path: str) -> list[str]:
+    """The score and every file it includes (just the score when it does not load)."""
+    from engine.score import load
+
+    try:
+        return list(load(path).files) or [path]
+    except Exception:  # a score with errors: watch what we know, the next save may fix it
+        return [path]
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    """``gdance render --watch``: render, then render again on every save of the score's files.
+
+    A render that fails (a syntax or meaning error, a bad corpus) prints its errors as a plain
+    render would and leaves the output file as it was (outputs are written atomically); the
+    watch goes on. Ctrl-C stops it.
+    """
+    import os
+    import time
+
+    from corpus.errors import GdanceError
+    from engine.cli.args import printable
+
+    once = argparse.Namespace(**{**vars(args), "watch": False})
+    renders, started = 0, time.monotonic()
+    seen = _stamps(_score_files(args.score))  # as they were when this render read them
+    while True:
+        try:
+            cmd_render(once)
+        except GdanceError as e:
+            print(f"gdance render: error: {printable(str(e))}", file=sys.stderr)
+            if e.detail:
+                print(e.detail, file=sys.stderr)
+            print(f"gdance render: {args.output} is left as it was; watching {args.score}", file=sys.stderr)
+        renders += 1
+        sys.stdout.flush()
+        sys.stderr.flush()
+        files = _score_files(args.score)  # includes may have come or gone
+        seen = {p: seen[p] if p in seen else _stamps([p])[p] for p in files}
+        while True:
+            if args.watch_renders is not None and renders >= args.watch_renders:
+                return 0
+            if args.watch_seconds is not None and time.monotonic() - started > args.watch_seconds:
+                return 0
+            if _stamps(files) != seen:
+                time.sleep(WATCH_POLL_S / 2)  # let an editor finish writing the file
+                seen = _stamps(files)
+                print(f"gdance render: {os.path.basename(args.score)} changed: rendering again", file=sys.stderr)
+                break
+            time.sleep(WATCH_POLL_S)
+
+
 def cmd_render(args: argparse.Namespace) -> int:
+    if getattr(args, "watch", False):
+        return cmd_watch(args)
     from engine.api import load_score, open_corpus_for
     from engine.rendering.output import check_output_path, write_output
     from engine.rendering.offline import render_program
