@@ -117,3 +117,30 @@ def test_gdance_check_never_shows_a_traceback(tmp_path, data, code):
     assert lines[0].startswith(str(score) + ":") and _LOCATED.match(lines[0]), r.stderr
     assert lines[2].strip() == "^" and lines[3].startswith("  expected ")
     assert heavy == []
+
+
+# ---- recovery: every mistake of a file at once ------------------------------------------------------
+
+_STATEMENT = re.compile(rb"^( *)(density|gain|jitter|scale|window|resolve|hop|follow|walk|mix|fps|duration|seed)\b",
+                        re.M)
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(range(len(SOURCES))), st.lists(st.integers(0, 10 ** 6), min_size=1, max_size=5),
+       st.sampled_from([b"zzz ", b"% ", b"densty 3 ", b") ", b"lfo ", b"= ", b"8/s "]))
+def test_a_mistake_on_each_of_several_lines_is_reported_on_each(which, picks, junk):
+    """A stray word, character or closing bracket put before statements on several lines: one
+    diagnostic on each of those lines (none elsewhere), at the column where it went."""
+    data = SOURCES[which]
+    starts = [m.start(2) for m in _STATEMENT.finditer(data)]
+    chosen = sorted({starts[p % len(starts)] for p in picks})
+    out, prev = bytearray(), 0
+    for pos in chosen:
+        out += data[prev:pos] + junk
+        prev = pos
+    out += data[prev:]
+    with pytest.raises(ScoreError) as info:
+        parse(bytes(out), "m.gds")
+    got = [(d.line, d.column) for d in info.value.diagnostics]
+    want = [(data[:p].count(b"\n") + 1, p - data.rfind(b"\n", 0, p)) for p in chosen]
+    assert got == want, info.value.render()

@@ -1085,8 +1085,8 @@ def _panic(ps, tok: Token, tokens) -> Token | None:
     while tok is not None:
         tok = _retype(tok, ps)
         v = tok.value if tok.type != "STRING" else None
-        if depth == 0 and (popped or not first) and _accepts(ps, tok):
-            return tok
+        if (popped or not first) and (depth == 0 or _starts_line(tok)) and _accepts(ps, tok):
+            return tok  # (a statement that begins a line ends a skip even inside a bracket left open)
         if v in _OPENERS:
             depth += 1
         elif v in (")", "]", "}") and depth > 0:
@@ -1114,10 +1114,31 @@ def _token_error(ps, tok: Token, closers: list) -> Diagnostic:
             expected = ", then ".join(f"'}}' to close {what} (opened at {o.line}:{o.column})" for o, what in opened)
     else:
         if re.fullmatch(_WORD, tok.value or "-"):
+def _reduce_before(ps, ttype: str) -> None:
+    """Make the reductions the parser would make seeing a ``ttype`` next, without shifting it."""
+    states, callbacks = ps.parse_conf.states, ps.parse_conf.callbacks
+    while True:
+        action, rule = states[ps.position][ttype]
+        if action is Shift:
+            return
+        size = len(rule.expansion)
+        children = ps.value_stack[-size:] if size else []
+        if size:
+            del ps.state_stack[-size:]
+            del ps.value_stack[-size:]
+        value = callbacks[rule](children) if callbacks else children
+        _, new_state = states[ps.position][rule.origin.name]
+        ps.state_stack.append(new_state)
+        ps.value_stack.append(value)
+
+
             words_here = [v for k, v in ((t, _descriptions.get(t, "")) for t in accepts)
                           if v.startswith("'") and re.fullmatch(_WORD, v[1:-1])]
             message += _did_you_mean(tok.value, [w[1:-1] for w in words_here])
         call = _open_call(ps)
+    density = _strings()["density"]
+    if _accepts(ps, _make_token(density, tok)):  # what was read is complete: keep it
+        _reduce_before(ps, density)
         if call is not None:
             message += f": {call} is written {signature(call)}"
     return Diagnostic(message, _state.path, line, column, _line_of(_state.text, line), expected or None,
@@ -1138,6 +1159,12 @@ def _block_name(ps, opener: Token) -> str:
             v = stack[k]
             if type(v) is Token and v.type != "NAME" and v.value in ("dancer", "voice"):
                 name = stack[k + 1] if k + 1 < len(stack) and type(stack[k + 1]) is Token else None
+def _starts_line(tok: Token) -> bool:
+    """Whether ``tok`` is the first thing on its line."""
+    text = _state.text
+    return tok.start_pos is not None and text[text.rfind("\n", 0, tok.start_pos) + 1:tok.start_pos].strip() == ""
+
+
                 return f"the block '{v.value} {name}'" if name is not None else f"the {v.value} block"
         return "the block"
     before = stack[i - 1] if i > 0 else None
