@@ -262,3 +262,21 @@ def test_the_shipped_ensemble_formats_back_to_itself():
     text = (Path(__file__).resolve().parents[1] / "scores" / "ensemble.gds").read_text()
     tree = parse(text)
     assert format_score(tree) == text and parse(format_score(tree)) == tree
+
+
+def _doc_examples() -> list[tuple[int, str]]:
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "ensembles.md").read_text()
+    return [(text.count("\n", 0, m.start()) + 1, m.group(1))
+            for m in re.finditer(r"^```gds\n(.*?)^```", text, re.S | re.M)]
+
+
+@pytest.mark.parametrize("line, text", _doc_examples(), ids=lambda x: str(x) if isinstance(x, int) else "")
+def test_every_example_of_the_ensembles_page_checks_formats_and_renders(line, text, corpus):
+    assert parse(format_score(parse(text))) == parse(text)
+    program = engine.score_from_text(text)
+    assert program.groups
+    dancers = render_program(program, corpus, duration=1.0).dancers
+    assert len(dancers) == len(program.dancers) >= 3 and all(m.num_frames == 50 for m in dancers.values())
