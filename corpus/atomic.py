@@ -26,7 +26,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterator
 
-__all__ = ["atomic_path", "atomic_write_bytes", "check_writable", "stale_temporaries"]
+__all__ = ["atomic_path", "atomic_write_bytes", "check_writable", "scratch_path", "stale_temporaries"]
 
 #: Mode of a file that did not exist before.
 NEW_FILE_MODE = 0o644
@@ -119,3 +119,19 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically."""
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
+
+
+@contextlib.contextmanager
+def scratch_path(path: str | os.PathLike, suffix: str = "") -> Iterator[Path]:
+    """Yield a scratch file beside ``path``, named as its temporaries are (so one left by a
+    killed writer is removed by the next write of ``path``); removed when the block ends."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f"{_prefix(path.name)}{os.getpid()}-", suffix=suffix + ".tmp", dir=parent)
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            tmp_path.unlink()

@@ -5,8 +5,9 @@ any joint (position channels on a non-root joint replace its OFFSET, Bandai-Namc
 End Sites (named or not), unwrapped angles beyond +-180 degrees, tabs, CRLF, lone-CR and
 trailing spaces, blank lines, keywords and channel names in any letter case, a UTF-8 byte
 order mark, and joint names containing spaces (joined with ``_``, as Blender does). The
-MOTION block is parsed in one vectorized pass (``numpy.loadtxt``'s C parser); only when that
-fails does a slower scan run to name the offending line.
+MOTION block is parsed in one vectorized pass (plain ``%f`` decimals by
+:func:`corpus.numtext.parse_decimal_rows`, anything else by ``numpy.loadtxt``'s C parser); only
+when that fails does a slower scan run to name the offending line.
 
 Every problem raises :class:`~corpus.errors.BVHError` with the file and line number. Work is
 bounded (:mod:`corpus.limits`): at most 2 GiB of file, 10,000 joints, 64 KiB hierarchy lines,
@@ -36,8 +37,9 @@ from .errors import BVHError
 from .limits import (MAX_BVH_BYTES, MAX_BVH_LINE, MAX_BVH_VALUES, MAX_FPS, MAX_JOINT_FRAMES, MAX_JOINTS,
                      MAX_VALUE_CHARS, MIN_FPS, check_fps, format_size, read_limited)
 from .motion import EndSite, Motion, Skeleton
+from .numtext import parse_decimal_rows
 
-__all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh", "format_bvh_bytes", "motion_channels"]
+__all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh", "format_bvh_bytes", "motion_channels", "BVHWriter"]
 
 #: lower-case channel name -> canonical spelling
 _CHANNEL_NAMES = {c.lower(): c for c in ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")}
@@ -370,15 +372,18 @@ def _parse_block(block: str, nframes: int, nchan: int, first_line: int, source: 
     """``(nframes, nchan)`` float64 values of the frame lines in ``block``.
 
     ``block`` starts at line ``first_line`` of the file; ``raw_block`` is the same as ASCII
-    bytes, if available. Fast path: one ``numpy.loadtxt`` call. If its result is not exactly
-    right, :func:`_diagnose_block` finds and reports the first defect line by line.
+    bytes, if available. Fast paths: :func:`corpus.numtext.parse_decimal_rows` (plain decimals,
+    ASCII), else one ``numpy.loadtxt`` call. If neither result is exactly right,
+    :func:`_diagnose_block` finds and reports the first defect line by line.
     """
     values = None
     if nchan == 0 and not block.strip():
         return np.zeros((nframes, 0))  # nothing to read: frame lines of no channels are blank
     # More text than nframes frame lines can hold (blank lines aside): a defect, found line by line.
     too_much = len(block) > 2 * nframes * (_longest_frame_line(nchan) + 1) + (1 << 20)
-    if nchan > 0 and nframes > 0 and not too_much:
+    if nchan > 0 and nframes > 0 and not too_much and raw_block is not None:
+        values = parse_decimal_rows(raw_block, nframes, nchan)  # %f-style numbers: the fast path
+    if nchan > 0 and nframes > 0 and not too_much and values is None:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")  # "input contained no data" is handled below
@@ -696,11 +701,21 @@ def format_fixed_bytes(values: np.ndarray, decimals: int = 6) -> bytes:
     if not np.all(np.isfinite(v)):
         bad = np.argwhere(~np.isfinite(v))[0]
         raise ValueError(f"cannot write {v[tuple(bad)]!r} (row {bad[0]}, column {bad[1]}): BVH values must be finite")
-    scale = 10 ** decimals
     top = float(np.abs(v).max()) if v.size else 0.0
+    return _format_rows(v, decimals, _integer_digits(top, decimals))
+
+
+def _integer_digits(top: float, decimals: int) -> int:
+    """Integer digits of the field that holds every value up to ``top`` in magnitude."""
+    scale = 10 ** decimals
     if np.rint(top * scale) // scale >= 2**31:
         raise ValueError(f"cannot write {top:g}: BVH values must be below 2e9")
-    nint = len(str(int(np.rint(top * scale) // scale)))
+    return len(str(int(np.rint(top * scale) // scale)))
+
+
+def _format_rows(v: np.ndarray, decimals: int, nint: int) -> bytes:
+    """Rows of finite float64 ``v (F, C)`` in fields of ``nint`` integer digits, on up to two threads."""
+    f, c = v.shape
     rows = max(1, FORMAT_BLOCK // max(c, 1))
     spans = [(a, min(a + rows, f)) for a in range(0, f, rows)]
     work = lambda span: _format_block(v[span[0]:span[1]], decimals, nint)  # noqa: E731
@@ -754,3 +769,182 @@ def _format_block(v: np.ndarray, decimals: int, nint: int) -> bytes:
 def write_bvh(motion: Motion, path: str | os.PathLike, frame_time: float | None = None) -> None:
     """Write ``motion`` to ``path`` as UTF-8 BVH, atomically (a failed write leaves no partial file)."""
     atomic_write_bytes(path, format_bvh_bytes(motion, frame_time))
+
+
+class BVHWriter:
+    """A BVH file written block by block of frames, in memory bounded by one block: the bytes
+    :func:`format_bvh_bytes` gives for the whole motion.
+
+    ::
+
+        with BVHWriter(path, skeleton, num_frames, fps) as out:
+            for block in blocks:          # Motions of consecutive frames, this skeleton
+                out.write(block)
+
+    Each block's channel values (:func:`motion_channels`, Euler angles continued from the
+    previous block by :func:`corpus.quat.to_euler_continuous_block`) go to a scratch file
+    beside ``path`` (8 bytes a value, :func:`corpus.atomic.scratch_path`). Leaving the
+    ``with`` block formats them into ``path`` -- header first (``Frames:`` is ``num_frames``,
+    known in advance), fields as wide as the largest value needs, as the whole-file writer
+    makes them -- and removes the scratch file. ``path`` is written in place: pass a
+    temporary (:func:`corpus.atomic.atomic_path`) for an atomic write. Fewer or more frames
+    than ``num_frames`` raise ``ValueError``.
+    """
+
+    #: Scratch bytes per channel value (float64).
+    SCRATCH_BYTES = 8
+
+    def __init__(self, path: str | os.PathLike, skeleton: Skeleton, num_frames: int, fps: float,
+                 frame_time: float | None = None, scratch_beside: str | os.PathLike | None = None):
+        self.path = Path(path)
+        self.skeleton = skeleton
+        self.num_frames = int(num_frames)
+        self.frame_time = 1.0 / float(fps) if frame_time is None else float(frame_time)
+        self.frames = 0
+        self._beside = Path(scratch_beside) if scratch_beside is not None else self.path
+        self._stack = None
+        self._scratch = None
+        self._fh = None
+        layout = []  # (joint, columns of its channels, rotation order)
+        col = 0
+        for ji, chans in enumerate(skeleton.channels):
+            layout.append((ji, list(range(col, col + len(chans))), "".join(c[0] for c in chans if c.endswith("rotation"))))
+            col += len(chans)
+        self.columns = col
+        self._layout = layout
+        self._orders: dict[str, tuple[list[int], list[list[int]]]] = {}
+        for ji, cols, order in layout:
+            chans = skeleton.channels[ji]
+            if len(order) == 3:
+                joints, rcols = self._orders.setdefault(order, ([], []))
+                joints.append(ji)
+                rcols.append([c for c, ch in zip(cols, chans) if ch.endswith("rotation")])
+        self._carry: dict = {}
+        self._first = None         # (J, 4) rotations of frame 0
+        self._still = None         # (J,) joints equal to frame 0 so far
+        self._top = np.zeros(col)  # largest magnitude of each column so far
+
+    def __enter__(self) -> "BVHWriter":
+        import contextlib
+
+        from .atomic import scratch_path
+
+        self._stack = contextlib.ExitStack()
+        self._scratch = self._stack.enter_context(scratch_path(self._beside, ".values"))
+        self._fh = self._stack.enter_context(open(self._scratch, "wb"))
+        return self
+
+    def write(self, motion: Motion) -> None:
+        """Append the frames of ``motion`` (this writer's skeleton)."""
+        if self._fh is None:
+            raise RuntimeError("BVHWriter.write outside its with block")
+        f = motion.num_frames
+        if f == 0:
+            return
+        if self.frames + f > self.num_frames:
+            raise ValueError(f"more frames than the {self.num_frames} announced")
+        values = self._channels(motion)
+        if not np.all(np.isfinite(values)):
+            bad = np.argwhere(~np.isfinite(values))[0]
+            raise ValueError(f"cannot write {values[tuple(bad)]!r} (row {self.frames + bad[0]}, column {bad[1]}): "
+                             "BVH values must be finite")
+        if values.size:
+            np.maximum(self._top, np.abs(values).max(axis=0), out=self._top)
+        values.tofile(self._fh)
+        self.frames += f
+
+    def _channels(self, motion: Motion) -> np.ndarray:
+        """:func:`motion_channels` of one block, angles continued from the previous block."""
+        skel = self.skeleton
+        f = motion.num_frames
+        out = np.zeros((f, self.columns), dtype=np.float64)
+        trans = motion.local_translations() if motion.translations is not None else None
+        rot = motion.rotations
+        if self._first is None:
+            self._first = rot[0].copy()
+            self._still = np.ones(skel.num_joints, bool)
+        self._still &= np.all(rot == self._first[None], axis=(0, 2))
+        for ji, cols, order in self._layout:
+            chans = skel.channels[ji]
+            for k, c in enumerate(chans):
+                if c.endswith("position"):
+                    axis = "XYZ".index(c[0])
+                    out[:, cols[k]] = (motion.root_positions[:, axis] if ji == 0 else
+                                       trans[:, ji, axis] if trans is not None else skel.offsets[ji, axis])
+            if order and len(order) < 3:
+                rc = [c for c, ch in zip(cols, chans) if ch.endswith("rotation")]
+                out[:, rc] = self._partial_euler(ji, rot[:, ji], order)
+        tasks = [(order, k) for order, (joints, _) in self._orders.items() for k in range(0, len(joints), EULER_BLOCK)]
+
+        def work(task) -> None:  # as _euler_columns: a few joints at a time stay in the caches
+            order, k = task
+            joints, rcols = self._orders[order]
+            sl = slice(k, k + EULER_BLOCK)
+            e, self._carry[task] = quat.to_euler_continuous_block(rot[:, joints[sl]].astype(np.float64), order,
+                                                                  self._carry.get(task))
+            out[:, np.array(rcols[sl])] = np.degrees(e)
+
+        if f * self.skeleton.num_joints < 50_000 or len(tasks) < 2:
+            for t in tasks:
+                work(t)
+        else:
+            from concurrent.futures import ThreadPoolExecutor
+
+            with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
+                list(pool.map(work, tasks))
+        return out
+
+    def _partial_euler(self, ji: int, q: np.ndarray, order: str) -> np.ndarray:
+        """:func:`_joint_euler` of a 1- or 2-axis joint, its unwrapping continued."""
+        full = order + "".join(a for a in "XYZ" if a not in order)[: 3 - len(order)]
+        e = quat.to_euler(q.astype(np.float64), full)
+        alt = quat.euler_alternative(e)
+        extra = np.abs(e[:, len(order):]).max(axis=1) if len(order) == 1 else np.abs(e[:, 2])
+        extra_alt = np.abs(alt[:, len(order):]).max(axis=1) if len(order) == 1 else np.abs(alt[:, 2])
+        e = np.where((extra_alt < extra)[:, None], alt, e)[:, : len(order)]
+        prev, corr = self._carry.get(ji, (None, None))
+        up, corr = quat.unwrap_block(e, prev, corr)
+        self._carry[ji] = (e[-1].copy(), corr)
+        return np.degrees(up)
+
+    def __exit__(self, kind, value, tb) -> None:
+        try:
+            self._fh.close()
+            if kind is None:
+                self._finish()
+        finally:
+            self._fh = None
+            self._stack.__exit__(kind, value, tb)
+
+    def _finish(self) -> None:
+        if self.frames != self.num_frames:
+            raise ValueError(f"{self.frames} frames written, {self.num_frames} announced")
+        header = (_hierarchy_text(self.skeleton) + f"MOTION\nFrames: {self.num_frames}\n"
+                  f"Frame Time: {_fmt_frame_time(self.frame_time)}\n").encode("utf-8")
+        c = self.columns
+        with open(self.path, "wb") as out:
+            out.write(header)
+            if self.frames == 0 or c == 0:
+                out.write(b"\n" * self.frames)
+                return
+            # Joints that never moved get the value the whole-file writer gives them (converted once).
+            fixed_cols, fixed = [], []
+            for order, (joints, rcols) in self._orders.items():
+                still = self._still[np.array(joints)]
+                if still.any():
+                    eul = quat.to_euler(self._first[np.array(joints)[still]].astype(np.float64), order)
+                    fixed_cols.append(np.array(rcols)[still].ravel())
+                    fixed.append(np.degrees(eul).ravel())
+            top = self._top.copy()
+            if fixed_cols:
+                fixed_cols, fixed = np.concatenate(fixed_cols), np.concatenate(fixed)
+                top[fixed_cols] = np.abs(fixed)
+            nint = _integer_digits(float(top.max()), 6)
+            rows = max(1, 16 * FORMAT_BLOCK // c)
+            with open(self._scratch, "rb") as fh:
+                for a in range(0, self.frames, rows):
+                    n = min(rows, self.frames - a)
+                    v = np.fromfile(fh, dtype=np.float64, count=n * c).reshape(n, c)
+                    if len(fixed_cols):
+                        v[:, fixed_cols] = fixed
+                    out.write(_format_rows(v, 6, nint))

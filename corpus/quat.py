@@ -17,6 +17,7 @@ Every function is vectorized over the leading axes and keeps the input float dty
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -35,6 +36,9 @@ __all__ = [
     "from_euler",
     "to_euler",
     "to_euler_continuous",
+    "to_euler_continuous_block",
+    "EulerCarry",
+    "unwrap_block",
     "euler_alternative",
     "to_matrix",
     "from_matrix",
@@ -338,6 +342,100 @@ def to_euler_continuous(q: np.ndarray, order: str, axis: int = 0) -> np.ndarray:
     e[1:] = np.where(parity[..., None], e2[1:], e1[1:])
     e = np.unwrap(e, axis=0)
     return np.moveaxis(e, 0, axis).astype(q.dtype, copy=False)
+
+
+@dataclass
+class EulerCarry:
+    """What :func:`to_euler_continuous_block` carries from one block of a sequence to the next.
+
+    Shapes ``S`` are the element shape (the sequence's shape without its time axis):
+    ``e1 (S, 3)`` the last element's principal solution (after the gimbal-lock fill),
+    ``parity (S,)`` whether it took the alternative solution, ``raw (S, 3)`` its chosen angles
+    before unwrapping, ``correction (S, 3)`` the running unwrap correction (radians), ``last (S,)``
+    the last angle of the latest element not at gimbal lock (else of the first element).
+    """
+
+    e1: np.ndarray
+    parity: np.ndarray
+    raw: np.ndarray
+    correction: np.ndarray
+    last: np.ndarray
+
+
+def unwrap_block(p: np.ndarray, prev: np.ndarray | None = None,
+                 correction: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``numpy.unwrap(p, axis=0)`` (period 2 pi) continued from an earlier block.
+
+    ``p (n, ...)`` radians; ``prev (...)`` the earlier block's last raw value and ``correction
+    (...)`` its running correction, or None for a sequence's first block. Returns the unwrapped
+    block and the running correction at its last element. The blocks of a sequence unwrapped
+    in turn equal one ``numpy.unwrap`` of the whole, bit for bit: numpy's steps, with the
+    corrections summed by one sequential cumulative sum continued from the carried total.
+    """
+    p = np.asarray(p, dtype=np.float64)
+    first = prev is None
+    ext = p if first else np.concatenate([np.asarray(prev, np.float64)[None], p])
+    dd = np.diff(ext, axis=0)
+    ddmod = np.mod(dd - (-np.pi), 2 * np.pi) + (-np.pi)
+    np.copyto(ddmod, np.pi, where=(ddmod == -np.pi) & (dd > 0))
+    ph = ddmod - dd
+    np.copyto(ph, 0, where=np.abs(dd) < np.pi)
+    start = np.zeros(p.shape[1:]) if first else np.asarray(correction, np.float64)
+    total = np.cumsum(np.concatenate([start[None], ph]), axis=0)
+    up = p.copy()
+    if first:
+        up[1:] = p[1:] + total[1:]
+    else:
+        up[:] = p + total[1:]
+    return up, total[-1].copy()
+
+
+def to_euler_continuous_block(q: np.ndarray, order: str,
+                              carry: EulerCarry | None = None) -> tuple[np.ndarray, EulerCarry]:
+    """:func:`to_euler_continuous` (``axis=0``) of one block of a longer sequence, continued from
+    the previous block's :class:`EulerCarry` (None for the first block).
+
+    ``q (n, ..., 4)``; returns float64 radians ``(n, ..., 3)`` and the carry for the next block.
+    Converting a sequence block by block, in any partition, gives the bits of one
+    :func:`to_euler_continuous` call on the whole -- except where the sequence's first element
+    lies within about 1e-6 rad of gimbal lock and no other element of the first block does
+    (the whole call then also re-splits the first element's outer angles when a later element
+    is at the lock; a block cannot see that far ahead).
+    """
+    q = as_float(q)
+    m = to_matrix(normalize(q.astype(np.float64)))
+    e1 = _euler_from_matrix(m, order)
+    n = e1.shape[0]
+    first = carry is None
+    if n == 0:
+        if first:
+            raise ValueError("the first block of a sequence needs at least one element")
+        return e1.astype(np.float64), carry
+    near = np.cos(e1[..., 1]) < 1e-6
+    frame = np.arange(n).reshape((n,) + (1,) * (near.ndim - 1))
+    if first:
+        src = np.maximum.accumulate(np.where(near, 0, frame), axis=0)  # latest frame not near lock
+        filled = np.take_along_axis(e1[..., 2], src, axis=0)
+    else:
+        src = np.maximum.accumulate(np.where(near, -1, frame), axis=0)  # -1: none in this block yet
+        filled = np.where(src >= 0, np.take_along_axis(e1[..., 2], np.maximum(src, 0), axis=0), carry.last)
+    if np.any(near[1:] if first else near):
+        c = np.where(near, filled, e1[..., 2])
+        e1[..., 0] = np.where(near, _first_angle_given_last(m, order, c), e1[..., 0])
+        e1[..., 2] = c
+    last = filled[-1]  # after the fill: a frame's own last angle unless it is near the lock
+    e2 = euler_alternative(e1)
+    prev = e1[:-1] if first else np.concatenate([carry.e1[None], e1[:-1]])
+    cur1, cur2 = (e1[1:], e2[1:]) if first else (e1, e2)
+    stay = np.sum(_wrap(cur1 - prev) ** 2, axis=-1)
+    switch = np.sum(_wrap(cur2 - prev) ** 2, axis=-1)
+    before = np.zeros(near.shape[1:], bool) if first else carry.parity
+    parity = np.logical_xor.accumulate(np.concatenate([before[None], switch < stay]), axis=0)
+    if not first:
+        parity = parity[1:]
+    e = np.where(parity[..., None], e2, e1)
+    up, corr = unwrap_block(e, None if first else carry.raw, None if first else carry.correction)
+    return up, EulerCarry(e1[-1].copy(), parity[-1].copy(), e[-1].copy(), corr, np.asarray(last).copy())
 
 
 def angle(q: np.ndarray) -> np.ndarray:

@@ -442,3 +442,27 @@ def test_fixed_point_writer_matches_percent_formatting():
     ref = np.array(" ".join("%.6f" % x for x in v.ravel()).split(), dtype=np.float64).reshape(v.shape)
     assert np.abs(back - ref).max() <= 1e-6
     assert "-0.000000" not in text and all(line.endswith(" ") for line in text.splitlines())
+
+
+def test_a_file_written_block_by_block_has_the_bytes_of_one_write(tmp_path, salsa_take):
+    from corpus.bvh import BVHWriter, format_bvh_bytes
+
+    m = salsa_take.slice(0, 1500)
+    still = m.rotations.copy()
+    still[:, 5] = still[0, 5]  # a joint that never moves is written from one conversion, as in one write
+    m = m.copy(rotations=still)
+    for doc, motion in (("real take", m), ("partial channels", parse_bvh(PARTIAL)), ("mixed", parse_bvh(MIXED))):
+        whole = format_bvh_bytes(motion)
+        f = motion.num_frames
+        cuts = sorted({1, f // 3, f // 3 + 1, f - 1} - {0, f})
+        out = tmp_path / "out.bvh"
+        with BVHWriter(out, motion.skeleton, f, motion.fps) as w:
+            for a, b in zip([0, *cuts], [*cuts, f]):
+                w.write(motion.slice(a, b))
+            assert [q.suffixes[-2:] for q in tmp_path.glob(".out.bvh.*")] == [[".values", ".tmp"]]  # waiting beside it
+        assert out.read_bytes() == whole, doc
+        assert [p.name for p in tmp_path.iterdir()] == ["out.bvh"]  # the scratch file is gone
+    with pytest.raises(ValueError, match="1499 frames written, 1500 announced"):
+        with BVHWriter(out, m.skeleton, 1500, m.fps) as w:
+            w.write(m.slice(1))
+    assert [p.name for p in tmp_path.iterdir()] == ["out.bvh"]

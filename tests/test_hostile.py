@@ -183,10 +183,29 @@ def test_escape_codes_in_joint_names_are_printed_escaped(files):
     assert "\\x1b[31mred1\\x1b]0;owned\\x07" in out
 
 
-def test_a_day_long_render_is_refused_up_front_at_its_duration_line(files):
-    rc, _, err, seconds = run(["render", "day.gds", "-o", "day.bvh"], files, RENDER_SECONDS)
+def test_a_day_long_render_held_in_memory_is_refused_up_front_at_its_duration_line(files):
+    # .npz output holds its arrays whole (a .bvh is written as it renders: test below)
+    rc, _, err, seconds = run(["render", "day.gds", "-o", "day.npz"], files, RENDER_SECONDS)
     one_clear_error(rc, err, seconds, 1, "day.gds:3:1: duration:", "would need about", "GDANCE_MEMORY_BUDGET",
-                    limit=RENDER_SECONDS)
+                    "to a .bvh file", limit=RENDER_SECONDS)
+    assert not (files / "day.npz").exists()
+
+
+def test_a_day_long_bvh_render_is_refused_up_front_where_the_disk_has_no_room_for_it(files, monkeypatch):
+    import shutil
+
+    import engine
+    from corpus.errors import GdanceError
+    from engine.rendering.inputs import open_corpus_for
+    from engine.rendering.offline import render_to_file
+
+    program = engine.load_score(files / "day.gds")
+    corpus = open_corpus_for(program, None)
+    usage = shutil.disk_usage(files)
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage._replace(free=10 << 30))  # 10 GiB free
+    with pytest.raises(GdanceError, match=r"24 h would need about 1\d\.\d GiB of disk space .* 10 GiB is free") as e:
+        render_to_file(program, corpus, files / "day.bvh")
+    assert (e.value.path, e.value.line, e.value.column) == (str(files / "day.gds"), 3, 1)
     assert not (files / "day.bvh").exists()
 
 

@@ -273,3 +273,29 @@ def test_make_continuous_on_real_data_along_any_axis(salsa_take):
 @given(a=st.floats(-3.1, 3.1), up=st.sampled_from([0, 1, 2]))
 def test_yaw_inverts_from_yaw(a, up):
     np.testing.assert_allclose(quat.yaw(quat.from_yaw(np.array(a), up), up), a, atol=1e-12)
+
+
+@pytest.mark.parametrize("order", ["ZXY", "XYZ", "YZX"])
+def test_euler_angles_of_blocks_continue_into_the_bits_of_one_conversion(order, salsa_take):
+    # A real take, and a path spinning past 180 degrees and through gimbal lock with sign flips.
+    t = np.linspace(0, 40, 1500)
+    lock = np.where(np.arange(t.size) % 7 < 3, np.pi / 2, np.sin(t))
+    q = quat.from_euler(np.stack([3 * t, lock, 2 * t], -1), order)
+    q[::5] *= -1
+    rng = np.random.default_rng(3)
+    for seq in (salsa_take.rotations[:1200].astype(np.float64), q):
+        whole = quat.to_euler_continuous(seq, order)
+        for cuts in ([1], [2, 3, 700], sorted(rng.choice(np.arange(1, len(seq)), 12, replace=False))):
+            parts, carry = [], None
+            for a, b in zip([0, *cuts], [*cuts, len(seq)]):
+                e, carry = quat.to_euler_continuous_block(seq[a:b], order, carry)
+                parts.append(e)
+            np.testing.assert_array_equal(np.concatenate(parts), whole)
+    assert np.cos(quat.to_euler(q, order)[:, 1]).min() < 1e-6  # the lock was reached
+
+
+def test_unwrapping_in_blocks_is_one_unwrap():
+    p = np.random.default_rng(4).uniform(-np.pi, np.pi, (500, 3)).cumsum(0) % (2 * np.pi) - np.pi
+    up1, c = quat.unwrap_block(p[:123])
+    up2, _ = quat.unwrap_block(p[123:], p[122], c)
+    np.testing.assert_array_equal(np.concatenate([up1, up2]), np.unwrap(p, axis=0))

@@ -185,3 +185,43 @@ def test_cli_render_refuses_an_unwritable_output_before_rendering(tmp_path, gdan
                        capture_output=True, text=True)
     assert p.returncode == 1 and message in p.stderr and "Traceback" not in p.stderr
     assert "frames" not in p.stdout  # nothing was rendered
+
+
+def test_a_render_streamed_to_its_files_in_blocks_has_the_bytes_of_the_whole_render(corpus, duet, tmp_path,
+                                                                                  monkeypatch):
+    from engine.rendering import offline
+    from engine.rendering.output import write_output
+
+    program = load_score(ROOT / "scores" / "duet.gds")  # 50 fps on the 60 fps corpus: resampled
+    monkeypatch.setattr(offline, "RENDER_BLOCK", 137)  # 20 s are 9 blocks, none on a grain boundary
+    (tmp_path / "whole").mkdir()
+    for name, split in (("one.bvh", False), ("parts.bvh", True), ("arrays.npz", False)):
+        paths, stats = offline.render_to_file(program, corpus, tmp_path / name, split=split, duration=20)
+        expected = write_output(tmp_path / "whole" / name, duet.dancers, split=split)
+        assert [p.name for p in paths] == [p.name for p in expected]
+        for got, want in zip(paths, expected):
+            assert got.read_bytes() == want.read_bytes(), got.name
+        assert stats.frames == 1000 and stats.events == duet.stats.events
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["whole", "one.bvh", "parts_lead.bvh", "parts_follow.bvh", "arrays.npz"])  # no scratch file left
+
+
+def test_a_streamed_render_that_fails_leaves_no_file(corpus, tmp_path, monkeypatch):
+    from engine.rendering import offline
+    from engine.rendering.stream import StreamRender
+
+    program = load_score(ROOT / "scores" / "duet.gds")
+    (tmp_path / "out.bvh").write_text("the previous render\n")
+    monkeypatch.setattr(offline, "RENDER_BLOCK", 60)
+    advance = StreamRender.advance
+
+    def failing(self, n):
+        if self.frame >= 120:
+            raise RuntimeError("disk on fire")
+        return advance(self, n)
+
+    monkeypatch.setattr(StreamRender, "advance", failing)
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        offline.render_to_file(program, corpus, tmp_path / "out.bvh", duration=5)
+    assert [p.name for p in tmp_path.iterdir()] == ["out.bvh"]
+    assert (tmp_path / "out.bvh").read_text() == "the previous render\n"

@@ -103,8 +103,8 @@ def cmd_render(args: argparse.Namespace) -> int:
     if getattr(args, "watch", False):
         return cmd_watch(args)
     from engine.api import load_score, open_corpus_for
-    from engine.rendering.output import check_output_path, write_output
-    from engine.rendering.offline import render_program
+    from engine.rendering.output import check_output_path
+    from engine.rendering.offline import render_to_file
 
     from engine.cli.args import check_seed
 
@@ -123,12 +123,12 @@ def cmd_render(args: argparse.Namespace) -> int:
                                 program.fps)
         if note:
             print(note, file=sys.stderr)
-    result = render_program(program, corpus, seed=args.seed, duration=duration,
-                            controllers=controllers, progress=not args.no_progress and sys.stderr.isatty())
-    paths = write_output(args.output, result.dancers, split=args.split)
+    # Frames go to the file as they are rendered: memory does not grow with the duration.
+    paths, stats = render_to_file(program, corpus, args.output, split=args.split, seed=args.seed, duration=duration,
+                                  controllers=controllers, progress=not args.no_progress and sys.stderr.isatty())
     for path in paths:
         print(f"wrote {path}")
-    print(result.stats.summary())
+    print(stats.summary())
     return 0
 
 

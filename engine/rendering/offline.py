@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 import time as _time
+from pathlib import Path
 
 import numpy as np
 
@@ -34,8 +36,9 @@ from engine.rendering.events import RenderResult, RenderStats, concat_events
 from engine.rendering.stream import StreamRender
 from engine.score import program as P
 
-__all__ = ["RenderStats", "RenderResult", "render_program", "Controllers", "RENDER_BLOCK", "BYTES_PER_POSE",
-           "MEMORY_BUDGET", "MEMORY_BUDGET_ENV", "memory_budget", "check_memory"]
+__all__ = ["RenderStats", "RenderResult", "render_program", "render_to_file", "Controllers", "RENDER_BLOCK",
+           "BYTES_PER_POSE", "MEMORY_BUDGET", "MEMORY_BUDGET_ENV", "memory_budget", "check_memory",
+           "DISK_BYTES_PER_VALUE", "check_disk"]
 
 #: Controller values for MIDI-bound signals: None (defaults), a mapping {(ch, cc): value}, or a
 #: recorded :class:`engine.rendering.controllers.ControllerTimeline` (values change over score time).
@@ -58,12 +61,84 @@ def render_program(program: P.ScoreProgram, corpus: Corpus, *, seed: int | None 
     Returns a :class:`RenderResult` with one Motion per dancer (``round(duration * fps)``
     frames at the score's fps) and the render's statistics.
     """
+    dur, s = _resolved(program, corpus, seed, duration, in_memory=True)
+    started = _time.perf_counter()
+    stream = StreamRender(program, corpus, s, dur, controllers, keep_events=True)
+    parts: dict[str, list] = {d.name: [] for d in program.dancers}
+    for frames in _blocks(stream, progress):
+        for name, f in frames.items():
+            parts[name].append(f)
+    dancers = {}
+    for d in program.dancers:
+        pos = np.concatenate([p for p, _ in parts[d.name]])
+        rot = np.concatenate([r for _, r in parts[d.name]])
+        dancers[d.name] = Motion(corpus.skeleton, float(program.fps), pos, rot, name=d.name)
+    stats = _finished(stream, dur, program, started)
+    voices = [concat_events(evs) for evs in stream.events.values()]
+    return RenderResult(dancers, stats, voices)
+
+
+def render_to_file(program: P.ScoreProgram, corpus: Corpus, path: str | os.PathLike, *, split: bool = False,
+                   seed: int | None = None, duration: float | None = None, controllers: Controllers = None,
+                   progress: bool = False) -> tuple[list[Path], RenderStats]:
+    """Render a checked score program straight into its output file(s), block by block.
+
+    Arguments as :func:`render_program`; ``path`` and ``split`` as
+    :func:`engine.rendering.output.write_output`, whose bytes the files get. Each block of
+    :data:`RENDER_BLOCK` timeline frames goes to the output as it is finished
+    (:class:`engine.rendering.output.OutputStream`), so a ``.bvh`` render's memory does not
+    grow with its length; it needs disk space instead (:func:`check_disk`: refused up front
+    when the output's folder lacks it). ``.npz`` output holds its arrays whole and keeps the
+    memory check (:func:`check_memory`). Returns the written paths and the statistics.
+    """
+    from engine.rendering.output import OutputStream, check_output_path
+
+    suffix = check_output_path(path, split)
+    dur, s = _resolved(program, corpus, seed, duration, in_memory=suffix == ".npz")
+    if suffix == ".bvh":
+        check_disk(program, corpus, dur, path, overridden=duration is not None)
+    started = _time.perf_counter()
+    stream = StreamRender(program, corpus, s, dur, controllers)
+    fps = float(program.fps)
+    names = [d.name for d in program.dancers]
+    with OutputStream(path, corpus.skeleton, names, stream.out_frames, fps, split=split) as out:
+        for frames in _blocks(stream, progress):
+            if next(iter(frames.values()))[0].shape[0]:
+                out.write({n: Motion(corpus.skeleton, fps, p, r, name=n) for n, (p, r) in frames.items()})
+    return out.paths, _finished(stream, dur, program, started)
+
+
+def _blocks(stream: StreamRender, progress: bool):
+    """The output frames of ``stream``, block after block (:data:`RENDER_BLOCK` timeline frames each)."""
+    bar = progress_bar(total=stream.num_frames, desc="render", unit="frame", enabled=progress)
+    try:
+        while not stream.done:
+            before = stream.frame
+            _, frames = stream.advance(RENDER_BLOCK)
+            yield frames
+            bar.update(stream.frame - before)
+    finally:
+        bar.close()
+
+
+def _finished(stream: StreamRender, dur: float, program: P.ScoreProgram, started: float) -> RenderStats:
+    stats = stream.stats
+    stats.frames = int(round(dur * program.fps))
+    if stats.frames != stream.out:  # cannot happen: the timeline is rounded up
+        raise AssertionError(f"rendered {stream.out} frames, needs {stats.frames}")
+    stats.seconds = _time.perf_counter() - started
+    return stats
+
+
+def _resolved(program: P.ScoreProgram, corpus: Corpus, seed, duration, in_memory: bool) -> tuple[float, int]:
+    """The render's duration and seed, checked (and its memory, for a render kept in memory)."""
     dur = program.duration if duration is None else float(duration)
     if not (np.isfinite(dur) and dur > 0):
         raise GdanceError(f"duration must be a positive number of seconds, got {dur:g}")
     if dur > 24 * 3600:
         raise GdanceError(f"duration {dur:g} s is longer than 24 hours")
-    check_memory(program, corpus, dur, overridden=duration is not None)
+    if in_memory:
+        check_memory(program, corpus, dur, overridden=duration is not None)
     if seed is not None:
         from engine.score.params import PARAMS
 
@@ -76,34 +151,13 @@ def render_program(program: P.ScoreProgram, corpus: Corpus, *, seed: int | None 
             raise GdanceError(f"seed must be a whole number {p.words()}, got {seed}")
     s = program.seed if seed is None else int(seed)
 
-    started = _time.perf_counter()
-    stream = StreamRender(program, corpus, s, dur, controllers, keep_events=True)
-    parts: dict[str, list] = {d.name: [] for d in program.dancers}
-    bar = progress_bar(total=stream.num_frames, desc="render", unit="frame", enabled=progress)
-    while not stream.done:  # one block (RENDER_BLOCK frames each: memory stays bounded)
-        before = stream.frame
-        _, frames = stream.advance(RENDER_BLOCK)
-        for name, f in frames.items():
-            parts[name].append(f)
-        bar.update(stream.frame - before)
-    bar.close()
-    dancers = {}
-    for d in program.dancers:
-        pos = np.concatenate([p for p, _ in parts[d.name]])
-        rot = np.concatenate([r for _, r in parts[d.name]])
-        dancers[d.name] = Motion(corpus.skeleton, float(program.fps), pos, rot, name=d.name)
-    stats = stream.stats
-    stats.frames = int(round(dur * program.fps))
-    if stats.frames != stream.out:  # cannot happen: the timeline is rounded up
-        raise AssertionError(f"rendered {stream.out} frames, needs {stats.frames}")
-    stats.seconds = _time.perf_counter() - started
-    voices = [concat_events(evs) for evs in stream.events.values()]
-    return RenderResult(dancers, stats, voices)
+    return dur, s
 
 
-#: Timeline frames per block of the offline render: big enough that per-block overhead does not
-#: count (a 10-minute score at 60 fps is one block), small enough to bound memory on long scores.
-RENDER_BLOCK = 60 * 60 * 15
+#: Timeline frames per block of the offline render (a minute at 60 fps): big enough that per-block
+#: overhead does not count, small enough that a block's decoded grains and mixing arrays stay
+#: tens of MB. The frames do not depend on it (engine.rendering.stream).
+RENDER_BLOCK = 60 * 60
 
 
 #: Bytes of memory an offline render needs per frame, dancer and joint, all stages and the
@@ -142,10 +196,45 @@ def check_memory(program: P.ScoreProgram, corpus: Corpus, duration: float, overr
     budget = memory_budget()
     if need <= budget:
         return
-    gb = lambda n: f"{n / (1 << 30):.3g} GiB"  # noqa: E731
-    why = (f"a render of {_seconds(duration)} would need about {gb(need)} of memory ({frames:,} frames x {dancers} "
-           f"dancer{'s' * (dancers != 1)} x {joints} joints), more than the budget of {gb(budget)}: render it in "
-           f"parts (--duration) or set {MEMORY_BUDGET_ENV} (GiB)")
+    why = (f"a render of {_seconds(duration)} would need about {_gb(need)} of memory ({frames:,} frames x {dancers} "
+           f"dancer{'s' * (dancers != 1)} x {joints} joints), more than the budget of {_gb(budget)}: render it in "
+           f"parts (--duration), to a .bvh file (written as it renders), or set {MEMORY_BUDGET_ENV} (GiB)")
+    _refuse(program, duration, overridden, why)
+
+
+#: Disk bytes a streamed ``.bvh`` render needs per channel value and frame: the value waiting in
+#: the scratch file (8) and its text in the file (12: a separator, a sign, three integer digits,
+#: the point and six decimals; more where values pass 999).
+DISK_BYTES_PER_VALUE = 20
+
+
+def check_disk(program: P.ScoreProgram, corpus: Corpus, duration: float, path: str | os.PathLike,
+               overridden: bool = False) -> None:
+    """Refuse, before any work, a ``.bvh`` render the output's folder has no room for
+    (:data:`DISK_BYTES_PER_VALUE` per channel value and frame, against the free space); the
+    error names the score's duration line (or the override), as :func:`check_memory` does."""
+    frames = int(math.ceil(duration * float(program.fps)))
+    values = sum(max(len(c), 6) if j == 0 else len(c) for j, c in enumerate(corpus.skeleton.channels))
+    values *= max(1, len(program.dancers))
+    need = frames * values * DISK_BYTES_PER_VALUE
+    parent = Path(path).parent if str(Path(path).parent) else Path(".")
+    try:
+        free = shutil.disk_usage(parent).free
+    except OSError:
+        return  # check_output_path has refused a folder that is not there
+    if need <= free:
+        return
+    why = (f"a render of {_seconds(duration)} would need about {_gb(need)} of disk space in {parent} ({frames:,} "
+           f"frames x {values} channel values, the file and its scratch file), and {_gb(free)} is free: render "
+           f"it in parts (--duration) or to a folder with room")
+    _refuse(program, duration, overridden, why)
+
+
+def _gb(n: float) -> str:
+    return f"{n / (1 << 30):.3g} GiB"
+
+
+def _refuse(program: P.ScoreProgram, duration: float, overridden: bool, why: str) -> None:
     pos = None if overridden else _duration_position(program)
     if pos is None:
         raise GdanceError(f"duration {duration:g} s (given for this render): {why}" if overridden

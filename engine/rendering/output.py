@@ -32,7 +32,9 @@ spaces), ``d/end_site_parents`` ``(E,)`` int64, ``d/end_site_offsets`` ``(E, 3)`
 order. ``numpy.load(path)`` reads it without pickle; the bytes depend only on the content.
 
 Every file is written atomically (:mod:`corpus.atomic`); a multi-file write moves its files into
-place only after all of them were written.
+place only after all of them were written. :class:`OutputStream` writes the same files block by
+block of frames as a render finishes them (a BVH's memory is one block; the bytes are those of
+:func:`write_output`).
 """
 
 from __future__ import annotations
@@ -69,6 +71,7 @@ __all__ = [
     "read_dancers_npz",
     "read_dancers_bvh",
     "write_output",
+    "OutputStream",
 ]
 
 #: Name of the shared static root joint of a multi-dancer BVH.
@@ -372,3 +375,87 @@ def read_render(path: str | os.PathLike) -> dict[str, Motion]:
             raise GdanceError("file not found", str(path))
         return read_dancers_bvh(path)
     raise GdanceError(f"a render is a .bvh or .npz file (found '{suffix or 'no extension'}')", str(path))
+
+
+class OutputStream:
+    """A render's output files written as its blocks of frames finish: the bytes
+    :func:`write_output` gives for the whole render.
+
+    ::
+
+        with OutputStream("out.bvh", skeleton, ["lead", "follow"], frames, fps) as out:
+            out.write({"lead": motion_block, "follow": motion_block})  # consecutive frames
+        out.paths  # the written files
+
+    ``.bvh`` output (one file, or one per dancer with ``split``) keeps one block in memory
+    (:class:`corpus.bvh.BVHWriter`: frame values wait in a scratch file beside the output, 8
+    bytes a value, until the last block fixes the column width); ``.npz`` output gathers the
+    frames (its arrays are written whole). Files move into place, together, only when the
+    ``with`` block ends without an error; otherwise nothing is written.
+    """
+
+    def __init__(self, path: str | os.PathLike, skeleton: Skeleton, names: Iterable[str], num_frames: int,
+                 fps: float, split: bool = False):
+        self.path = Path(path)
+        self.skeleton = skeleton
+        self.names = list(names)
+        self.num_frames = int(num_frames)
+        self.fps = float(fps)
+        self.split = bool(split)
+        self.suffix = check_output_path(path, split)
+        self.paths = split_paths(path, self.names) if split else [self.path]
+        self._stack: contextlib.ExitStack | None = None
+        self._writers: list = []
+        self._parts: dict[str, list[Motion]] = {n: [] for n in self.names}
+
+    def __enter__(self) -> "OutputStream":
+        from corpus.bvh import BVHWriter
+
+        one = {n: Motion(self.skeleton, self.fps, np.zeros((1, 3), np.float32),
+                         quat.identity((1, self.skeleton.num_joints)).astype(np.float32), name=n) for n in self.names}
+        _dancer_items(one)  # names usable in a file, none twice
+        stack = contextlib.ExitStack()
+        try:
+            tmps = stack.enter_context(_atomic_files(self.paths))
+            if self.suffix == ".bvh":
+                skels = ([m.skeleton for m in one.values()] if self.split else [combine_dancers(one).skeleton])
+                self._writers = [stack.enter_context(BVHWriter(tmp, sk, self.num_frames, self.fps, scratch_beside=p))
+                                 for tmp, sk, p in zip(tmps, skels, self.paths)]
+            self._tmps = tmps
+        except BaseException:
+            stack.close()
+            raise
+        self._stack = stack
+        return self
+
+    def write(self, dancers: Mapping[str, Motion]) -> None:
+        """Append the next frames of every dancer (``name -> Motion``, the same frame count each)."""
+        if self.suffix == ".npz":
+            for n in self.names:
+                self._parts[n].append(dancers[n])
+        elif self.split:
+            for w, n in zip(self._writers, self.names):
+                w.write(dancers[n])
+        else:
+            self._writers[0].write(combine_dancers([(n, dancers[n]) for n in self.names]))
+
+    def __exit__(self, kind, value, tb) -> bool:
+        stack, self._stack = self._stack, None
+        if kind is None and self.suffix == ".npz":
+            try:
+                whole = {}
+                for n in self.names:
+                    parts, self._parts[n] = self._parts[n], []
+                    whole[n] = Motion(self.skeleton, self.fps, np.concatenate([m.root_positions for m in parts]),
+                                      np.concatenate([m.rotations for m in parts]), name=n)
+                    del parts
+                    if whole[n].num_frames != self.num_frames:
+                        raise ValueError(f"{whole[n].num_frames} frames written, {self.num_frames} announced")
+                self._tmps[0].write_bytes(dancers_npz_bytes(whole))
+            except BaseException:
+                import sys
+
+                if not stack.__exit__(*sys.exc_info()):
+                    raise
+                return False
+        return bool(stack.__exit__(kind, value, tb))
