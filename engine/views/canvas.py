@@ -120,16 +120,28 @@ def _pixels():
 
 def draw_legend(fig, canvas, dancers: list[Dancer], x_px: float, y_px: float, size: float, title: str = "") -> list:
     """Title then the dancers' names in their colours, in a row from pixel (x, y) (top-left
-    of the first item); returns the Text artists."""
+    of the first item); names that do not fit the canvas's width (a large ensemble) are
+    counted in a last item, ``+ N more``. Returns the Text artists."""
     renderer = canvas.get_renderer()
     x = x_px
     items = ([(title, TEXT_COLOR, "normal")] if title else []) + [
         ("\u25cf " + d.name, DANCER_COLORS[k % len(DANCER_COLORS)], "bold") for k, d in enumerate(dancers)]
+    limit = fig.bbox.width - 0.5 * size * DPI / 72
+    probe = fig.text(0, 0, f"+ {len(items)} more", transform=_pixels(), fontsize=size)
+    reserve = probe.get_window_extent(renderer).width + 1.2 * size * DPI / 72
+    probe.remove()
     out = []
-    for text, color, weight in items:
+    for i, (text, color, weight) in enumerate(items):
         t = fig.text(x, y_px, text, transform=_pixels(), color=color, fontsize=size, fontweight=weight,
                      va="top", ha="left", zorder=10)
-        x += t.get_window_extent(renderer).width + 1.2 * size * DPI / 72
+        width = t.get_window_extent(renderer).width
+        if i > 0 and x + width + (reserve if i < len(items) - 1 else 0.0) > limit:
+            t.remove()
+            more = len(items) - i
+            out.append(fig.text(x, y_px, f"+ {more} more", transform=_pixels(), color=TEXT_COLOR, fontsize=size,
+                                va="top", ha="left", zorder=10))
+            break
+        x += width + 1.2 * size * DPI / 72
         out.append(t)
     return out
 
