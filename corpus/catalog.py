@@ -45,6 +45,7 @@ class TakeInfo:
     name: str          # e.g. "61_03"
     frames: int
     fps: float
+    performer: str = ""  # who danced it, "" when unknown (corpus.store.performers)
 
     @property
     def duration(self) -> float:
@@ -60,3 +61,12 @@ class Catalog:
     takes: dict[str, TakeInfo] = field(default_factory=dict)
     descriptors: tuple[str, ...] = DESCRIPTOR_NAMES
     source: str = ""
+
+    @property
+    def performers(self) -> dict[str, tuple[str, ...]]:
+        """Each known performer's take names, in take order (takes of unknown performer left out)."""
+        out: dict[str, list[str]] = {}
+        for t in self.takes.values():
+            if t.performer:
+                out.setdefault(t.performer, []).append(t.name)
+        return {k: tuple(v) for k, v in out.items()}

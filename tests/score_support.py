@@ -33,7 +33,7 @@ def salsa_catalog() -> Catalog:
     takes = {}
     for p in sorted(SALSA.glob("*_scaled.bvh")):
         name = p.stem.replace("_scaled", "")
-        takes[name] = TakeInfo(name, int(_frames(p) * 50 / 60), 50.0)
+        takes[name] = TakeInfo(name, int(_frames(p) * 50 / 60), 50.0, name.split("_")[0])  # subject 61
     scales = {"8": ScaleInfo("8", 8, 2, 16), "64": ScaleInfo("64", 64, 16, 32)}
     return Catalog(fps=50.0, scales=scales, takes=takes, source="hand-built (tests)")
 

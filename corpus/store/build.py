@@ -78,11 +78,12 @@ def _check_not_read_only(target: Path) -> None:
 
 
 def _load_take(path: Path, skeleton: Skeleton | None, source_fps: float | None, fps: float,
-               trim_start: int, clean: bool = True) -> tuple[Skeleton, _NewTake]:
+               trim_start: int, clean: bool = True, performer: str | None = None) -> tuple[Skeleton, _NewTake]:
     from ..bvh import BVHError, parse_bvh
     from ..descriptors import take_floor
     from ..grains import motion_features, prepare_take
     from ..limits import MAX_BVH_BYTES, read_limited
+    from .performers import performer_of
 
     try:
         data = read_limited(path, MAX_BVH_BYTES, "BVH file", BVHError, refuse_nul=True)
@@ -100,13 +101,13 @@ def _load_take(path: Path, skeleton: Skeleton | None, source_fps: float | None, 
                               "rotations and root motion only", path=str(path))
     if motion.num_frames - trim_start < 2:
         raise CorpusError(f"too short: {motion.num_frames} frames, {trim_start} of them trimmed", path=str(path))
-    prepared = prepare_take(motion, fps, trim_start)
     repairs = np.zeros((0, 2), np.int32)
     if clean:
         from ..glitches import clean_motion, repaired_pairs
 
         motion, glitches = clean_motion(motion, start=trim_start)
         repairs = repaired_pairs(glitches)
+    prepared = prepare_take(motion, fps, trim_start)
     if prepared.num_frames < 2:
         raise CorpusError(f"too short at its frame rate: {motion.num_frames - trim_start} frames at {motion.fps:g} fps "
                           f"are {(motion.num_frames - trim_start) / motion.fps:.3g} s, less than two frames at "
@@ -115,7 +116,8 @@ def _load_take(path: Path, skeleton: Skeleton | None, source_fps: float | None, 
     heading = quat.yaw(prepared.rotations[:, 0].astype(np.float64)).astype(np.float32)
     take = Take(name=take_name(path), source_file=path.name, source_sha256=hashlib.sha256(data).hexdigest(),
                 source_fps=float(motion.fps), frames=prepared.num_frames, frame_offset=0,
-                floor=take_floor(prepared), repairs=repairs, cleaned=clean)
+                floor=take_floor(prepared), repairs=repairs, cleaned=clean,
+                performer=performer_of(path, take_name(path), performer))
     return (skeleton or sk), _NewTake(take, feats, prepared.root_positions.copy(), heading, feats.rotations[0].copy())
 
 
@@ -224,7 +226,7 @@ def _assemble(corpus: Corpus, new: list[_NewTake]) -> tuple[Corpus, list[Feature
         compact_feats.append(Features(rot, f.root_height, f.root_velocity, f.yaw_rate, f.fps))
         t = nt.take
         takes.append(Take(t.name, t.source_file, t.source_sha256, t.source_fps, t.frames, offset, t.floor,
-                          t.repairs, t.cleaned))
+                          t.repairs, t.cleaned, t.performer))
         offset += t.frames
     cat = lambda old, new_parts: np.concatenate([old] + new_parts, axis=0)  # noqa: E731
     full = cat(old_full, [f.rotations for f in compact_feats])
@@ -302,8 +304,9 @@ def build_corpus(
     source_fps: float | None = None,
     trim_start: int = DEFAULT_TRIM_START,
     progress: bool = False,
-) -> Path:
     clean: bool = True,
+    performer: str | None = None,
+) -> Path:
     """Build a corpus file from BVH recordings and one model per grain scale.
 
     Parameters
@@ -316,11 +319,13 @@ def build_corpus(
     source_fps : true frame rate of the recordings when their headers lie (CMU salsa: 60).
     trim_start : source frames dropped from the start of each recording (blend-in).
     progress : show tqdm progress bars on stderr.
-    """
-    # Before any work. (A build may write the embedded corpus's path: docs/corpus.md rebuilds it so.)
     clean : repair tracking glitches (:mod:`corpus.glitches`) before cutting grains; the
         take records which values were replaced (``Take.repairs``). ``False`` keeps every
         take as recorded.
+    performer : who danced every recording given; default: each recording's own, from the
+        ``takes.csv`` beside it or its name (:mod:`corpus.store.performers`).
+    """
+    # Before any work. (A build may write the embedded corpus's path: docs/corpus.md rebuilds it so.)
     _check_not_read_only(resolve_corpus(output))
     sources = [m if isinstance(m, ScaleSource) else ScaleSource(m) for m in models]
     if not sources:
@@ -334,7 +339,7 @@ def build_corpus(
         raise CorpusError("no recordings given")
     skeleton, new = None, []
     for p in progress_bar(paths, desc="read", total=len(paths), unit="take", enabled=progress):
-        skeleton, nt = _load_take(p, skeleton, source_fps, fps, trim_start, clean)
+        skeleton, nt = _load_take(p, skeleton, source_fps, fps, trim_start, clean, performer)
         new.append(nt)
     _check_duplicates(new, [], paths)
     by_name = _ordered_sources(sources)
@@ -363,12 +368,16 @@ def add_takes(
     source_fps: float | None = None,
     progress: bool = False,
     output: str | os.PathLike | None = None,
+    clean: bool = True,
+    performer: str | None = None,
 ) -> Path:
     """Add recordings to an existing corpus, encoding only the new takes.
 
     The corpus's own embedded models encode them; descriptors and their standardization
     statistics are updated. The whole file is rewritten beside the old one and moved into
     place (or written to ``output``), so an interruption leaves the old corpus intact.
+    ``clean``: repair the new takes' tracking glitches, ``performer``: who danced them (as
+    :func:`build_corpus`).
     """
     path = resolve_corpus(path)
     check_add_target(path, output)
@@ -378,13 +387,11 @@ def add_takes(
         raise CorpusError("no recordings given")
     new = []
     for p in progress_bar(paths, desc="read", total=len(paths), unit="take", enabled=progress):
-        _, nt = _load_take(p, old.skeleton, source_fps, old.fps, old.trim_start, clean)
+        _, nt = _load_take(p, old.skeleton, source_fps, old.fps, old.trim_start, clean, performer)
         new.append(nt)
     _check_duplicates(new, old.takes, paths)
     sources = {name: ScaleSource(old.model(name), blob=s.model_blob, hop=s.hop) for name, s in old.scales.items()}
-    clean: bool = True,
     corpus, feats, _ = _assemble(old, new)
     corpus.scales = {n: None for n in sources}  # type: ignore[misc]
     target = path if output is None else Path(output)
     return write_corpus(corpus, target, _scale_generator(corpus, old, sources, feats, len(old.takes), progress))
-    ``clean``: repair the new takes' tracking glitches (as :func:`build_corpus`).

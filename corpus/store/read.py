@@ -162,7 +162,8 @@ def read_catalog(path_or_default: str | os.PathLike) -> Catalog:
             except Exception as e:
                 raise CorpusError(f"corrupt scale {sname!r} ({_first_line(e)})", path=str(path)) from None
             scales[sname] = ScaleInfo(sname, _attr(g, "length", path, int), _attr(g, "hop", path, int), d, n)
-        takes = {n: TakeInfo(n, int(c), fps) for n, c in zip(names, counts)}
+        performers = _read_performers(f, path, names)
+        takes = {n: TakeInfo(n, int(c), fps, pf) for n, c, pf in zip(names, counts, performers)}
         return Catalog(fps=fps, scales=scales, takes=takes, descriptors=DESCRIPTOR_NAMES, source=str(path))
     finally:
         f.close()
@@ -174,7 +175,8 @@ def read_info(path_or_default: str | os.PathLike) -> dict[str, Any]:
     Keys: ``file``, ``format_version``, ``fps``, ``takes`` (count), ``frames``,
     ``duration_s``, ``size_bytes``, ``trim_start``, ``writer``, ``scales`` (per name:
     ``grains``, ``latent_dim``, ``grain_length``, ``hop``, ``model_sha256``) and
-    ``take_list`` (per take: ``name``, ``frames``, ``source_file``, ``source_sha256``,
+    ``performers`` (per known performer: ``name``, ``takes``, ``frames``, ``duration_s``) and
+    ``take_list`` (per take: ``name``, ``frames``, ``source_file``, ``source_sha256``, ``performer``,
     ``cleaned``: whether glitches were looked for, ``repaired_frames``: the source frames
     glitch cleaning changed).
     """
@@ -203,8 +205,11 @@ def read_info(path_or_default: str | os.PathLike) -> dict[str, Any]:
             "trim_start": _attr(f, "trim_start", path, int),
             "writer": _attr(f, "writer", path, str),
             "scales": scales,
+            "performers": [{"name": who, "takes": len(names), "frames": sum(cat.takes[n].frames for n in names),
+                            "duration_s": sum(cat.takes[n].frames for n in names) / cat.fps}
+                           for who, names in cat.performers.items()],
             "take_list": [{"name": t.name, "frames": t.frames, "source_file": fl, "source_sha256": sh,
-                           "cleaned": bool(cl), "repaired_frames": np.unique(rp[:, 0]).astype(int).tolist()}
+                           "performer": t.performer, "cleaned": bool(cl), "repaired_frames": np.unique(rp[:, 0]).astype(int).tolist()}
                           for t, fl, sh, rp, cl in zip(cat.takes.values(), files, shas, repairs, cleaned)],
         }
     finally:
@@ -220,6 +225,17 @@ def _read_repairs(f, path: Path, nt: int) -> list[np.ndarray]:
     _expect(counts.shape == (nt,) and counts.min(initial=0) >= 0 and int(counts.sum()) == len(rows),
             "takes/repair_count does not add up to takes/repairs", path)
     return np.split(rows, np.cumsum(counts)[:-1]) if nt else []
+
+
+def _read_performers(f, path: Path, names: list[str]) -> list[str]:
+    """Per take, its performer; for files without the table, what the take's name implies."""
+    from .performers import performer_from_name
+
+    if "performer" not in f["takes"]:
+        return [performer_from_name(n) for n in names]
+    out = _strings(_read(f, "takes/performer", path))
+    _expect(len(out) == len(names), f"takes/performer has {len(out)} rows for {len(names)} takes", path)
+    return out
 
 
 def _read_cleaned(f, path: Path, nt: int) -> np.ndarray:
@@ -307,9 +323,10 @@ def _read_open(f, path: Path) -> dict[str, Any]:
             "take frame offsets/counts do not tile the frame tables", path)
     repairs = _read_repairs(f, path, nt)
     cleaned = _read_cleaned(f, path, nt)
-    takes = [Take(n, fl, sh, float(sf), int(c), int(o), float(fo), rp, bool(cl))
-             for n, fl, sh, sf, c, o, fo, rp, cl in zip(t_names, t_files, t_sha, t_fps, t_cnt, t_off, t_floor,
-                                                       repairs, cleaned)]
+    performers = _read_performers(f, path, t_names)
+    takes = [Take(n, fl, sh, float(sf), int(c), int(o), float(fo), rp, bool(cl), pf)
+             for n, fl, sh, sf, c, o, fo, rp, cl, pf in zip(t_names, t_files, t_sha, t_fps, t_cnt, t_off, t_floor,
+                                                           repairs, cleaned, performers)]
     desc_joints = r("descriptor_joints").astype(np.int64)
 
     scales: dict[str, Scale] = {}

@@ -21,6 +21,7 @@ class Take:
     ``-1`` for the root position (:func:`corpus.glitches.repaired_pairs`); empty when the
     take was clean or kept as recorded; ``cleaned`` whether the build looked for glitches
     (``False`` for a take kept as recorded and for files older than the repair tables).
+    ``performer``: who danced it (:mod:`corpus.store.performers`), ``""`` when unknown.
     """
 
     name: str
@@ -32,6 +33,7 @@ class Take:
     floor: float
     repairs: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), np.int32), compare=False)
     cleaned: bool = False
+    performer: str = ""
 
     @property
     def repaired_frames(self) -> np.ndarray:

@@ -106,6 +106,7 @@ def _write_header(f, c: Corpus) -> None:
     # Glitch repairs (optional in the format: older files have none): per take a count, and
     # every take's (source frame, joint) rows end to end.
     reps = [np.asarray(t.repairs, dtype=np.int32).reshape(-1, 2) for t in c.takes]
+    _put(g, "performer", _fixed_strings([t.performer for t in c.takes]))
     _put(g, "cleaned", np.array([bool(t.cleaned) for t in c.takes], dtype=np.uint8))
     _put(g, "repair_count", np.array([len(r) for r in reps], dtype=np.int64))
     _put(g, "repairs", np.concatenate(reps + [np.zeros((0, 2), np.int32)]), compress=True)

@@ -40,6 +40,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--keep-glitches", action="store_true",
                    help="keep every take as recorded (default: repair tracking glitches, short spikes in the "
                         "root's motion, and record which frames were repaired)")
+    b.add_argument("--performer", default=None, metavar="NAME",
+                   help="who danced every recording given (default: from the takes.csv beside each recording, "
+                        "else the CMU name pattern SUBJECT_TRIAL, else unknown)")
     b.set_defaults(func=cmd_build)
 
     a = csub.add_parser("add", help="add recordings to a corpus (encodes only the new takes)",
@@ -55,6 +58,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="true frame rate of the recordings when their headers lie")
     a.add_argument("--keep-glitches", action="store_true",
                    help="keep the new takes as recorded (default: repair tracking glitches)")
+    a.add_argument("--performer", default=None, metavar="NAME",
+                   help="who danced every new recording (default: takes.csv beside it, else its name)")
     a.set_defaults(func=cmd_add)
 
     i = csub.add_parser("info", help="takes, frames, scales and grains of a corpus")
@@ -155,7 +160,8 @@ def cmd_build(args: argparse.Namespace) -> int:
     sources = load_scale_sources(args.model or ["default"], _hops(args.hop))
     out = resolve_corpus(args.output)
     build_corpus(args.inputs, out, sources, fps=args.fps, source_fps=args.source_fps, trim_start=trim,
-                 progress=True, clean=not args.keep_glitches)
+                 progress=True, clean=not args.keep_glitches,
+                 performer=args.performer)
     print(_summary(out, time.perf_counter() - t0))
     print(_cleaning_summary(out))
     return 0
@@ -171,7 +177,7 @@ def cmd_add(args: argparse.Namespace) -> int:
     check_add_target(path, out)  # before any work: the default corpus and read-only files stay as they are
     before = set(read_catalog(path).takes)
     add_takes(path, args.inputs, source_fps=args.source_fps, progress=True, output=out,
-              clean=not args.keep_glitches)
+              clean=not args.keep_glitches, performer=args.performer)
     after = set(read_catalog(out).takes)
     print(f"added {len(after - before)} take(s); " + _summary(out, time.perf_counter() - t0))
     print(_cleaning_summary(out, after - before))
@@ -191,12 +197,19 @@ def cmd_info(args: argparse.Namespace) -> int:
     print(f"{info['file']}  (gdance corpus format {info['format_version']}, {_mb(info['size_bytes'])})")
     print(f"  takes    {info['takes']}, {info['frames']:,} frames at {info['fps']:g} fps "
           f"= {info['duration_s'] / 60:.1f} min")
+    perf = ", ".join(f"{p['name']} ({p['takes']} take{'s' if p['takes'] != 1 else ''}, "
+                     f"{p['duration_s'] / 60:.1f} min)" for p in info["performers"])
+    unknown = sum(1 for t in info["take_list"] if not t["performer"])
+    if unknown:
+        perf += (", " if perf else "") + f"unknown ({unknown} take{'s' if unknown != 1 else ''})"
+    print(f"  performers {perf}")
     for name, s in info["scales"].items():
         print(f"  scale {name:<4} {s['grains']:>8,} grains of {s['grain_length']} frames, hop {s['hop']}, "
               f"latent {s['latent_dim']}, latent unit {s['latent_unit']:.3g}")
     if args.takes:
         for t in info["take_list"]:
-            print(f"  {t['name']:<12} {t['frames']:>7,} frames  {t['frames'] / info['fps']:8.2f} s  {t['source_file']}")
+            print(f"  {t['name']:<12} {t['frames']:>7,} frames  {t['frames'] / info['fps']:8.2f} s  "
+                  f"{t['performer'] or 'unknown':<12} {t['source_file']}")
     return 0
 
 

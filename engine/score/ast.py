@@ -267,7 +267,7 @@ class Match(Node):
 
 
 #: Settings a voice takes, also allowed in a dancer (defaults for its voices) and at the top.
-SETTING_KEYS = ("scale", "density", "hop", "overlap", "on", "jitter", "window", "resolve", "gain")
+SETTING_KEYS = ("scale", "density", "hop", "overlap", "on", "jitter", "window", "resolve", "gain", "performer")
 HEADER_KEYS = ("corpus", "fps", "duration", "seed", "tempo", "personal space", "music")
 
 

@@ -21,6 +21,7 @@ __all__ = ["format_score", "format_value", "format_source"]
 INDENT = "  "
 _WORD_UNITS = {"beat", "beats", "frame", "frames"}
 _NUMBER = re.compile(r"(\d+(\.\d+)?|\.\d+)([eE][+-]?\d+)?")
+_BARE_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _PREC = {"+": 1, "-": 1, "*": 2, "/": 2}
 
 
@@ -217,6 +218,12 @@ def _setting(s: ast.Setting) -> str:
         if r.takes is not None:
             parts.append("takes(" + ", ".join(_quote(t) for t in r.takes) + ")")
         return " ".join(parts)
+    if s.key == "performer":
+        name = s.value
+        from .parser import KEYWORDS  # a performer named like a keyword is written quoted
+
+        bare = _BARE_NAME.fullmatch(name) and name not in KEYWORDS
+        return f"performer {name}" if bare else f"performer {_quote(name)}"
     if s.key == "on":
         on: ast.OnEvents = s.value
         return f"on {on.events}" + ("" if on.every is None else f" every {format_value(on.every)}")

@@ -368,6 +368,10 @@ class _Builder(Transformer):
 
     density = hop = overlap = jitter = gain = _setting_value
 
+    def performer(self, c):
+        v = _args(c)[1]  # a name (`performer lead`) or a string (`performer "subject 60"`)
+        return self._node(ast.Setting, c, "performer", _unquote(v) if v.type == "STRING" else str(v))
+
     def window_family(self, c):
         return c[0]
 
@@ -751,8 +755,8 @@ _GROUPS = [
     ({"'follow'", "'walk'", "'take'", "'origin'", "'interpolate'", "'extrapolate'", "'offset'"},
      "a latent source (follow take ..., walk from ..., take \"...\" @ time, origin, interpolate(...), "
      "extrapolate(...) or offset(...))"),
-    ({"'scale'", "'density'", "'hop'", "'overlap'", "'jitter'", "'window'", "'resolve'", "'gain'"},
-     "a setting (scale, density, hop, overlap, jitter, window, resolve or gain)"),
+    ({"'scale'", "'density'", "'hop'", "'overlap'", "'jitter'", "'window'", "'resolve'", "'gain'", "'performer'"},
+     "a setting (scale, density, hop, overlap, jitter, window, resolve, gain or performer)"),
     ({"'corpus'", "'fps'", "'duration'", "'seed'", "'tempo'", "'personal'", "'include'", "'let'", "'dancer'"},
      "a header line (corpus, fps, duration, seed, tempo, personal space), include, let or dancer"),
 ]
@@ -919,7 +923,7 @@ _QUIET = 1
 _STATEMENT_WORDS = frozenset({
     "corpus", "fps", "duration", "seed", "tempo", "music", "personal", "include", "let", "dancer", "root",
     "voice", "mix", "source", "follow", "walk", "scale", "density", "hop", "overlap", "on", "jitter",
-    "window", "resolve", "gain"})
+    "window", "resolve", "gain", "performer"})
 _OPENERS = {"(": ")", "[": "]", "{": "}"}
 
 
