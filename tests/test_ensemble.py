@@ -280,3 +280,36 @@ def test_every_example_of_the_ensembles_page_checks_formats_and_renders(line, te
     assert program.groups
     dancers = render_program(program, corpus, duration=1.0).dancers
     assert len(dancers) == len(program.dancers) >= 3 and all(m.num_frames == 50 for m in dancers.values())
+
+
+def test_a_canon_around_a_voice_reads_it_step_after_step(corpus):
+    text = """corpus default
+fps 50
+duration 3s
+seed 2
+scale 8
+root in place
+
+dancer lead at (0, 0, 0) {
+  voice phrase { follow take "61_03" 2s..28s loop resolve match k=4 density 20/s }
+}
+
+group echo 3 {
+  place line from (-2, -2) to (2, -2)
+  around lead.phrase
+  canon 0.5s
+  spread 0
+  separation 0
+  density 20/s
+  voice v { resolve match k=4 }
+}
+"""
+    result = render_program(engine.score_from_text(text), corpus)
+    ev = {e.voice.dancer: e for e in result.voices}
+    lead = ev["lead"]
+    for k in range(3):
+        e = ev[f"echo_{k + 1}"]
+        # the lead's latest target at or before t - k x 0.5 s (its first one before it starts)
+        idx = np.searchsorted(lead.times, np.maximum(e.times - 0.5 * k + 1e-9, 0.0), side="right") - 1
+        assert np.array_equal(e.z, lead.z[idx])
+    assert not np.array_equal(ev["echo_2"].z, ev["echo_1"].z)
