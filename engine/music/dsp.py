@@ -97,7 +97,7 @@ def rms(spec: np.ndarray) -> np.ndarray:
     (Parseval; the window's own energy not divided out), ``(frames,)``, as
     ``librosa.feature.rms(S=spec)``."""
     n_fft = 2 * (spec.shape[0] - 1)
-    x = spec.astype(np.float32) ** 2
+    x = np.square(spec, dtype=np.float32)
     x[0] *= 0.5   # DC and Nyquist bins appear once in a real spectrum, the others twice
     x[-1] *= 0.5
     return np.sqrt(2.0 * x.sum(axis=0) / n_fft ** 2)
@@ -109,7 +109,10 @@ def spectral_centroid(spec: np.ndarray, sr: float) -> np.ndarray:
     n_fft = 2 * (spec.shape[0] - 1)
     freqs = np.fft.rfftfreq(n_fft, d=1.0 / sr)
     total = spec.sum(axis=0, dtype=np.float64)
-    return (freqs @ spec.astype(np.float64)) / np.where(total < _TINY32, 1.0, total)
+    weighted = np.empty(spec.shape[1])
+    for s in range(0, spec.shape[1], _STFT_BLOCK):  # float64 products, as librosa, a block at a time
+        weighted[s:s + _STFT_BLOCK] = freqs @ spec[:, s:s + _STFT_BLOCK].astype(np.float64)
+    return weighted / np.where(total < _TINY32, 1.0, total)
 
 
 # ---- harmonic / percussive ------------------------------------------------------------------------
