@@ -7,6 +7,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from engine.api import render as render_score
 from engine.api import score_from_text
 from engine.rendering.output import format_dancers_bvh
@@ -52,3 +54,65 @@ def test_render_watch_renders_every_save_and_keeps_the_output_through_a_broken_o
     assert log.read_text().count("wrote") == 2
     expected = format_dancers_bvh(render_score(score_from_text(_SCORE.format(density=20)), corpus))
     assert out.read_text() == expected != first.decode()
+
+
+# ---- a score that changes while it plays -------------------------------------------------------
+
+_V1 = """corpus default
+fps 50
+duration 10s
+seed 4
+dancer lead at (-0.6, 0, 0) {
+  scale 8
+  voice a { follow take "61_03" 0s..20s loop density 16/s }
+  voice b { walk from take "61_07" @ 3s step 0.4 limit 1.5 density 12/s }
+  mix a, b=0.5
+}
+dancer partner at (0.6, 0, 0) { voice v { scale 8 follow take "61_05" 0s..20s loop density 14/s } }
+"""
+# the lead's voice a follows another take, more densely; its walk b is gone; a new voice c
+_V2 = _V1.replace('voice a { follow take "61_03" 0s..20s loop density 16/s }',
+                  'voice a { follow take "61_10" 2s..19s loop density 24/s }').replace(
+    'voice b { walk from take "61_07" @ 3s step 0.4 limit 1.5 density 12/s }\n  mix a, b=0.5',
+    'voice c { walk from a step 0.3 limit 1 density 10/s resolve decode }\n  mix a, c=0.4')
+SWITCH = 250  # timeline frames (5 s)
+
+
+def _p999(corpus, height) -> float:
+    from corpus.fk import fk_motion
+    from engine.views.report import joint_speeds
+
+    speeds = [joint_speeds(fk_motion(corpus.motion(t)), corpus.fps, height).ravel() for t in range(len(corpus.takes))]
+    return float(np.percentile(np.concatenate(speeds), 99.9))
+
+
+def test_a_score_edited_while_it_plays_switches_at_its_frame_without_a_pop(corpus, height):
+    from corpus.fk import fk_motion
+    from engine.rendering.stream import StreamRender, render_versions
+    from engine.views.report import joint_speeds
+
+    v1, v2 = score_from_text(_V1), score_from_text(_V2)
+    played = render_versions([(0, v1), (SWITCH, v2)], corpus, 4, 10.0, block=7)
+    again = render_versions([(0, v1), (SWITCH, v2)], corpus, 4, 10.0, block=256)
+    for name in ("lead", "partner"):  # the replay, in other blocks, gives the same bytes
+        assert all(np.array_equal(x, y) for x, y in zip(played[name], again[name]))
+    plain = render_score(v1, corpus)
+    for name, (frames, pos, rot) in played.items():
+        assert frames.tolist() == list(range(500))
+        # before the switch: the first version's frames, to the bit
+        assert np.array_equal(pos[:SWITCH], plain[name].root_positions[:SWITCH])
+        assert np.array_equal(rot[:SWITCH], plain[name].rotations[:SWITCH])
+    # the partner's voice is the same in both versions: it keeps its state and dances on as before
+    assert np.array_equal(played["partner"][2], plain["partner"].rotations)
+    # the lead changed from the switch on, without a joint faster than 1.5x the takes' p99.9
+    lead = plain["lead"]
+    assert not np.allclose(played["lead"][2][SWITCH + 25:], lead.rotations[SWITCH + 25:], atol=1e-3)
+    m = lead.copy(rotations=played["lead"][2].astype(np.float64), root_positions=played["lead"][1].astype(np.float64))
+    speeds = joint_speeds(fk_motion(m), m.fps, height)
+    assert speeds[SWITCH - 25:SWITCH + 75].max() <= 1.5 * _p999(corpus, height), int(speeds.max(axis=1).argmax())
+    # a switch is a new renderer that carries the state of what both versions share
+    s = StreamRender(v1, corpus, 4, 10.0)
+    s.advance(SWITCH)
+    t = s.switch(v2)
+    assert t.state.voices["partner.v"].sched is s.state.voices["partner.v"].sched
+    assert "lead.b" not in t.state.voices and t.state.voices["lead.c"].sched.next_event == 0

@@ -49,11 +49,12 @@ def _stamps(paths) -> dict:
 
 def _score_files(path: str) -> list[str]:
     """The score and every file it includes (just the score when it does not load)."""
+    from corpus.errors import GdanceError
     from engine.score import load
 
     try:
         return list(load(path).files) or [path]
-    except Exception:  # a score with errors: watch what we know, the next save may fix it
+    except (GdanceError, OSError):  # a score with errors: watch what we know, the next save may fix it
         return [path]
 
 
