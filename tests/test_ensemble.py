@@ -185,17 +185,19 @@ def test_a_group_on_a_knob_replays_from_its_recorded_take_byte_identically(corpu
 def test_a_flocking_group_renders_the_same_bits_in_any_blocks(corpus):
     program = engine.score_from_text(group_score("cohesion 1.5\n  spread ramp(0 -> 3)\n  separation 0.5",
                                                  around='follow take "61_03" 2s..28s loop', mode="canon 0.2s",
-                                                 seconds=2, n=5))
+                                                 seconds=2, n=5, extra="root travel\n  stage cohesion 1.5\n"
+                                                 "  stage alignment uniform(0..1, every=0.3s)"))
     whole = render_program(program, corpus).dancers
     s = StreamRender(program, corpus, program.seed, program.duration)
     parts: dict = {d.name: [] for d in program.dancers}
     rng = np.random.default_rng(1)
     while not s.done:
         _, frames = s.advance(int(rng.integers(1, 12)))
-        for name, (_, rot) in frames.items():
-            parts[name].append(rot)
+        for name, f in frames.items():
+            parts[name].append(f)
     for name, m in whole.items():
-        assert np.array_equal(np.concatenate(parts[name]), m.rotations)
+        assert np.array_equal(np.concatenate([r for _, r in parts[name]]), m.rotations)
+        assert np.array_equal(np.concatenate([p for p, _ in parts[name]]), m.root_positions)
 
 
 # ---- checking ------------------------------------------------------------------------------
@@ -313,3 +315,49 @@ group echo 3 {
         idx = np.searchsorted(lead.times, np.maximum(e.times - 0.5 * k + 1e-9, 0.0), side="right") - 1
         assert np.array_equal(e.z, lead.z[idx])
     assert not np.array_equal(ev["echo_2"].z, ev["echo_1"].z)
+
+
+STAGE = """corpus default
+fps 50
+duration 20s
+seed 4
+scale 8
+
+group g 6 {
+  place circle radius 1
+  around follow take "61_10" 0s..19s loop
+  root travel
+  STAGE
+  spread 1
+  density 20/s
+  voice v { resolve match k=4 }
+}
+"""
+
+
+def floor_flock(stage: str, corpus) -> tuple[float, float]:
+    """(largest floor distance of a member from the group's centre, mean pairwise cosine of
+    the members' floor velocities over 0.2 s steps) of STAGE with ``stage``."""
+    dancers = render_program(engine.score_from_text(STAGE.replace("STAGE", stage)), corpus).dancers
+    xz = np.stack([m.root_positions[:, [0, 2]] for m in dancers.values()], axis=1)
+    r = np.linalg.norm(xz - xz.mean(axis=1, keepdims=True), axis=-1)
+    v = np.diff(xz[::10], axis=0)
+    u = v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+    n = u.shape[1]
+    return float(r.max()), float(np.mean([np.sum(u[:, i] * u[:, j], -1).mean()
+                                          for i in range(n) for j in range(i + 1, n)]))
+
+
+def test_on_the_floor_a_group_keeps_together_and_travels_alike(corpus):
+    free_r, free_cos = floor_flock("", corpus)            # measured: 1.31, 0.937
+    half_r, half_cos = floor_flock("stage alignment 0.5", corpus)
+    rigid_r, rigid_cos = floor_flock("stage alignment 1", corpus)
+    close_r, _ = floor_flock("stage cohesion 1.2", corpus)
+    assert free_cos < half_cos < rigid_cos and rigid_cos > 0.999
+    assert free_r > 1.2 and abs(rigid_r - 1.0) < 1e-3  # fully aligned: the circle travels as one
+    assert close_r <= 1.2
+
+
+def test_stage_separation_is_not_a_setting_the_personal_space_is():
+    errs = errors(HEAD + 'group g 3 {\n  stage separation 1\n  voice v { follow take "61_03" }\n}\n')
+    assert len(errs) == 1 and errs[0].startswith("t.gds:5:3: stage separation is not a setting of a group")

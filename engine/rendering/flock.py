@@ -33,7 +33,7 @@ import math
 import numpy as np
 from scipy.signal import lfilter
 
-__all__ = ["CENTRE_TIME", "SEPARATION_TIME", "WANDER_TIME", "Flock", "soft_cap"]
+__all__ = ["CENTRE_TIME", "SEPARATION_TIME", "WANDER_TIME", "Flock", "StageFlock", "soft_cap"]
 
 #: Seconds a member's own wandering keeps its direction (the velocity's correlation time).
 WANDER_TIME = 1.0
@@ -126,4 +126,56 @@ class Flock:
             x = c + rel
             out[f] = x
         self.x, self.w = x, w[-1].copy()
+        return out
+
+
+class StageFlock:
+    """A group's members on the floor as a flock (``stage cohesion R``, ``stage alignment A``).
+
+    Applied to the members' root positions after their root modes (spot, facing, travel,
+    tether) and before personal space, which keeps them apart. Each member carries a floor
+    displacement ``d_k`` (scene units), frame by frame:
+
+    * alignment ``A`` (0..1): ``d_k += A (mean(u) - u_k)``, ``u_k`` the member's own step on the
+      floor this frame: each member moves ``(1 - A)`` its own way and ``A`` the group's mean way;
+    * cohesion ``R``: the members' distances from their centre on the floor are softly capped
+      below ``R`` (:func:`soft_cap`: inside half of ``R`` untouched, so a formation narrower than
+      that keeps its shape).
+
+    State carried: the last frame's positions before flocking and ``d``.
+    """
+
+    def __init__(self, n: int):
+        self.n = int(n)
+        self.last = None              # (n, 2) the last frame's positions before flocking
+        self.d = np.zeros((self.n, 2))
+        self.gens: dict = {}          # setting -> Generator (random settings)
+        self.signals: dict = {}       # setting -> signal state dict
+
+    def apply(self, xz: np.ndarray, cohesion: np.ndarray | None, alignment: np.ndarray | None) -> np.ndarray:
+        """``xz (m, n, 2)`` members' floor positions of a block; returns them moved (new array)."""
+        m = xz.shape[0]
+        if m == 0:
+            return xz
+        prev = xz[0] if self.last is None else self.last
+        steps = np.diff(np.concatenate([prev[None], xz]), axis=0)       # (m, n, 2)
+        if alignment is not None:
+            a = np.asarray(alignment, np.float64)[:, None, None]
+            pull = a * (steps.mean(axis=1, keepdims=True) - steps)
+        else:
+            pull = np.zeros_like(steps)
+        self.last = xz[-1].copy()
+        if cohesion is None:  # a plain sum, continued from the carried displacement
+            d = np.cumsum(np.concatenate([self.d[None], pull]), axis=0)[1:]
+            self.d = d[-1].copy()
+            return xz + d
+        out = np.empty_like(xz)
+        d = self.d
+        for f in range(m):  # the cap makes it a recurrence: every member at once, frame by frame
+            p = xz[f] + d + pull[f]
+            c = p.mean(axis=0)
+            p = c + soft_cap(p - c, cohesion[f])
+            d = p - xz[f]
+            out[f] = p
+        self.d = d
         return out

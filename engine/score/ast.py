@@ -390,6 +390,7 @@ class Flock(Node):
 
     key: str  # one of FLOCK_KEYS
     value: "Value"
+    stage: bool = False  # ``stage cohesion R``, ``stage alignment A``: the members' spots on the floor
 
 
 @dataclass(frozen=True)

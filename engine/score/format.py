@@ -249,7 +249,7 @@ def _statement(s) -> str:
     if t is ast.Around:
         return f"around {format_source(s.source)}"
     if t is ast.Flock:
-        return f"{s.key} {format_value(s.value)}"
+        return f"{'stage ' if s.stage else ''}{s.key} {format_value(s.value)}"
     if t is ast.EnsembleMode:
         return "unison" if s.step is None else f"canon {format_value(s.step)}"
     if t is ast.Header:

@@ -83,6 +83,16 @@ def expand_group(ck, g: ast.Group) -> tuple[list[ast.Dancer], GroupInfo | None]:
                 ck.error(item, f"group {g.name} has two around lines", f"one around (first at line {around.pos.line})")
             else:
                 around = item
+        elif isinstance(item, ast.Flock) and item.stage:
+            if item.key not in ("cohesion", "alignment"):
+                ck.error(item, f"stage {item.key} is not a setting of a group: on the floor members keep the "
+                               "personal space apart and drift with their takes' travel",
+                         "stage cohesion R or stage alignment A (and `personal space` for the distance)")
+            elif "stage " + item.key in flock:
+                ck.error(item, f"stage {item.key} is set twice in group {g.name}",
+                         f"one stage {item.key} (first at line {flock['stage ' + item.key].pos.line})")
+            else:
+                flock["stage " + item.key] = item
         elif isinstance(item, ast.Flock):
             if item.key in flock:
                 ck.error(item, f"{item.key} is set twice in group {g.name}",
@@ -251,6 +261,13 @@ def finish_group(ck, info: GroupInfo, progs: dict[str, P.DancerProgram]) -> P.Gr
         mode = info.mode.mode
         if mode == "canon":
             step = ck.constant(info.mode.step, PARAMS["canon"])
+    stage = {}
+    for key in ("stage cohesion", "stage alignment"):
+        node = info.flock.get(key)
+        if node is not None:
+            stage[key] = ck.value(node.value, PARAMS[key])
+            if stage[key] is None:
+                return None
     if any(s is None for s in sigs.values()) or step is None:
         return None
     for k, name in enumerate(info.members):
@@ -264,7 +281,7 @@ def finish_group(ck, info: GroupInfo, progs: dict[str, P.DancerProgram]) -> P.Gr
             voices.append(dataclasses.replace(v, source=P.FlockSource(src, g.name, k), seed_name=seed_name))
         progs[name] = dataclasses.replace(d, voices=tuple(voices))
     return P.GroupProgram(g.name, tuple(info.members), sigs["cohesion"], sigs["alignment"], sigs["separation"],
-                          sigs["spread"], mode, float(step))
+                          sigs["spread"], mode, float(step), stage.get("stage cohesion"), stage.get("stage alignment"))
 
 
 def _delayed(src, delay: float):

@@ -90,6 +90,8 @@ PARAMS = {
     "separation": Param("separation", NUM, 0, 1000),
     "spread": Param("spread", NUM, 0, 1000),
     "canon": Param("canon step", TIME, 0, 3600.0),
+    "stage cohesion": Param("stage cohesion", NUM, 0, 1000, lo_open=True, clip=(1e-3, 1000)),
+    "stage alignment": Param("stage alignment", NUM, 0, 1),
 }
 #: A group's flock settings when the score gives none (latent units; alignment 0..1).
 FLOCK_DEFAULTS = {"cohesion": 1.5, "alignment": 0.5, "separation": 0.25, "spread": 0.5}

@@ -306,6 +306,8 @@ class _Builder(Transformer):
 
     def flock(self, c):
         a = _args(c)
+        if a[0].value == "stage":
+            return self._node(ast.Flock, c, a[1].value, a[2], True)
         return self._node(ast.Flock, c, a[0].value, a[1])
 
     def ensemble_mode(self, c):

@@ -345,10 +345,21 @@ class GroupProgram:
     spread: Signal
     mode: str = "free"
     step: float = 0.0
+    #: Flocking on the floor (``stage cohesion R``, ``stage alignment A``; None: not given):
+    #: members stay within ``R`` scene units of the group's centre on the floor, their travel
+    #: as alike as ``A`` says (:class:`engine.rendering.flock.StageFlock`).
+    stage_cohesion: Signal | None = None
+    stage_alignment: Signal | None = None
 
     def signals(self) -> dict[str, Signal]:
+        """The latent flock's settings."""
         return {"cohesion": self.cohesion, "alignment": self.alignment, "separation": self.separation,
                 "spread": self.spread}
+
+    def stage_signals(self) -> dict[str, Signal]:
+        """The stage flock's settings that the score gives."""
+        return {k: s for k, s in (("stage cohesion", self.stage_cohesion), ("stage alignment", self.stage_alignment))
+                if s is not None}
 
 
 @dataclass(frozen=True)
@@ -427,6 +438,6 @@ class ScoreProgram:
             for m in d.mix:
                 visit(m.weight, f"{d.name} mix {m.voice}")
         for g in self.groups:
-            for key, s in g.signals().items():
+            for key, s in (g.signals() | g.stage_signals()).items():
                 visit(s, f"group {g.name} {key}")
         return tuple(MidiBinding(ch, cc, tuple(u), tuple(s)) for (ch, cc), (u, s) in found.items())
