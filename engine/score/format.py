@@ -1,11 +1,13 @@
 """The canonical text of a score: what ``gdance fmt`` prints.
 
-One statement per line (a voice of one statement stays on one line), two-space indentation,
-one space around ``->``, ``@`` and binary operators, none inside brackets, units written
-against their number (``10s``, ``8/s``) except the word units (``4 beats``, ``6 frames``),
-numbers in their shortest exact form, options in a fixed order, blank lines between groups.
-Statements keep their order, and comments stay with the line they were written on (a comment
-on its own line goes before the statement that followed it).
+One statement per line (a voice of one statement stays on one line if it fits), two-space
+indentation, one space around ``->``, ``@`` and binary operators, none inside brackets, units
+written against their number (``10s``, ``8/s``) except the word units (``4 beats``,
+``6 frames``), numbers in their shortest exact form, options in a fixed order, a blank line
+between groups. The composer's layout is kept (:mod:`engine.score.layout`): a call written over
+several lines stays one argument per line, comments stay where they were (on their own line,
+or after the code of their line), a blank stretch between statements stays one blank line, and
+lines longer than 100 characters are broken at their calls. Statements keep their order.
 
 ``parse(format_score(tree)) == tree`` for every tree the parser can produce.
 """
@@ -300,26 +302,48 @@ def _formation(f: ast.Formation) -> str:
 
 
 class _Out:
-    """Printed lines, each tagged with the source lines it came from (for placing comments)."""
+    """Printed lines, each tagged with the source line it came from (for placing comments)."""
 
-    def __init__(self):
-        self.lines: list[tuple[int, str, int, int]] = []  # (depth, text, first line, last line)
+    def __init__(self, comments=()):
+        self.lines: list[tuple[int, str, float]] = []  # (depth, text, source line or 0)
+        self.comment_lines = {c.line for c in comments}
 
-    def add(self, depth: int, text: str, first: int, last: int) -> None:
-        self.lines.append((depth, text, first, last))
+    def add(self, depth: int, text: str, tag: float) -> None:
+        self.lines.append((depth, text, tag))
 
-    def blank(self) -> None:
+    def blank(self, tag: float) -> None:
         if self.lines and self.lines[-1][1] != "":
-            self.lines.append((0, "", -1, -1))
+            self.lines.append((0, "", tag))
+
+    def between(self, prev, item, style: bool) -> None:
+        """The blank lines between two statements: one for each blank stretch the composer left
+        there (comments between stay where they were), else one if the style asks for it."""
+        from .layout import blank_runs
+
+        runs = blank_runs(prev.pos.end_line, item.pos.line, self.comment_lines) if prev.pos.line and \
+            item.pos.line else []
+        for tag in runs:
+            self.blank(tag)
+        if style and not runs:
+            self.blank(prev.pos.end_line + 0.5)
+
+    def statement(self, depth: int, item) -> None:
+        from .layout import WIDTH, statement_lines
+
+        for d, text, tag in statement_lines(item, WIDTH - len(INDENT) * depth):
+            self.add(depth + d, text, tag)
 
 
 def _block(out: _Out, depth: int, opener: str, node, body: tuple) -> None:
+    from .layout import WIDTH, opener_lines
+
+    lines = opener_lines(opener, " {" if body else " {}", node, WIDTH - len(INDENT) * depth)
+    for d, text, tag in lines:
+        out.add(depth + d, text, tag)
     if not body:
-        out.add(depth, opener + " {}", node.pos.line, node.pos.end_line)
         return
-    out.add(depth, opener + " {", node.pos.line, node.pos.line)
     _body(out, depth + 1, body)
-    out.add(depth, "}", node.pos.end_line, node.pos.end_line)
+    out.add(depth, "}", node.pos.end_line)
 
 
 def _is_block(item) -> bool:
@@ -331,10 +355,10 @@ def _is_block(item) -> bool:
 def _body(out: _Out, depth: int, items) -> None:
     prev = None
     for item in items:
-        if prev is not None and (_is_block(item) or _is_block(prev) or
-                                 (isinstance(prev, (ast.Voice, ast.Mix)) or isinstance(item, (ast.Voice, ast.Mix)))
-                                 and type(prev) is not type(item)):
-            out.blank()
+        if prev is not None:
+            out.between(prev, item, _is_block(item) or _is_block(prev) or
+                        (isinstance(prev, (ast.Voice, ast.Mix)) or isinstance(item, (ast.Voice, ast.Mix)))
+                        and type(prev) is not type(item))
         _item(out, depth, item)
         prev = item
 
@@ -361,15 +385,9 @@ def _item(out: _Out, depth: int, item) -> None:
                 opener += f" facing {format_value(pl.facing)}"
         _block(out, depth, opener, item, item.body)
     elif isinstance(item, ast.Voice):
-        opener = f"voice {item.name}" + ("" if item.source is None else f" = {format_source(item.source)}")
-        if item.source is not None and not item.body:
-            out.add(depth, opener, item.pos.line, item.pos.end_line)
-        elif len(item.body) == 1:  # a one-statement voice stays on one line
-            out.add(depth, f"{opener} {{ {_statement(item.body[0])} }}", item.pos.line, item.pos.end_line)
-        else:
-            _block(out, depth, opener, item, item.body)
+        _voice(out, depth, item)
     else:
-        out.add(depth, _statement(item), item.pos.line, item.pos.end_line)
+        out.statement(depth, item)
 
 
 def _group(item) -> str:
@@ -378,48 +396,52 @@ def _group(item) -> str:
             ast.Section: "section", ast.Repeat: "dancer"}.get(type(item), "other")
 
 
+def _voice(out: _Out, depth: int, item: ast.Voice) -> None:
+    from .layout import WIDTH, source_lines, statement_lines
+
+    avail = WIDTH - len(INDENT) * depth
+    head = f"voice {item.name}"
+    if item.source is not None:
+        head += " = "
+        opener = source_lines(item.source, avail - len(head) - 2)
+        opener = [(d, (head if i == 0 else "") + t, tag) for i, (d, t, tag) in enumerate(opener)]
+    else:
+        opener = [(0, head, item.pos.line)]
+    if len(item.body) == 1 and len(opener) == 1:  # a one-statement voice stays on one line if it fits
+        inner = statement_lines(item.body[0], avail)
+        line = f"{opener[0][1]} {{ {inner[0][1]} }}"
+        if len(inner) == 1 and len(line) <= avail:
+            out.add(depth, line, item.pos.line)
+            return
+    for d, t, tag in opener[:-1]:
+        out.add(depth + d, t, tag)
+    d, t, tag = opener[-1]
+    if not item.body:
+        out.add(depth + d, t if item.source is not None else t + " {}", tag)
+        return
+    out.add(depth + d, t + " {", tag)
+    _body(out, depth + 1, item.body)
+    out.add(depth, "}", item.pos.end_line)
+
+
 def format_score(score: ast.Score) -> str:
-    """The canonical text of a parsed score, comments included, ending in one newline."""
-    out = _Out()
+    """The text of a parsed score as ``gdance fmt`` prints it, comments included, ending in one
+    newline: the canonical spelling of every statement in the composer's layout (calls over
+    several lines, comments, blank lines: :mod:`engine.score.layout`)."""
+    from .layout import place_comments
+
+    out = _Out(score.comments)
     prev = None
     for item in score.items:
-        if prev is not None and (_group(item) != _group(prev) or _group(item) == "dancer"):
-            out.blank()
+        if prev is not None:
+            out.between(prev, item, _group(item) != _group(prev) or _group(item) == "dancer")
         _item(out, 0, item)
         prev = item
-    lines = _place_comments(out.lines, score.comments)
-    text = "\n".join((INDENT * d + t).rstrip() for d, t in lines).strip("\n")
+    lines = place_comments(out.lines, score.comments)
+    printed: list[str] = []
+    for d, t in lines:
+        text = (INDENT * d + t).rstrip()
+        if text or (printed and printed[-1]):  # runs of blank lines become one
+            printed.append(text)
+    text = "\n".join(printed).strip("\n")
     return text + "\n" if text else ""
-
-
-def _place_comments(lines: list, comments) -> list[tuple[int, str]]:
-    """Merge comments into the printed lines by their source line numbers."""
-    result = [[d, t, first] for d, t, first, _ in lines]
-    inserts: dict[int, list[str]] = {}  # index in `lines` -> standalone comments before it
-    tail: list[str] = []
-    for c in comments:
-        if c.standalone:
-            idx = next((i for i, (_, t, first, _) in enumerate(lines) if t and first > c.line), None)
-            if idx is None:
-                tail.append(c.text)
-            else:
-                inserts.setdefault(idx, []).append(c.text)
-        else:
-            idx = None
-            for i, (_, t, first, _) in enumerate(lines):
-                if t and first <= c.line:
-                    idx = i
-                elif t and first > c.line:
-                    break
-            if idx is None:
-                inserts.setdefault(0, []).append(c.text)
-            else:
-                result[idx][1] += "  " + c.text
-    merged: list[tuple[int, str]] = []
-    for i, (d, t, _) in enumerate(result):
-        if i in inserts:
-            depth = d + 1 if t == "}" else d
-            merged.extend((depth, text) for text in inserts[i])
-        merged.append((d, t))
-    merged.extend((0, text) for text in tail)
-    return merged
