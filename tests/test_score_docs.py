@@ -11,6 +11,7 @@ import re
 import pytest
 
 from engine.score import ast, check_text, format_score, parse
+from test_score_format import assert_layout_kept
 from score_support import DOC, SCORES, salsa_catalog
 
 _BLOCK = re.compile(r"^```gds([^\n]*)\n(.*?)^```", re.S | re.M)
@@ -86,6 +87,9 @@ def test_example_round_trips_through_fmt(kind, body, line):
     text = body if kind == "score" else _complete(kind, body)
     tree = parse(text)
     assert parse(format_score(tree)) == tree
+    # fmt keeps the example's layout (calls over several lines, comments, blank lines), fits the
+    # width, and fmt twice is fmt once
+    assert_layout_kept(text)
 
 
 _CONSTRUCTS = ["corpus", "fps", "duration", "seed", "tempo", "include", "let", "dancer", "facing", "voice",

@@ -23,10 +23,11 @@ def test_shipped_scores_are_canonical_and_round_trip(path):
 
 
 @pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
-def test_layout_does_not_matter_and_comments_stay(path):
+def test_indentation_spacing_and_blank_runs_do_not_matter_and_comments_stay(path):
     text = path.read_text(encoding="utf-8")
-    # every line moved to odd indentation, blank lines everywhere, CRLF line ends
-    messy = "\r\n\r\n".join(" " * (i % 5) + line.strip() for i, line in enumerate(text.splitlines()))
+    # every line moved to odd indentation with spaces at its end, each blank line tripled, CRLF line ends
+    messy = "\r\n".join(" " * (i % 5) + line.strip() + "  " if line.strip() else "\r\n\r\n"
+                         for i, line in enumerate(text.splitlines()))
     tree = parse(messy)
     assert format_score(tree) == text
     assert len(tree.comments) == text.count("#") - sum(line.count('"#') for line in text.splitlines())
@@ -183,3 +184,177 @@ def test_generated_trees_round_trip(tree):
     again = parse(text)
     assert again == tree, text
     assert format_score(again) == text
+
+
+# ---- the composer's layout ----------------------------------------------------------------------
+
+from dataclasses import fields as _fields  # noqa: E402
+
+from engine.score.layout import WIDTH, blank_runs  # noqa: E402
+
+_CALLS = (ast.Ramp, ast.Env, ast.Seq, ast.Uniform, ast.Gauss, ast.Brown, ast.Lfo, ast.Interpolate, ast.Offset,
+          ast.Mix, ast.Follow, ast.Walk)
+
+
+def _pairs(a, b):
+    """Corresponding nodes of two equal trees, depth first."""
+    yield a, b
+    for f in _fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(x, ast.Node):
+            yield from _pairs(x, y)
+        elif isinstance(x, tuple):
+            for u, v in zip(x, y):
+                if isinstance(u, ast.Node):
+                    yield from _pairs(u, v)
+                elif isinstance(u, tuple):
+                    for p, q in zip(u, v):
+                        if isinstance(p, ast.Node):
+                            yield from _pairs(p, q)
+
+
+def _bodies(a, b):
+    """Corresponding statement lists of two equal trees: the file's, each block's."""
+    for x, y in _pairs(a, b):
+        items = getattr(x, "items", None) if isinstance(x, ast.Score) else getattr(x, "body", None)
+        if isinstance(items, tuple) and items and all(isinstance(i, ast.Node) for i in items):
+            yield items, (y.items if isinstance(y, ast.Score) else y.body)
+
+
+def assert_layout_kept(text: str) -> str:
+    """fmt keeps the tree, is idempotent, and keeps the composer's layout: calls written over
+    several lines stay over several lines, comments stay standalone or trailing, in order, each
+    blank stretch between statements stays one blank line, no line is longer than WIDTH
+    (comments aside) unless nothing on it can be broken."""
+    tree = parse(text)
+    out = format_score(tree)
+    again = parse(out)
+    assert again == tree, out
+    assert format_score(again) == out, "fmt twice differs from fmt once"
+    assert "\n\n\n" not in out and not out.startswith("\n")
+    assert [c.text for c in again.comments] == [c.text for c in tree.comments]
+    for i, (c, d) in enumerate(zip(tree.comments, again.comments)):
+        if c.standalone:
+            assert d.standalone, f"comment {c.text!r} was put after code"
+        elif d.standalone:  # only where a trailing comment already took the printed line
+            before = again.comments[i - 1] if i else None
+            assert before is not None and not before.standalone and before.line == d.line - 1, d
+    for a, b in _pairs(tree, again):
+        if isinstance(a, _CALLS) and a.pos.line < a.pos.end_line:
+            assert b.pos.line < b.pos.end_line, f"{type(a).__name__} at line {a.pos.line} was joined onto one line"
+    src_comments = {c.line for c in tree.comments}
+    out_comments = {c.line for c in again.comments}
+    for items, printed in _bodies(tree, again):
+        for (p, q), (p2, q2) in zip(zip(items, items[1:]), zip(printed, printed[1:])):
+            if blank_runs(p.pos.end_line, q.pos.line, src_comments):
+                assert blank_runs(p2.pos.end_line, q2.pos.line, out_comments), f"blank line lost before line {q.pos.line}"
+    for line in out.splitlines():
+        code = line.split("  #")[0] if "#" in line else line
+        assert len(code) <= WIDTH or "(" not in code.strip()[1:], f"too long: {line}"
+    return out
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.name)
+def test_shipped_scores_keep_their_layout(path):
+    assert_layout_kept(path.read_text(encoding="utf-8"))
+
+
+_WRITTEN = """fps 50
+duration 20s
+# the gain
+
+let swell = env(0 @ 0s ->     # silence
+                1 @ 4s ->     # in
+                0 @ 8s)       # out
+dancer d {
+  voice a { follow take "61_01" 0s..20s }
+
+
+  voice v {
+    follow take "61_01" 0s..20s
+      rate 2   # faster
+      loop
+    gain 0.5 * lfo(sine,
+                   0.2/s, 0..1)
+
+    # paragraph two
+    resolve match k=4
+       taboo=2s   # no repeats
+    window tukey(alpha=0.5,
+      floor=0.1)
+  }
+  mix a=0.5,   # half
+      v
+}
+"""
+
+_PRINTED = """fps 50
+duration 20s
+# the gain
+
+let swell = env(
+  0 @ 0s ->  # silence
+  1 @ 4s ->  # in
+  0 @ 8s  # out
+)
+
+dancer d {
+  voice a { follow take "61_01" 0s..20s }
+
+  voice v {
+    follow take "61_01" 0s..20s
+      rate 2  # faster
+      loop
+    gain 0.5 * lfo(
+      sine,
+      0.2/s,
+      0..1
+    )
+
+    # paragraph two
+    resolve match
+      k=4
+      taboo=2s  # no repeats
+    window tukey(
+      floor=0.1,
+      alpha=0.5
+    )
+  }
+
+  mix a=0.5,  # half
+    v
+}
+"""
+
+
+def test_calls_over_several_lines_stay_one_argument_per_line_with_their_comments():
+    assert format_score(parse(_WRITTEN)) == _PRINTED
+    assert assert_layout_kept(_WRITTEN) == _PRINTED
+    assert format_score(parse(_PRINTED)) == _PRINTED
+
+
+def test_a_call_on_one_line_stays_on_one_line_and_blank_runs_become_one():
+    text = "fps 50\n\n\n\nlet a = env(0 @ 0s -> 1 @ 4s)  # rise\n# then\nlet b = 2\n"
+    assert format_score(parse(text)) == "fps 50\n\nlet a = env(0 @ 0s -> 1 @ 4s)  # rise\n# then\nlet b = 2\n"
+
+
+def test_lines_longer_than_the_width_are_broken_at_their_calls():
+    items = ", ".join(str(i) for i in range(40))
+    text = f"dancer d {{\n  voice v {{\n    follow take \"a\"\n    gain lfo(sine, seq({items}, order=random), 0..1)\n" \
+           "  }\n}\n"
+    out = assert_layout_kept(text)
+    lines = out.splitlines()
+    assert max(len(line) for line in lines) <= WIDTH
+    assert lines[3:6] == ["    gain lfo(", "      sine,", "      seq("] and lines[-5:-2] == ["      ),", "      0..1", "    )"]
+    assert "        order=random" in lines and "        39," in lines
+    short = "let x = seq(1, 2, 3)\n"
+    assert format_score(parse(short)) == short
+    # a line without a call to break stays as it is
+    long_name = "x" * 120
+    assert format_score(parse(f"let {long_name} = 1\n")) == f"let {long_name} = 1\n"
+
+
+def test_two_comments_that_land_on_one_printed_line_are_not_strung_together():
+    text = "let a = 1 +  # one\n  2  # two\n"
+    out = assert_layout_kept(text)
+    assert out == "let a = 1 + 2  # one\n# two\n"
