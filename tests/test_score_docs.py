@@ -105,3 +105,11 @@ _CONSTRUCTS = ["corpus", "fps", "duration", "seed", "tempo", "include", "let", "
 @pytest.mark.parametrize("construct", _CONSTRUCTS)
 def test_every_construct_has_an_example(construct):
     assert any(construct in body for _, body, _ in EXAMPLES), f"no ```gds example uses {construct!r}"
+
+
+def test_the_signature_table_is_the_one_the_checker_uses():
+    from engine.score.signatures import SIGNATURES
+
+    text = DOC.read_text(encoding="utf-8")
+    for name, written in SIGNATURES.items():
+        assert f"| `{name}` | `{written}` |" in text, f"docs/score-language.md lacks the signature of {name}"
