@@ -10,8 +10,25 @@ the travelled path.
 largest ``|mean|`` and the smallest/largest std (an ``N(0, I)`` fit has 0, 1, 1).
 ``root_velocity_rmse`` (units/s, root-mean-square length of the heading-frame velocity
 error per frame) and ``yaw_rate_rmse`` (rad/s) show how well a grain's travel is kept.
-The ``pca_*`` numbers are the same metrics for the model's stored linear baseline (PCA of
-the normalized training grains with as many components as the latent has dimensions).
+The ``pca_*`` numbers are the same metrics for the strongest linear model of the same size:
+plain PCA of the raw sign-canonical quaternions of the model's animated joints (every frame
+of the grain, no per-channel scaling), with as many components as the latent has
+dimensions, fit on reference grains (the model's training grains where known, else the
+recordings evaluated; ``pca_fit`` says which). PCA does not model the root: its
+``pca_root_*`` and ``pca_yaw_rate_rmse`` are the *mean grain*'s errors (the fit grains'
+per-frame mean), the baseline any model of root motion must beat. ``pca_normalized_*`` are
+the model's own stored baseline (PCA of the normalized training grains, every channel divided
+by its standard deviation, root channels included), kept for reference: it reconstructs the
+angles worse than plain PCA.
+``pca_latent_*``: the latent statistics of *whitened* plain PCA (each coefficient divided by
+its standard deviation over the fit grains) on the recordings evaluated: what an ideal
+linear encoder's ``|mean|`` and std are on the same takes.
+``random_nn_ratio``: how plausible random latents are. ``N(0, I)`` draws are decoded, and
+each one's distance to its nearest real grain of the recordings evaluated is measured (RMS
+over frames and joints of the FK joint-position difference, root at ``(0, height, 0)``, in
+figure heights); the same for Gaussian samples through PCA's inverse (coefficients drawn with
+the fit grains' variances, root height the mean grain's). The ratio of the two medians: below
+1, the learned prior's draws lie nearer real dance than the linear model's.
 ``random_speed_ratio_*``: how fast random latents move. ``N(0, I)`` draws are decoded and
 each grain's fastest joint turn is divided by the fastest that joint turns in reference
 recordings (the model's training grains, or others); the largest and the median over draws
@@ -20,6 +37,8 @@ ever do).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -38,6 +57,13 @@ __all__ = [
     "random_latent_speeds",
     "random_latent_turns",
     "speed_ratios",
+    "quaternion_channels",
+    "QuaternionPCA",
+    "fit_quaternion_pca",
+    "mean_grain",
+    "linear_baseline_metrics",
+    "nearest_grain_distances",
+    "random_nn_ratio",
 ]
 
 
@@ -107,15 +133,133 @@ def _rmse(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(sq.mean()))
 
 
-def evaluate_model(model, grains: Grains, refine_steps: int | None = None) -> dict[str, float]:
+def quaternion_channels(grains: Grains, joints) -> np.ndarray:
+    """``(N, L * Ja * 4)`` float64: the grains' quaternions of ``joints``, as stored (sign-canonical
+    per grain and joint, see :func:`corpus.grains.canonical_hemisphere`)."""
+    r = np.asarray(grains.rotations, np.float64)[:, :, np.asarray(joints, np.int64)]
+    return r.reshape(len(r), -1)
+
+
+@dataclass(frozen=True)
+class QuaternionPCA:
+    """Plain PCA of :func:`quaternion_channels`: ``mean`` ``(C,)``, ``components`` ``(K, C)``
+    (orthonormal rows), ``variance`` ``(K,)`` of each coefficient over the fit grains."""
+
+    joints: np.ndarray
+    mean: np.ndarray
+    components: np.ndarray
+    variance: np.ndarray
+
+    def coefficients(self, grains: Grains) -> np.ndarray:
+        """``(N, K)`` coefficients of ``grains``."""
+        return (quaternion_channels(grains, self.joints) - self.mean) @ self.components.T
+
+    def rotations(self, coeffs: np.ndarray, template: np.ndarray) -> np.ndarray:
+        """``(N, L, J, 4)`` rotations from coefficients ``(N, K)``: ``template`` ``(N or 1, L, J, 4)``
+        for the joints PCA does not hold, PCA's quaternions (normalized) for ``joints``."""
+        n = len(coeffs)
+        x = (self.mean + np.asarray(coeffs, np.float64) @ self.components).reshape(n, template.shape[1], -1, 4)
+        out = np.broadcast_to(np.asarray(template, np.float64), (n,) + template.shape[1:]).copy()
+        out[:, :, self.joints] = quat.normalize(x)
+        return out
+
+
+def fit_quaternion_pca(grains: Grains, joints, components: int) -> QuaternionPCA:
+    """:class:`QuaternionPCA` of ``components`` components fit on ``grains`` (SVD, float64)."""
+    x = quaternion_channels(grains, joints)
+    mean = x.mean(axis=0)
+    _, sv, vt = np.linalg.svd(x - mean, full_matrices=False)
+    k = min(int(components), vt.shape[0])
+    return QuaternionPCA(np.asarray(joints, np.int64), mean, vt[:k], sv[:k] ** 2 / max(len(x) - 1, 1))
+
+
+def mean_grain(grains: Grains) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The fit grains' per-frame mean root height ``(L,)``, heading-frame velocity ``(L, 3)`` and
+    yaw rate ``(L,)``: the baseline for root motion."""
+    return (np.asarray(grains.root_height, np.float64).mean(axis=0),
+            np.asarray(grains.root_velocity, np.float64).mean(axis=0),
+            np.asarray(grains.yaw_rate, np.float64).mean(axis=0))
+
+
+def linear_baseline_metrics(fit: Grains, grains: Grains, joints, components: int, parents: np.ndarray,
+                            offsets: np.ndarray, height: float, pca: QuaternionPCA | None = None) -> dict[str, float]:
+    """``pca_*`` metrics of plain quaternion PCA (fit on ``fit``) and the mean grain on ``grains``.
+
+    Keys: ``pca_angle_error_deg``, ``pca_mpjpe_rel`` (PCA's rotations, the mean grain's root
+    height), ``pca_root_height_rmse``, ``pca_root_velocity_rmse``, ``pca_yaw_rate_rmse`` (the
+    mean grain's) and ``pca_latent_mean_abs_max`` / ``_std_min`` / ``_std_max`` of whitened
+    PCA coefficients of ``grains``.
+    """
+    pca = pca or fit_quaternion_pca(fit, joints, components)
+    c = pca.coefficients(grains)
+    rot = pca.rotations(c, np.asarray(grains.rotations))
+    h, v, w = mean_grain(fit)
+    n = len(grains)
+    base = Grains(rot, np.broadcast_to(h, (n, len(h))), np.broadcast_to(v, (n,) + v.shape),
+                  np.broadcast_to(w, (n, len(w))), grains.starts, grains.fps)
+    m = reconstruction_metrics(grains, base, parents, offsets, height, joints)
+    out = {"pca_" + k: val for k, val in m.items()}
+    out["pca_root_height_rmse"] = _rmse(grains.root_height, base.root_height)
+    white = c / np.sqrt(np.maximum(pca.variance, 1e-300))
+    out.update({"pca_" + k: val for k, val in latent_stats(white).items()})
+    return out
+
+
+def nearest_grain_distances(pos: np.ndarray, real: np.ndarray, height: float, chunk: int = 256) -> np.ndarray:
+    """For each grain of FK positions ``pos`` ``(M, L, J, 3)``, the RMS joint-position distance
+    (over frames and joints, divided by ``height``) to its nearest grain of ``real``
+    ``(N, L, J, 3)``. Returns ``(M,)``."""
+    a = np.asarray(pos, np.float64).reshape(len(pos), -1)
+    b = np.asarray(real, np.float64).reshape(len(real), -1)
+    per = a.shape[1] // 3  # joint positions per grain
+    bb = (b * b).sum(axis=1)
+    out = np.empty(len(a))
+    for i in range(0, len(a), chunk):
+        x = a[i:i + chunk]
+        d2 = (x * x).sum(axis=1)[:, None] + bb[None, :] - 2.0 * x @ b.T
+        out[i:i + chunk] = np.sqrt(np.maximum(d2.min(axis=1), 0.0) / per)
+    return out / height
+
+
+def random_nn_ratio(model, pca: QuaternionPCA, fit: Grains, real: Grains, draws: int = 256,
+                    seed: int = 11) -> dict[str, float]:
+    """``random_nn_ratio`` (model's median / PCA's), ``random_nn_median`` and
+    ``pca_random_nn_median`` (figure heights): ``draws`` ``N(0, I)`` latents decoded by ``model``
+    and ``draws`` Gaussian PCA samples, each one's distance to its nearest grain of ``real``
+    (:func:`nearest_grain_distances`). Repeatable (``numpy.random.default_rng(seed)``)."""
+    sk = model.skeleton
+    rng = np.random.default_rng(seed)
+    z = rng.standard_normal((int(draws), model.config.latent_dim)).astype(np.float32)
+    dec = model.decode(z)
+    real_pos = grain_positions(sk.parents, sk.offsets, real.rotations, real.root_height)
+    d_model = nearest_grain_distances(grain_positions(sk.parents, sk.offsets, dec.rotations, dec.root_height),
+                                      real_pos, model.figure_height)
+    c = rng.standard_normal((int(draws), len(pca.variance))) * np.sqrt(pca.variance)
+    template = np.asarray(fit.rotations[:1], np.float64)  # joints PCA does not hold: constant in the fit takes
+    rot = pca.rotations(c, template)
+    h = np.broadcast_to(mean_grain(fit)[0], (int(draws), fit.length))
+    d_pca = nearest_grain_distances(grain_positions(sk.parents, sk.offsets, rot, h), real_pos, model.figure_height)
+    med_m, med_p = float(np.median(d_model)), float(np.median(d_pca))
+    return {"random_nn_ratio": med_m / med_p if med_p > 0 else float("nan"),
+            "random_nn_median": med_m, "pca_random_nn_median": med_p}
+
+
+def evaluate_model(model, grains: Grains, refine_steps: int | None = None, fit: Grains | None = None,
+                   fit_source: str = "inputs", draws: int = 256) -> dict[str, float]:
     """All metrics of ``model`` (a :class:`corpus.model.GrainModel`) on ``grains``.
 
     ``refine_steps``: encode-time refinement steps (default: the model's
     ``config.refine_steps``; see :mod:`corpus.refine`), reported back as ``refine_steps``.
 
-    Returns ``angle_error_deg``, ``mpjpe_rel``, ``root_velocity_rmse``, ``yaw_rate_rmse``, their
-    ``pca_*`` counterparts, ``angle_error_ratio`` (model / PCA),
-    the three ``latent_*`` numbers, ``refine_steps``, ``num_grains`` and ``num_frames``.
+    ``fit``: the grains the plain-PCA baseline and the mean grain are fit on (default:
+    ``grains``), named by ``fit_source`` (reported as ``pca_fit``, with ``pca_fit_grains``).
+
+    Returns ``angle_error_deg``, ``mpjpe_rel``, ``root_height_rmse``, ``root_velocity_rmse``,
+    ``yaw_rate_rmse``, their ``pca_*`` counterparts (:func:`linear_baseline_metrics`),
+    ``angle_error_ratio`` (model / plain PCA), the ``pca_normalized_*`` figures and
+    ``angle_error_ratio_normalized``, the three ``latent_*`` numbers and their ``pca_latent_*``
+    counterparts, :func:`random_nn_ratio`'s three numbers (``draws`` draws; 0 skips them),
+    ``refine_steps``, ``num_grains`` and ``num_frames``.
     """
     sk = model.skeleton
     joints = model.config.joint_indices
@@ -124,17 +268,29 @@ def evaluate_model(model, grains: Grains, refine_steps: int | None = None) -> di
     rec = model.decode(z)
     pca = model.pca_reconstruct(grains)
     out = reconstruction_metrics(grains, rec, sk.parents, sk.offsets, model.figure_height, joints)
+    out["root_height_rmse"] = _rmse(grains.root_height, rec.root_height)
+    fit = grains if fit is None else fit
+    qpca = fit_quaternion_pca(fit, joints, model.config.latent_dim)
+    out.update(linear_baseline_metrics(fit, grains, joints, model.config.latent_dim, sk.parents, sk.offsets,
+                                       model.figure_height, qpca))
+    out["pca_fit"] = fit_source
+    out["pca_fit_grains"] = int(len(fit))
+    out["angle_error_ratio"] = _ratio(out["angle_error_deg"], out["pca_angle_error_deg"])
     base = reconstruction_metrics(grains, pca, sk.parents, sk.offsets, model.figure_height, joints)
-    out["pca_angle_error_deg"] = base["angle_error_deg"]
-    out["pca_mpjpe_rel"] = base["mpjpe_rel"]
-    out["pca_root_velocity_rmse"] = base["root_velocity_rmse"]
-    out["pca_yaw_rate_rmse"] = base["yaw_rate_rmse"]
-    out["angle_error_ratio"] = out["angle_error_deg"] / base["angle_error_deg"] if base["angle_error_deg"] > 0 else float("nan")
+    for k, v in base.items():
+        out["pca_normalized_" + k] = v
+    out["angle_error_ratio_normalized"] = _ratio(out["angle_error_deg"], base["angle_error_deg"])
     out.update(latent_stats(z))
+    if draws:
+        out.update(random_nn_ratio(model, qpca, fit, grains, draws))
     out["refine_steps"] = steps
     out["num_grains"] = int(len(grains))
     out["num_frames"] = int(len(grains) * grains.length)
     return out
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if b > 0 else float("nan")
 
 
 def joint_turn_speeds(rotations: np.ndarray, fps: float) -> np.ndarray:

@@ -92,10 +92,14 @@ TINY = ModelConfig(name="t8", grain_length=8, hop=4, latent_dim=8, hidden=16, de
 def test_fresh_model_equals_its_pca_baseline(real):
     m, g = real
     model = GrainModel.from_training_grains(TINY, m.skeleton, g, seed=0)
-    r = evaluate_model(model, g)
-    assert r["angle_error_deg"] == pytest.approx(r["pca_angle_error_deg"], rel=1e-3)
-    assert r["mpjpe_rel"] == pytest.approx(r["pca_mpjpe_rel"], rel=1e-3)
-    assert 0 < r["pca_angle_error_deg"] < 30
+    r = evaluate_model(model, g, draws=0)
+    # a fresh model is its stored (normalized) PCA ...
+    assert r["angle_error_deg"] == pytest.approx(r["pca_normalized_angle_error_deg"], rel=1e-3)
+    assert r["mpjpe_rel"] == pytest.approx(r["pca_normalized_mpjpe_rel"], rel=1e-3)
+    assert 0 < r["pca_normalized_angle_error_deg"] < 30
+    # ... which plain PCA of the quaternions, same size, beats on the angles
+    assert r["pca_angle_error_deg"] < 0.9 * r["pca_normalized_angle_error_deg"]
+    assert r["angle_error_ratio"] > 1.1 and r["pca_fit"] == "inputs" and r["pca_fit_grains"] == len(g)
     # on its own training grains whitened PCA coefficients fit N(0, I) exactly
     assert r["latent_mean_abs_max"] < 1e-3 and abs(r["latent_std_min"] - 1) < 0.01
     assert r["num_grains"] == len(g)
@@ -116,7 +120,8 @@ def test_cli_evaluate_json(real, tmp_path, capsys):
               "latent_std_min", "latent_std_max", "random_speed_ratio_max", "random_speed_ratio_median",
               "random_speed_ratio_inputs_max", "random_speed_ratio_inputs_median"):
         assert np.isfinite(s[k])
-    assert s["angle_error_deg"] == pytest.approx(s["pca_angle_error_deg"], rel=1e-3)  # a fresh model is PCA
+    assert s["angle_error_deg"] == pytest.approx(s["pca_normalized_angle_error_deg"], rel=1e-3)  # a fresh model
+    assert s["pca_fit"] == "inputs" and np.isfinite(s["random_nn_ratio"]) and s["random_nn_ratio"] > 0
     # random latents against the model's training grains (the corpus's own maximum) ...
     assert s["random_speed_reference"] == "training"
     assert s["random_speed_ratio_max"] == pytest.approx(random_latent_speeds(model)["random_speed_ratio_max"])
@@ -200,3 +205,42 @@ def test_random_latent_speeds_against_their_own_maximum(real):
     assert 0 < r["random_speed_ratio_median"] < 1
     half = random_latent_speeds(model, own / 2, draws=64, seed=11)
     assert half["random_speed_ratio_max"] == pytest.approx(2.0, abs=1e-9)
+
+
+def test_plain_quaternion_pca_and_the_mean_grain_by_hand(real):
+    from corpus.evaluate import fit_quaternion_pca, linear_baseline_metrics, mean_grain, quaternion_channels
+
+    m, g = real
+    sk = m.skeleton
+    joints = m.animated_joints()
+    full = fit_quaternion_pca(g, joints, 10_000)  # every component: exact
+    rot = full.rotations(full.coefficients(g), g.rotations)
+    assert angle_error_deg(g.rotations, rot, joints) < 1e-3
+    r = linear_baseline_metrics(g, g, joints, 8, sk.parents, sk.offsets, figure_height(sk))
+    # whitened coefficients of the fit grains themselves: mean 0, std 1 in every dimension
+    assert r["pca_latent_mean_abs_max"] < 1e-9 and abs(r["pca_latent_std_min"] - 1) < 1e-2
+    assert abs(r["pca_latent_std_max"] - 1) < 1e-2
+    # the root is the mean grain's: its error is the spread around the per-frame mean
+    h = g.root_height - mean_grain(g)[0]
+    assert r["pca_root_height_rmse"] == pytest.approx(float(np.sqrt((h * h).mean())))
+    assert quaternion_channels(g, joints).shape == (len(g), 8 * len(joints) * 4)
+    # fit on part of the take, scored on all of it: worse than on its own fit grains
+    part = Grains(g.rotations[:30], g.root_height[:30], g.root_velocity[:30], g.yaw_rate[:30], g.starts[:30], g.fps)
+    r2 = linear_baseline_metrics(part, g, joints, 8, sk.parents, sk.offsets, figure_height(sk))
+    assert r2["pca_angle_error_deg"] > r["pca_angle_error_deg"]
+
+
+def test_nearest_grain_distance_and_random_nn_ratio(real):
+    from corpus.evaluate import fit_quaternion_pca, grain_positions, nearest_grain_distances, random_nn_ratio
+
+    m, g = real
+    sk = m.skeleton
+    pos = grain_positions(sk.parents, sk.offsets, g.rotations, g.root_height)
+    assert nearest_grain_distances(pos[:5], pos, 1.0).max() < 1e-6  # each is its own nearest
+    shifted = pos[:5].copy()
+    shifted[..., 1] += 0.1  # 0.1 up: no real grain closer than that (the take's root is lower or higher)
+    assert nearest_grain_distances(shifted, pos, 1.0).min() > 0.0
+    model = GrainModel.from_training_grains(TINY, m.skeleton, g, seed=0)
+    r = random_nn_ratio(model, fit_quaternion_pca(g, m.animated_joints(), 8), g, g, draws=32)
+    assert r["random_nn_median"] > 0 and r["pca_random_nn_median"] > 0
+    assert r["random_nn_ratio"] == pytest.approx(r["random_nn_median"] / r["pca_random_nn_median"])

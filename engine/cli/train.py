@@ -40,13 +40,19 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("evaluate", help="reconstruction error and prior fit of a model vs PCA",
                        description="Encode and decode every grain of the given recordings and compare with "
-                                   "the PCA baseline stored in the model (same latent size).")
+                                   "plain PCA of the animated joints' quaternions (as many components as the "
+                                   "latent has dimensions, fit on the model's training grains where known) and "
+                                   "with the mean grain for the root; also with the normalized PCA stored in "
+                                   "the model.")
     p.add_argument("--corpus", required=True, metavar="CORPUS_OR_MODEL",
                    help="a model file, a corpus file, or 'default' (the embedded default models)")
     p.add_argument("inputs", nargs="+", metavar="BVH", help="BVH files or folders")
     p.add_argument("--source-fps", type=float, default=None, help="true frame rate of the inputs")
     p.add_argument("--refine-steps", type=int, default=None, metavar="N",
                    help="encode-time refinement steps (default: each model's own setting; 0 = encoder only)")
+    p.add_argument("--pca-fit", nargs="+", default=None, metavar="BVH",
+                   help="recordings the PCA baseline is fit on (default: the grains of the corpus the models come "
+                        "from, the training takes for 'default'; for a model file, the recordings evaluated)")
     p.add_argument("--json", action="store_true", help="print {\"scales\": {name: metrics}}")
     p.set_defaults(func=cmd_evaluate)
 
@@ -123,9 +129,41 @@ def load_models(spec: str) -> dict:
     return {m.config.name: m}
 
 
+def fit_grains(spec: str, models: dict, pca_fit: list[str] | None, source_fps: float | None) -> tuple[dict, str]:
+    """The grains the PCA baseline of each scale is fit on, and what they are (``pca_fit``).
+
+    ``pca_fit`` recordings if given ("fit recordings"); else the grains of the corpus the models
+    come from ("training takes (default corpus)" for ``default``, whose takes the shipped models
+    were trained on; "corpus" for a corpus file); else ``{}`` ("inputs": the recordings evaluated).
+    """
+    from pathlib import Path
+
+    if pca_fit:
+        from corpus.train import load_takes, take_grains
+
+        out = {}
+        for name, m in models.items():
+            takes = load_takes(pca_fit, m.config.fps, source_fps, m.config.trim_start)
+            out[name] = take_grains(takes, m.config.grain_length, m.config.hop)
+        return out, "fit recordings"
+    is_corpus = spec == "default" or (Path(spec).is_file() and Path(spec).read_bytes()[:4] == b"\x89HDF")
+    if not is_corpus:
+        return {}, "inputs"
+    import numpy as np
+
+    from corpus.store import Corpus
+
+    c = Corpus.open(spec)
+    out = {name: c.grain_features(name, np.arange(len(c.scales[name]))) for name in models if name in c.scales}
+    return out, "training takes (default corpus)" if spec == "default" else "corpus"
+
+
 def evaluate_takes(models: dict, inputs: list[str], source_fps: float | None,
-                   refine_steps: int | None = None) -> dict:
+                   refine_steps: int | None = None, fit: dict | None = None, fit_source: str = "inputs") -> dict:
     """``{"scales": {name: metrics}}`` for every model on every grain of ``inputs``.
+
+    ``fit``: per scale, the grains the PCA baseline is fit on (:func:`fit_grains`; missing:
+    the recordings evaluated), named ``fit_source``.
 
     Besides :func:`corpus.evaluate.evaluate_model`'s metrics, each scale reports how fast
     1024 random latents move (:func:`corpus.evaluate.random_latent_turns`): against the
@@ -152,7 +190,8 @@ def evaluate_takes(models: dict, inputs: list[str], source_fps: float | None,
             raise CorpusError(f"recordings do not use the skeleton model {name!r} was trained on",
                               path=inputs[0])
         grains = take_grains(takes, model.config.grain_length, model.config.hop)
-        out[name] = evaluate_model(model, grains, refine_steps)
+        f = (fit or {}).get(name)
+        out[name] = evaluate_model(model, grains, refine_steps, fit=f, fit_source=fit_source if f is not None else "inputs")
         seen = np.max([joint_turn_speeds(t.features.rotations, t.features.fps).max(axis=0) for t in takes], axis=0)
         seen = seen[np.asarray(model.config.joint_indices)]
         own = model.stats.joint_speed_max
@@ -172,19 +211,27 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         from corpus.errors import GdanceError
 
         raise GdanceError(f"--refine-steps must be 0 or more, got {args.refine_steps}")
-    result = evaluate_takes(load_models(args.corpus), args.inputs, args.source_fps, args.refine_steps)
+    models = load_models(args.corpus)
+    fit, fit_source = fit_grains(args.corpus, models, args.pca_fit, args.source_fps)
+    result = evaluate_takes(models, args.inputs, args.source_fps, args.refine_steps, fit, fit_source)
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
     for name, m in result["scales"].items():
-        print(f"scale {name}: {m['num_grains']} grains, {m['refine_steps']} refinement steps")
-        print(f"  angle error   {m['angle_error_deg']:.3f} deg   (PCA {m['pca_angle_error_deg']:.3f}, "
-              f"ratio {m['angle_error_ratio']:.3f})")
-        print(f"  MPJPE/height  {m['mpjpe_rel']:.4f}       (PCA {m['pca_mpjpe_rel']:.4f})")
-        print(f"  root velocity {m['root_velocity_rmse']:.4f} /s     (PCA {m['pca_root_velocity_rmse']:.4f}), "
-              f"yaw rate {m['yaw_rate_rmse']:.4f} rad/s (PCA {m['pca_yaw_rate_rmse']:.4f})")
+        print(f"scale {name}: {m['num_grains']} grains, {m['refine_steps']} refinement steps; PCA fit on "
+              f"{m['pca_fit']} ({m['pca_fit_grains']} grains)")
+        print(f"  angle error   {m['angle_error_deg']:.3f} deg   (plain PCA {m['pca_angle_error_deg']:.3f}, "
+              f"ratio {m['angle_error_ratio']:.3f}; normalized PCA {m['pca_normalized_angle_error_deg']:.3f})")
+        print(f"  MPJPE/height  {m['mpjpe_rel']:.4f}       (plain PCA {m['pca_mpjpe_rel']:.4f})")
+        print(f"  root height   {m['root_height_rmse']:.4f}        (mean grain {m['pca_root_height_rmse']:.4f}), "
+              f"velocity {m['root_velocity_rmse']:.4f} /s (mean grain {m['pca_root_velocity_rmse']:.4f}), "
+              f"yaw rate {m['yaw_rate_rmse']:.4f} rad/s (mean grain {m['pca_yaw_rate_rmse']:.4f})")
         print(f"  latent        |mean| <= {m['latent_mean_abs_max']:.3f}, std {m['latent_std_min']:.3f}"
-              f"..{m['latent_std_max']:.3f}")
+              f"..{m['latent_std_max']:.3f}   (whitened PCA |mean| <= {m['pca_latent_mean_abs_max']:.3f}, std "
+              f"{m['pca_latent_std_min']:.3f}..{m['pca_latent_std_max']:.3f})")
+        if "random_nn_ratio" in m:
+            print(f"  random draws  nearest real grain {m['random_nn_median']:.4f} heights (median; PCA samples "
+                  f"{m['pca_random_nn_median']:.4f}), random_nn_ratio {m['random_nn_ratio']:.3f}")
         if m["random_speed_reference"] == "training":
             print(f"  random latents fastest joint {m['random_speed_ratio_max']:.2f}x the training grains' fastest "
                   f"(median grain {m['random_speed_ratio_median']:.2f}x, 1024 draws); "
