@@ -15,6 +15,11 @@ loopback, which counts what it receives.
 wall-clock p99 otherwise mostly measures waiting for the CPU (compare the CPU p99 line).
 
     python benchmarks/bench_live.py [--seconds 60] [--dancers 2] [--rate 50] [--jack] [--rt] [--score S.gds [--bind-density] [--stepped | --thread]]
+        [--burst 2000 [--burst-seconds 3] [--burst-at 5]]
+
+``--burst 2000`` adds 2,000 messages a second of the bound cc 1 for 3 s (issue: a burst is
+coalesced per controller and frame, so it costs no deadline); the report adds the missed
+deadlines and frame compute times during it.
 """
 
 from __future__ import annotations
@@ -73,6 +78,28 @@ def sweep_messages(rate: float, seconds: float):
     return [(1.0 / rate, (0xB0, 1 + (i % 2), int(v))) for i, v in zip(k.tolist(), values.tolist())]
 
 
+#: A burst's messages go out in groups this far apart (seconds): 10 at a time at 2,000 a second.
+BURST_GROUP_S = 0.005
+
+
+def with_burst(msgs, rate: float, seconds: float, at: float):
+    """``msgs`` (``(delay, message)``) with a burst of ``rate`` messages a second of cc 1 on
+    channel 1 (a bound controller) for ``seconds`` from ``at`` seconds on, merged in time order;
+    the burst is sent in groups :data:`BURST_GROUP_S` apart (a sender cannot sleep 0.5 ms)."""
+    times = np.cumsum([d for d, _ in msgs])
+    per = max(1, int(round(rate * BURST_GROUP_S)))
+    n = int(rate * seconds)
+    burst_t = at + (np.arange(n) // per) * BURST_GROUP_S
+    events = [(float(t), 0, m) for t, (_, m) in zip(times, msgs)]
+    events += [(float(t), 1, (0xB0, 1, (7 * i) % 128)) for i, t in enumerate(burst_t)]
+    events.sort(key=lambda e: (e[0], e[1]))
+    out, last = [], 0.0
+    for t, _, m in events:
+        out.append((t - last, m))
+        last = t
+    return out
+
+
 class StartedInput(midi_ports.MidiInput):
     """A queue that says when the loop first drains it: the sweep starts with the first frame,
     not while the render process starts (which may take longer than the whole run)."""
@@ -122,6 +149,10 @@ def main() -> None:
     ap.add_argument("--dancers", type=int, default=2)
     ap.add_argument("--rate", type=float, default=50.0, help="MIDI messages per second")
     ap.add_argument("--jack", action="store_true", help="send the sweep through a JACK port")
+    ap.add_argument("--burst", type=float, default=0.0, metavar="RATE",
+                    help="also send a burst of RATE messages a second of the bound cc 1 (e.g. 2000)")
+    ap.add_argument("--burst-seconds", type=float, default=3.0, help="length of the burst (seconds)")
+    ap.add_argument("--burst-at", type=float, default=5.0, help="when the burst starts (seconds into the run)")
     ap.add_argument("--score", help="play this score (engine.rendering.offline.make_live_source)")
     ap.add_argument("--bind-density", action="store_true",
                     help="with --score: bind every `density 4/s` of the score to ch 1 cc 1 (2..8/s), so the "
@@ -176,6 +207,8 @@ def main() -> None:
 
     stop = threading.Event()
     msgs = sweep_messages(args.rate, args.seconds)
+    if args.burst > 0:
+        msgs = with_burst(msgs, args.burst, args.burst_seconds, args.burst_at)
     if args.jack:
         name = f"gdance-bench-{os.getpid()}"
         inp = midi_ports.open_input(name, virtual=True)
@@ -210,6 +243,14 @@ def main() -> None:
     print(f"  compute per frame p50 {c.compute_p50_ms:.3f} ms  p99 {c.compute_p99_ms:.3f} ms  max {c.compute_max_ms:.3f} ms"
           " (wall)")
     print(f"  CPU per frame     p50 {c.cpu_p50_ms:.3f} ms  p99 {c.cpu_p99_ms:.3f} ms (the loop thread's own work)")
+    if args.burst > 0:
+        a, b = int(args.burst_at * res.fps), int((args.burst_at + args.burst_seconds) * res.fps) + 1
+        during = clock.compute_times[a:b] * 1e3
+        inside = int(np.count_nonzero((missed >= a) & (missed < b + int(res.fps))))
+        print(f"  burst             {args.burst:g} msg/s of ch 1 cc 1 for {args.burst_seconds:g} s from "
+              f"{args.burst_at:g} s: {inside} missed deadlines from its start to 1 s after its end"
+              + (f"; compute per frame during it p50 {np.percentile(during, 50):.3f} ms "
+                 f"p99 {np.percentile(during, 99):.3f} ms" if during.size else ""))
     print(f"  MIDI              {res.counts.summary()}")
     print(f"  OSC               {res.osc_sent} sent, {res.osc_errors} failed, {received[0]} received")
     if hasattr(source, "frames_rerendered"):

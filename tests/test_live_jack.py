@@ -260,3 +260,67 @@ def test_midi_learn_prints_controllers_as_they_move_until_ctrl_c(gdance_cmd, jac
     rc, _, err = proc.finish(timeout=60)
     assert rc == 0, err
     assert "Traceback" not in err and "2 messages: 2 applied" in err
+
+
+#: Another process: a burst of RATE messages a second for SECONDS on one controller (groups of
+#: 10 every 5 ms, values stepping so nearly every frame sees a new one).
+BURST = r"""
+import json, sys, time
+import mido
+port_part, ch, cc, rate, seconds = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5])
+end = time.monotonic() + 20
+while True:
+    names = [n for n in mido.get_output_names() if port_part in n]
+    if names or time.monotonic() > end:
+        break
+    time.sleep(0.05)
+out = mido.open_output(names[0])
+n, group = int(rate * seconds), 10
+t0 = time.monotonic()
+for i in range(0, n, group):
+    time.sleep(max(0.0, t0 + i / rate - time.monotonic()))
+    for j in range(i, min(i + group, n)):
+        out.send(mido.Message("control_change", channel=ch - 1, control=cc, value=(7 * j) % 128))
+took = time.monotonic() - t0
+time.sleep(0.3)
+print(json.dumps({"sent": n, "seconds": took}))
+"""
+
+
+def test_a_burst_of_2000_controller_messages_a_second_re_renders_at_most_once_a_frame(tmp_path: Path, gdance_cmd,
+                                                                                     jack_env):
+    port = f"gdance-burst-{os.getpid()}"
+    take, mid = tmp_path / "take.bvh", tmp_path / "take.mid"
+    proc = Lines([*gdance_cmd, "live", *live_source_args(), "--midi-in", port, "--virtual", "--duration", "6",
+                  "-o", str(take), "--record", str(mid), "--no-status"], env=jack_env, cwd=tmp_path)
+    started = proc.wait_for(r"started .*fps.*listening to (.*)\)", timeout=60)
+    ch, cc = [(int(c), int(n)) for c, n in re.findall(r"ch (\d+) cc (\d+)", started.group(1))][0]
+    sender = subprocess.run([sys.executable, "-c", BURST, port, str(ch), str(cc), "2000", "3"], env=jack_env,
+                            capture_output=True, text=True, timeout=60)
+    assert sender.returncode == 0, sender.stderr
+    sent = json.loads(sender.stdout)
+    assert sent["sent"] == 6000 and sent["seconds"] < 3.5, sent  # the burst was one: 2,000 a second
+    rc, out, err = proc.finish(timeout=180)
+    assert rc == 0 and "Traceback" not in err, err
+    summary = re.search(r"MIDI: (\d+) applied.*\((\d+) applied ones superseded within a frame\).*; (\d+) re-renders",
+                        out)
+    assert summary, out
+    applied, superseded, rerenders = map(int, summary.groups())
+    # Every message that arrived is counted; JACK drops the events of periods a client misses,
+    # which a loaded machine makes happen (~7 % seen at load 10 on 2 cores).
+    assert 5000 <= applied <= 6000
+    # What took effect: one change per frame at most (the rest superseded within their frame) ...
+    fps = read_bvh(take).fps
+    changes = [t for t, c, n, _ in read_midi_file(mid, fps=fps) if (c, n) == (ch, cc)]
+    frames = np.round(np.array(changes) * fps).astype(int)
+    # (on a quiet machine the burst reaches ~150 frames; on a loaded one late frames drain more at once)
+    assert np.unique(frames).size == frames.size and applied - superseded == len(changes)
+    assert 1 <= len(changes) <= int(3.5 * fps)
+    # ... and each re-rendered at most once: no more re-renders than frames that saw a change.
+    assert 1 <= rerenders <= len(changes)
+    # The take is still the offline render of what was recorded.
+    replay = tmp_path / "replay.bvh"
+    r = subprocess.run([*gdance_cmd, *offline_render_args(mid, replay)], env=jack_env, capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert replay.read_bytes() == take.read_bytes()

@@ -286,6 +286,10 @@ class LiveResult:
     osc_sent: int = 0
     osc_errors: int = 0
     written: list[Path] = field(default_factory=list)
+    #: Times the source rendered again from an earlier state after controller changes (its
+    #: ``renders - 1``; the loop applies at most one change per controller and frame, so a
+    #: burst costs at most one re-render per frame); None for a source that does not render.
+    rerenders: int | None = None
 
     @property
     def seconds(self) -> float:
@@ -294,8 +298,9 @@ class LiveResult:
     def summary(self) -> str:
         osc = f", {self.osc_sent} OSC bundles ({self.osc_errors} failed)" if self.osc_sent or self.osc_errors else ""
         wrote = f"; wrote {', '.join(str(p) for p in self.written)}" if self.written else ""
+        again = f"; {self.rerenders} re-renders" if self.rerenders is not None else ""
         return (f"{self.frames} frames ({self.seconds:.2f} s, stopped by {self.stopped_by}); MIDI: "
-                f"{self.counts.summary()}; {self.clock.summary()}{osc}{wrote}")
+                f"{self.counts.summary()}; {self.clock.summary()}{again}{osc}{wrote}")
 
 
 class _StopFlag:
@@ -482,6 +487,8 @@ def run_live(source: LiveSource, fps: float | None = None, duration: float | Non
                 raise
     if error is not None:
         raise error
+    renders = getattr(source, "renders", None)
     return LiveResult(frames=k, fps=fps, stopped_by=stopped_by, timeline=timeline, counts=counts,
                       clock=clock.stats(), osc_sent=getattr(osc_out, "sent", 0),
-                      osc_errors=getattr(osc_out, "send_errors", 0), written=written)
+                      osc_errors=getattr(osc_out, "send_errors", 0), written=written,
+                      rerenders=None if renders is None else max(0, int(renders) - 1))

@@ -68,6 +68,8 @@ def render_program(program: P.ScoreProgram, corpus: Corpus, *, seed: int | None 
     for frames in _blocks(stream, progress):
         for name, f in frames.items():
             parts[name].append(f)
+        for evs in stream.events.values():  # the mixer holds what it still needs of a block's grains
+            evs[-1].decoded = None
     dancers = {}
     for d in program.dancers:
         pos = np.concatenate([p for p, _ in parts[d.name]])
