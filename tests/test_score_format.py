@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import fields as _fields
+from itertools import pairwise
+
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from engine.score import ast, format_score, parse
+from engine.score.format import WIDTH, blank_runs
 from engine.score.parser import KEYWORDS
 from score_support import SCORES, shipped_scores
 
@@ -188,9 +192,6 @@ def test_generated_trees_round_trip(tree):
 
 # ---- the composer's layout ----------------------------------------------------------------------
 
-from dataclasses import fields as _fields  # noqa: E402
-
-from engine.score.layout import WIDTH, blank_runs  # noqa: E402
 
 _CALLS = (ast.Ramp, ast.Env, ast.Seq, ast.Uniform, ast.Gauss, ast.Brown, ast.Lfo, ast.Interpolate, ast.Offset,
           ast.Mix, ast.Follow, ast.Walk)
@@ -245,7 +246,7 @@ def assert_layout_kept(text: str) -> str:
     src_comments = {c.line for c in tree.comments}
     out_comments = {c.line for c in again.comments}
     for items, printed in _bodies(tree, again):
-        for (p, q), (p2, q2) in zip(zip(items, items[1:]), zip(printed, printed[1:])):
+        for (p, q), (p2, q2) in zip(pairwise(items), pairwise(printed)):
             if blank_runs(p.pos.end_line, q.pos.line, src_comments):
                 assert blank_runs(p2.pos.end_line, q2.pos.line, out_comments), f"blank line lost before line {q.pos.line}"
     for line in out.splitlines():
