@@ -116,3 +116,29 @@ def test_a_score_edited_while_it_plays_switches_at_its_frame_without_a_pop(corpu
     t = s.switch(v2)
     assert t.state.voices["partner.v"].sched is s.state.voices["partner.v"].sched
     assert "lead.b" not in t.state.voices and t.state.voices["lead.c"].sched.next_event == 0
+
+
+def test_a_live_performance_switches_to_a_saved_version_and_its_take_replays_to_the_same_bytes(corpus):
+    from engine.live.performance import Performance
+    from engine.rendering.stream import render_versions
+    from engine.score.diagnostics import ScoreError
+
+    v1, v2 = score_from_text(_V1), score_from_text(_V2)
+    perf = Performance(v1, corpus, duration=6.0)
+    played = [perf.next_frame() for _ in range(120)]
+    try:  # a broken save: an error, and the old version plays on
+        perf.switch(_V2.replace("density 24/s", "densty 24/s"))
+        raise AssertionError("a broken score was accepted")
+    except ScoreError:
+        pass
+    at = perf.switch(v2)
+    assert at == 120
+    played += [perf.next_frame() for _ in range(180)]
+    assert [f for f, _ in perf.versions] == [0, 120]
+    replay = render_versions(perf.versions, corpus, perf.seed, 6.0, perf.timeline)
+    for d, name in enumerate(["lead", "partner"]):
+        assert np.array_equal(np.stack([p[d][0] for p in played]), replay[name][1])
+        assert np.array_equal(np.stack([p[d][1] for p in played]), replay[name][2])
+    before = render_versions([(0, v1)], corpus, perf.seed, 6.0)
+    assert np.array_equal(replay["lead"][2][:120], before["lead"][2][:120])
+    assert not np.array_equal(replay["lead"][2][150:], before["lead"][2][150:])

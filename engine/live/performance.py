@@ -197,6 +197,12 @@ class Performance:
         self.block_span = (0, 0)                   # the block in flight: timeline frames a .. b - 1
         self.pending: int | None = None            # first timeline frame a change invalidated
         self._names = [d.name for d in self.program.dancers]
+        #: Versions of the score (live coding, :meth:`switch`): (timeline frame it takes over at,
+        #: program), the first at frame 0; the renderer of each version once it was reached,
+        #: and the version the renderer is at.
+        self.versions: list[tuple[int, ScoreProgram]] = [(0, self.program)]
+        self._version_streams: list = [None]
+        self._version = 0
         self._roots: list[list[np.ndarray]] = [[] for _ in self._names]
         self._rots: list[list[np.ndarray]] = [[] for _ in self._names]
         # Background mode: the condition guards _inbox, pending, ready, _frame, _roots, _rots,
@@ -315,11 +321,59 @@ class Performance:
         if not usable:  # cannot happen: the snapshot before the next frame's time is kept
             raise AssertionError(f"no block snapshot at or before timeline frame {first}")
         i = usable[-1]
-        _, _, state = self.snapshots[i]
+        f, _, state = self.snapshots[i]
         del self.snapshots[i + 1:]
         self._rerender_until = max(self._rerender_until, st.frame)
+        if len(self.versions) > 1:  # the snapshot belongs to the version that rendered its frame
+            self._version = max(n for n, (g, _) in enumerate(self.versions) if g <= f)
+            self.stream = st = self._version_streams[self._version]
         st.restore(state)  # a copy: the snapshot stays as it was
         self.renders += 1
+
+    def switch(self, program: ScoreProgram | str | os.PathLike, time: float | None = None) -> int:
+        """Play another version of the score from score time ``time`` on (live coding; default:
+        the next frame's time plus :attr:`control_delay` frames): what
+        :meth:`engine.rendering.stream.StreamRender.switch` does -- voices and dancers with
+        unchanged names keep their state, a changed voice blends into its new version. The new
+        version must keep the dancers (by name) and the frame rate. Returns the timeline frame it
+        takes over at. Frames already played never change; the take (:attr:`versions` and the
+        controller timeline) replays offline with :func:`engine.rendering.stream.render_versions`.
+        Stepped mode only (not while :meth:`start` runs a render thread or process)."""
+        new = as_program(program, self.corpus)
+        if self._thread is not None or self._proc is not None:
+            raise GdanceError("a new version of the score can only be switched to in stepped mode")
+        if [d.name for d in new.dancers] != self._names:
+            raise GdanceError(f"the new version has dancers {', '.join(d.name for d in new.dancers)}; a live "
+                              f"performance keeps its dancers ({', '.join(self._names)})")
+        if float(new.fps) != self.fps:
+            raise GdanceError(f"the new version has fps {new.fps:g}; a performance keeps its frame rate ({self.fps:g})")
+        if self.stream is None:
+            self.prepare()
+        if time is None:
+            time = (self._frame + self.control_delay) / self.fps
+        first = self._first_timeline_frame(max(float(time), self._frame / self.fps))
+        if first <= self.versions[-1][0]:
+            raise GdanceError("a version takes over after the one before it")
+        self.versions.append((first, new))
+        self._version_streams.append(None)
+        self.program = new
+        self._signals.update({(b.channel, b.cc): b.signals[0] for b in new.midi_bindings() if b.signals})
+        self._invalidate(first / self.stream.fps)
+        return first
+
+    def _apply_versions(self) -> None:
+        """At a version's frame, the renderer becomes that version's (rendering from there)."""
+        while self._version + 1 < len(self.versions) and self.versions[self._version + 1][0] == self.stream.frame:
+            self._version += 1
+            self._version_streams[self._version - 1] = self.stream
+            self.stream = self.stream.switch(self.versions[self._version][1])
+            self._version_streams[self._version] = self.stream
+
+    def _version_limit(self, size: int) -> int:
+        """``size`` cut so that a block ends at the next version's frame."""
+        if self._version + 1 < len(self.versions):
+            return max(1, min(size, self.versions[self._version + 1][0] - self.stream.frame))
+        return size
 
     def _first_timeline_frame(self, t: float) -> int:
         """The first timeline frame at or after score time ``t`` (a controller set at ``t``
@@ -414,6 +468,9 @@ class Performance:
             first = self._take_changes()
         if first is not None:
             self._go_back(first)
+        if len(self.versions) > 1:
+            self._version_streams[self._version] = self.stream
+            self._apply_versions()
         st = self.stream
         if st.done:
             raise AssertionError(f"frame {self._frame} is not rendered and the score is")
@@ -426,6 +483,8 @@ class Performance:
             # Few frames ready: the loop will soon wait for frame k, so render up to it and no
             # further, in one block (a small block holds few events, so it is ready soonest).
             size = max(self.urgent_block, self._timeline_frames_until(k)) if urgent else self.block
+        if len(self.versions) > 1:
+            size = self._version_limit(size)
         a = st.frame
         self.snapshots.append((a, st.out, st.snapshot()))
         self.block_span = (a, a + size)  # timeline frames this block renders (engine.live.render_process)
