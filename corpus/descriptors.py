@@ -91,11 +91,12 @@ MIN_GRAIN_LENGTH = 4
 
 #: Case-insensitive substrings that put a joint into a limb group, tried in this order
 #: (the first group that matches wins). They cover the CMU names (lShldr, lForeArm, lHand,
-#: lThigh, lShin, lFoot, abdomen, chest, neck, head; root "hip") and the common
-#: Mixamo/Blender ones (LeftArm, LeftUpLeg, Spine, Hips, ...).
+#: lThigh, lShin, lFoot, abdomen, chest, neck, head; root "hip"), the full CMU ones
+#: (LHipJoint, LeftUpLeg, LowerBack, ...) and the common Mixamo, Bandai, Unreal and Blender
+#: ones (LeftArm, UpperLeg_L, thigh_l, upper_arm.L, Spine, Hips, pelvis, ...).
 LIMB_PATTERNS: dict[str, tuple[str, ...]] = {
     "arms": ("collar", "clavicle", "shldr", "shoulder", "arm", "elbow", "wrist", "hand"),
-    "legs": ("buttock", "thigh", "upleg", "leg", "knee", "shin", "calf", "ankle", "foot", "toe"),
+    "legs": ("buttock", "hipjoint", "thigh", "upleg", "leg", "knee", "shin", "calf", "ankle", "foot", "toe"),
     "torso": ("hip", "pelvis", "root", "abdomen", "spine", "back", "waist", "chest", "torso",
               "neck", "head"),
 }
@@ -119,7 +120,10 @@ def mirror_indices(names: tuple[str, ...] | list[str]) -> np.ndarray:
 
     Counterparts are found by name: ``lX``/``rX``, ``LX``/``RX`` (next character upper-case,
     a digit or ``_``), ``left*``/``right*``, ``*Left``/``*Right`` and ``*.L``/``*.R``,
-    ``*_l``/``*_r``. A pair is formed only when both names exist.
+    ``*_l``/``*_r`` -- the CMU (``lShldr``, ``LeftUpLeg``, ``LHipJoint``), Mixamo and Bandai
+    (``LeftArm``, ``Shoulder_L``), Unreal (``thigh_l``) and Blender (``forearm.L``) schemes --
+    after a namespace prefix ending in ``:`` (``mixamorig:LeftArm``), which is kept. A pair
+    is formed only when both names exist.
 
     Returns
     -------
@@ -128,9 +132,13 @@ def mirror_indices(names: tuple[str, ...] | list[str]) -> np.ndarray:
     index = {n: i for i, n in enumerate(names)}
     out = np.arange(len(names), dtype=np.int64)
     for i, name in enumerate(names):
+        # A namespace prefix ("mixamorig:LeftArm", "lead:lHand") is kept as is; the rules
+        # apply to the name after it.
+        cut = name.rfind(":") + 1
+        prefix, base = name[:cut], name[cut:]
         for pattern, repl in _MIRROR_RULES:
-            if pattern.search(name):
-                other = pattern.sub(repl, name, count=1)
+            if pattern.search(base):
+                other = prefix + pattern.sub(repl, base, count=1)
                 if other in index and other != name:
                     out[i] = index[other]
                     break

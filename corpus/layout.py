@@ -254,19 +254,27 @@ def _fmt_direction(d: np.ndarray) -> str:
     return ("+" if d[a] > 0 else "-") + AXES[a]
 
 
-def layout_notes(motion: Motion) -> dict:
+def _file_name(source: str | None) -> str:
+    """The file a hint names: its base name, quoted when it has spaces; ``FILE`` without one."""
+    if not source:
+        return "FILE"
+    name = source.replace("\\", "/").rsplit("/", 1)[-1]
+    return f"'{name}'" if " " in name else name
+
+
+def layout_notes(motion: Motion, source: str | None = None) -> dict:
     """What :func:`corpus_motion` would do with ``motion``, for ``gdance inspect``.
 
     Returns a dict: ``static_translation_joints`` and ``moving_translation_joints`` (names),
     ``up_axis`` (``"X"``, ``"Y"`` or ``"Z"``, from the frames), ``frames_height`` (file units),
     ``rest_up`` (the rest pose's axis that points up, e.g. ``"+Y"``) and ``notes`` (one line
-    each).
+    each; ``source``, the file's path, is named in the command a note suggests).
     """
     sk = motion.skeleton
     static = static_translation_joints(motion)
     moving = moving_translation_joints(motion)
     flat = drop_translations(motion, static) if static.size else motion
-    notes = _translation_notes(motion, static, moving)
+    notes = _translation_notes(motion, static, moving, source)
     up = frames_up_axis(flat) if motion.num_frames else 1
     rest_up = rest_up_direction(flat, up) if motion.num_frames and not moving.size else np.array([0.0, 1.0, 0.0])
     if up != 1:
@@ -280,7 +288,8 @@ def layout_notes(motion: Motion) -> dict:
             "rest_up": _fmt_direction(rest_up), "notes": notes}
 
 
-def _translation_notes(motion: Motion, static: np.ndarray, moving: np.ndarray) -> list[str]:
+def _translation_notes(motion: Motion, static: np.ndarray, moving: np.ndarray, source: str | None = None
+                       ) -> list[str]:
     sk = motion.skeleton
     notes = []
     if static.size:
@@ -292,7 +301,7 @@ def _translation_notes(motion: Motion, static: np.ndarray, moving: np.ndarray) -
         others = f" and {moving.size - 1} more" if moving.size > 1 else ""
         notes.append(f"joint {sk.names[j]!r}{others} moves by its position channels (up to {dev[j]:.4g} file units "
                      f"from its OFFSET); a corpus stores rotations and root motion only: make it the root with "
-                     f"'gdance convert FILE OUT.bvh --root {sk.names[j]}'")
+                     f"'gdance convert {_file_name(source)} OUT.bvh --root {sk.names[j]}'")
     return notes
 
 
@@ -306,7 +315,7 @@ def corpus_motion(motion: Motion, source: str | None = None) -> tuple[Motion, li
     """
     static = static_translation_joints(motion)
     moving = moving_translation_joints(motion)
-    notes = _translation_notes(motion, static, moving)
+    notes = _translation_notes(motion, static, moving, source)
     if moving.size:
         raise CorpusError(notes[-1], path=source)
     if static.size:

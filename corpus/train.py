@@ -532,8 +532,17 @@ def train(takes: list[Take], config: ModelConfig, seed: int = 0, epochs: int | N
     """Train a model on ``takes`` and return it with its best validation weights.
 
     ``all_takes``: no held-out takes; trains exactly ``epochs`` epochs and returns the last
-    weights (see :func:`build_trainer`).
+    weights (see :func:`build_trainer`). A config of kind ``"pca"`` is fitted, not trained:
+    its validation angle error is reported in ``info``.
     """
+    if config.kind == "pca":  # a linear model: the fit is the whole model, nothing to train
+        trainer = build_trainer(takes, config, seed, all_takes)
+        m = trainer.model
+        with torch.no_grad():
+            err = evaluate_model(m, trainer.val_grains, refine_steps=0)["angle_error_deg"]
+        m.info = dict(trainer.info, kind="pca", best_epoch=0, epochs_run=0, best_val_angle_error_deg=err,
+                      train_time_s=0.0)
+        return m
     ck = load_checkpoint(resume) if resume is not None else None
     if ck is not None:
         seed = int(ck["seed"])  # the split and data order belong to the checkpointed run

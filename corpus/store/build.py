@@ -82,7 +82,9 @@ def _load_take(path: Path, skeleton: Skeleton | None, source_fps: float | None, 
     from ..bvh import BVHError, parse_bvh
     from ..descriptors import take_floor
     from ..grains import motion_features, prepare_take
+    from ..layout import corpus_motion
     from ..limits import MAX_BVH_BYTES, read_limited
+    from ..progress import note
     from .performers import performer_of
 
     try:
@@ -90,15 +92,14 @@ def _load_take(path: Path, skeleton: Skeleton | None, source_fps: float | None, 
     except OSError as e:
         raise CorpusError(f"cannot read: {e.strerror}", path=str(path)) from None
     motion = parse_bvh(data, source=str(path), fps=source_fps, name=take_name(path))
+    # The layout check train shares (corpus.layout): rotation-only joints, an upright rest pose.
+    motion, notes = corpus_motion(motion, str(path))
+    for n in notes:
+        note(f"{path.name}: {n}")
     sk = motion.skeleton
     if skeleton is not None and not skeleton.same_hierarchy(sk):
         raise CorpusError(f"skeleton differs from the corpus skeleton ({_skeleton_difference(skeleton, sk)})",
                           path=str(path))
-    if motion.translations is not None:
-        dev = np.abs(motion.translations[:, 1:] - sk.offsets[None, 1:]).max() if sk.num_joints > 1 else 0.0
-        if dev > 1e-5:
-            raise CorpusError("joints other than the root have animated position channels; the corpus stores "
-                              "rotations and root motion only", path=str(path))
     if motion.num_frames - trim_start < 2:
         raise CorpusError(f"too short: {motion.num_frames} frames, {trim_start} of them trimmed", path=str(path))
     repairs = np.zeros((0, 2), np.int32)
@@ -306,6 +307,7 @@ def build_corpus(
     progress: bool = False,
     clean: bool = True,
     performer: str | None = None,
+    quick: bool | str = False,
 ) -> Path:
     """Build a corpus file from BVH recordings and one model per grain scale.
 
@@ -319,6 +321,10 @@ def build_corpus(
     source_fps : true frame rate of the recordings when their headers lie (CMU salsa: 60).
     trim_start : source frames dropped from the start of each recording (blend-in).
     progress : show tqdm progress bars on stderr.
+    quick : ``True``: fit linear (PCA) models on the recordings themselves, one per default
+        scale (:func:`corpus.store.quick_sources`), instead of ``models`` (which must be
+        empty); ``"auto"``: the same when ``models`` were trained on another skeleton than
+        the recordings' (with a note), else ``models``.
     clean : repair tracking glitches (:mod:`corpus.glitches`) before cutting grains; the
         take records which values were replaced (``Take.repairs``). ``False`` keeps every
         take as recorded.
@@ -328,7 +334,9 @@ def build_corpus(
     # Before any work. (A build may write the embedded corpus's path: docs/corpus.md rebuilds it so.)
     _check_not_read_only(resolve_corpus(output))
     sources = [m if isinstance(m, ScaleSource) else ScaleSource(m) for m in models]
-    if not sources:
+    if quick is True and sources:
+        raise CorpusError("a quick build fits its own models: give models or quick, not both")
+    if not sources and not quick:
         raise CorpusError("a corpus needs at least one model (one per grain scale)")
     if fps is None:
         fps = float(sources[0].model.config.fps) if sources else DEFAULT_FPS
@@ -342,6 +350,17 @@ def build_corpus(
         skeleton, nt = _load_take(p, skeleton, source_fps, fps, trim_start, clean, performer)
         new.append(nt)
     _check_duplicates(new, [], paths)
+    if quick == "auto" and sources and not all(s.model.skeleton.same_hierarchy(skeleton) for s in sources):
+        from ..progress import note
+
+        note("the models were trained on another skeleton: fitting quick linear models on these recordings "
+             "instead (gdance train makes a full model)")
+        quick = True
+    if quick is True:
+        from .sources import quick_sources
+
+        sources = quick_sources([nt.features for nt in new], skeleton, fps,
+                                {s.name: s.hop for s in sources if s.hop is not None})
     by_name = _ordered_sources(sources)
     for src in by_name.values():
         _check_model(src, skeleton, fps)

@@ -37,6 +37,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="source frames dropped from the start of each recording (default 8: the CMU blend-in)")
     b.add_argument("--hop", action="append", default=[], metavar="SCALE=N",
                    help="frames between grain starts for a scale (default: the model's hop)")
+    b.add_argument("--quick", action="store_true",
+                   help="fit linear (PCA) models on these recordings, one per default scale, in seconds, instead "
+                        "of using trained models (also what happens, with a note, when the default models were "
+                        "trained on another skeleton); 'gdance train' makes a full model later")
     b.add_argument("--keep-glitches", action="store_true",
                    help="keep every take as recorded (default: repair tracking glitches, short spikes in the "
                         "root's motion, and record which frames were repaired)")
@@ -157,11 +161,25 @@ def cmd_build(args: argparse.Namespace) -> int:
     if trim < 0:
         raise GdanceError(f"--trim-start must be >= 0, got {trim}")
     t0 = time.perf_counter()
-    sources = load_scale_sources(args.model or ["default"], _hops(args.hop))
+    if args.quick and args.model:
+        raise GdanceError("--quick fits its own models: give --quick or --model, not both")
+    hops = _hops(args.hop)
+    if args.quick:
+        sources = []
+        if hops:
+            raise GdanceError("--quick uses the default scales' hops; --hop goes with --model")
+    else:
+        try:
+            sources = load_scale_sources(args.model or ["default"], hops)
+        except GdanceError:
+            if args.model:
+                raise
+            sources = []  # no default models in this installation: fit quick ones
+    quick = True if args.quick or not sources else ("auto" if not args.model else False)
     out = resolve_corpus(args.output)
     build_corpus(args.inputs, out, sources, fps=args.fps, source_fps=args.source_fps, trim_start=trim,
                  progress=True, clean=not args.keep_glitches,
-                 performer=args.performer)
+                 performer=args.performer, quick=quick)
     print(_summary(out, time.perf_counter() - t0))
     print(_cleaning_summary(out))
     return 0

@@ -26,6 +26,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, default=None, help="resample to this frame rate")
     p.add_argument("--trim-start", type=int, default=0, metavar="N",
                    help="drop the first N frames (before resampling), e.g. a T-pose blend-in")
+    p.add_argument("--root", default=None, metavar="JOINT",
+                   help="make JOINT the root (its world motion per frame; joints not below it are dropped), "
+                        "e.g. Hips under a static joint_Root")
+    p.add_argument("--rotation-only", action="store_true",
+                   help="drop the position channels of every joint but the root (their motion is discarded)")
+    p.add_argument("--upright", action="store_true",
+                   help="turn a rest pose that is not upright upright, every frame's joint positions unchanged "
+                        "(as corpus build does)")
     p.set_defaults(func=cmd_convert)
 
 
@@ -34,6 +42,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     from corpus.errors import GdanceError
     from corpus.glitches import find_glitches
     from corpus.grains import DEFAULT_TRIM_START
+    from corpus.layout import layout_notes
 
     check_rate(args.source_fps, "--source-fps")
     m = read_bvh(args.file, fps=args.source_fps)
@@ -45,6 +54,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
                  "offset": round(g.offset, 5), "joints": [sk.names[j] for j in g.joints]}
                 for g in find_glitches(m, start=trim)]
     animated = [sk.names[j] for j in m.animated_joints()]
+    layout = {"layout_" + k: v for k, v in layout_notes(m, args.file).items()}
     info = {
         "file": args.file,
         "joints": sk.num_joints,
@@ -59,6 +69,7 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         "header_fps": 1.0 / m.meta["header_frame_time"],
         "duration_s": m.duration,
         "height": figure_height(sk),
+        **layout,
         "glitches": glitches,
     }
     if args.json:
@@ -69,9 +80,12 @@ def cmd_inspect(args: argparse.Namespace) -> int:
           f"{info['channels']} channels, orders {'/'.join(info['rotation_orders'])}")
     fps_note = "" if args.source_fps is None else f" (header says {info['header_fps']:g})"
     print(f"  frames      {info['frames']} at {info['fps']:g} fps{fps_note} = {info['duration_s']:.2f} s")
-    print(f"  height      {info['height']:.4f} (rest pose, file units)")
+    print(f"  height      {info['height']:.4f} (rest pose, file units); {info['layout_frames_height']:.4f} "
+          f"in the frames (median, {info['layout_up_axis']} up)")
     # Names come from the file: escape codes in them are printed as escapes, never sent raw.
     print(f"  animated    {', '.join(printable(n) for n in animated)}")
+    for n in info["layout_notes"]:
+        print(f"  note        {printable(n)}")
     if not glitches:
         print(f"  glitches    none suspected (from frame {trim})")
     for g in glitches:
@@ -95,6 +109,21 @@ def cmd_convert(args: argparse.Namespace) -> int:
         raise GdanceError(f"--trim-start {args.trim_start} must be between 0 and {m.num_frames - 1}")
     if args.trim_start:
         m = trim(m, args.trim_start)
+    if args.root is not None:
+        from corpus.layout import reroot
+
+        m = reroot(m, args.root)
+    if args.rotation_only:
+        from corpus.layout import drop_translations
+
+        m = drop_translations(m)
+    if args.upright:
+        from corpus.layout import AXES, frames_up_axis, rest_up_direction, rotate_rest, upright_rotation
+
+        up = frames_up_axis(m)
+        if up != 1:
+            raise GdanceError(f"--upright: the figure stands along {AXES[up]} in its frames; it needs Y up")
+        m = rotate_rest(m, upright_rotation(rest_up_direction(m, up)))
     if args.fps is not None:
         from corpus.limits import MAX_JOINT_FRAMES
         from corpus.resample import resample_frames
