@@ -16,7 +16,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "Takes are split 80/20 by take; the best validation weights are kept. "
                                    "Runs unchanged under torchrun (DistributedDataParallel, gloo).")
     p.add_argument("inputs", nargs="+", metavar="BVH_OR_DIR", help="BVH files or folders of them")
-    p.add_argument("--preset", default="model8", help="model8, model128, 8 or 64 (default: model8)")
+    p.add_argument("--preset", default="model8",
+                   help="model8, model128, 8 or 64 (default: model8); pca8 or pca64: the linear models of "
+                        "'corpus build --quick', fitted in seconds")
     p.add_argument("-o", "--output", required=True, help="model file to write (.safetensors)")
     p.add_argument("--source-fps", type=float, default=None, help="true frame rate of the inputs (CMU salsa: 60)")
     p.add_argument("--fps", type=float, default=None, help="model frame rate (default: the preset's, 50)")
