@@ -28,6 +28,7 @@ COMMAND_MODULES = [
     "engine.cli.live",
     "engine.cli.views",
     "engine.cli.music",
+    "engine.cli.lsp",
 ]
 
 
