@@ -131,3 +131,41 @@ def test_name_pattern_option_and_old_corpora(tmp_path):
     assert read_catalog("default").performers == {"61": tuple(f"61_{k:02d}" for k in (1, 2, 3, 4, 5, 6, 7, 9, 10,
                                                                                         11, 13, 15))}
     assert read_info("default")["performers"][0]["takes"] == 12
+
+
+def test_the_recorded_couple_is_the_duet_reference(tmp_path):
+    from corpus import figure_height, quat, read_bvh
+    from corpus.duet import pair_relation, recorded_couples, relation_summary
+
+    assert recorded_couples(["60_10", "61_10", "61_11", "x"], [5, 5, 5, 5], ["lead", "follow", "follow", ""]) == [(0, 1)]
+    assert recorded_couples(["60_10", "61_10"], [5, 6], ["lead", "follow"]) == []  # not captured together
+    a, b = read_bvh(LEAD_TAKE, fps=60), read_bvh(FOLLOW_TAKE, fps=60)
+    yaw = lambda m: quat.yaw(m.rotations[8:, 0].astype(np.float64))  # noqa: E731
+    d, f = pair_relation(a.root_positions[8:], yaw(a), b.root_positions[8:], yaw(b))
+    r = relation_summary(d, f, figure_height(a.skeleton))
+    # tests/data/cmu_salsa_lead/README.md: the partners' hips are about 0.6 units (half a height) apart
+    assert 0.3 < r["distance_p50"] < 0.7 and r["distance_p10"] > 0.15
+    assert r["face_to_face"] > 0.3  # salsa partners mostly face each other
+
+
+def test_report_on_a_duet_compares_with_the_recorded_couple(couple, tmp_path):
+    from engine.rendering.offline import render_to_file
+    from engine.views.report import build_report, report_json, summary_lines
+
+    c = Corpus.open(couple)
+    body = """
+dancer lead_d at (0, 0, 0) {
+  performer lead
+  voice v { follow take "60_10" 0s..10s }
+}
+dancer follow_d at (0.6, 0, 0) facing 180 {
+  performer follow
+  voice v { follow take "61_10" 0s..10s }
+}"""
+    out = tmp_path / "duet.bvh"
+    render_to_file(check_text(score(couple, body), read_catalog(couple)), c, out)
+    rep = build_report(out, c, "8")
+    j = report_json(rep)["duet"]
+    assert j["dancers"] == ["lead_d", "follow_d"] and j["recorded_couples"] == ["60_10+61_10"]
+    assert j["render"]["frames"] > 0 and j["recorded"]["distance_p50"] > 0
+    assert any(line.startswith("duet lead_d + follow_d") for line in summary_lines(rep))

@@ -511,6 +511,8 @@ class Report:
     dancers: list[DancerReport]
     reference: CorpusReference
     stats: dict | None = None
+    #: two dancers' relation against the corpus's recorded couples (:func:`duet_relation`), else None
+    duet: dict | None = None
 
     @property
     def corpus_speed(self) -> dict[float, float]:
@@ -532,6 +534,20 @@ class Report:
     @property
     def ok(self) -> bool:
         return all(d.ok for d in self.dancers)
+
+
+def duet_relation(dancers: dict[str, Motion], corpus: Corpus, height: float) -> dict:
+    """Hip distance and relative facing of a render's two dancers (:mod:`corpus.duet`) beside
+    the same for the corpus's recorded couples (``recorded``: None when it holds none)."""
+    from corpus import quat
+    from corpus.duet import couple_relation, pair_relation, relation_summary
+
+    (na, a), (nb, b) = dancers.items()
+    yaw = lambda m: quat.yaw(m.rotations[:, 0].astype(np.float64))  # noqa: E731
+    d, f = pair_relation(a.root_positions, yaw(a), b.root_positions, yaw(b))
+    names, rd, rf = corpus.cached("report.couples", lambda: couple_relation(corpus))
+    return {"dancers": [na, nb], "render": relation_summary(d, f, height),
+            "recorded": relation_summary(rd, rf, height) if names else None, "recorded_couples": names}
 
 
 def build_report(path: str | os.PathLike, corpus: Corpus, scale: str | None = None,
@@ -569,7 +585,8 @@ def build_report(path: str | os.PathLike, corpus: Corpus, scale: str | None = No
         d.verdicts = verdicts(d, ref)
         out.append(d)
     corpus_label = "default" if corpus.path is not None and Path(corpus.path).name == "default.h5" else str(corpus.path)
-    return Report(str(path), corpus_label, s.name, height, out, ref, stats)
+    duet = duet_relation(dancers, corpus, height) if len(dancers) == 2 else None
+    return Report(str(path), corpus_label, s.name, height, out, ref, stats, duet)
 
 
 def summary_lines(rep: Report) -> list[str]:
@@ -579,6 +596,21 @@ def summary_lines(rep: Report) -> list[str]:
         bad = [v.status for v in d.verdicts if not v.ok]
         lines.append(f"{d.name}: {'OK' if not bad else ', '.join(bad)}")
         lines += [f"  {v.text}" for v in d.verdicts]
+    if rep.duet is not None:
+        r, rec = rep.duet["render"], rep.duet["recorded"]
+        a, b = rep.duet["dancers"]
+
+        def both(key: str, unit: str, fmt: str = ".2f") -> str:
+            mine = f"{r[key]:{fmt}}{unit}"
+            return mine + ("" if rec is None else f" (recorded couples {rec[key]:{fmt}}{unit})")
+
+        lines.append(f"duet {a} + {b}:" + ("" if rec is not None else
+                                            " (the corpus holds no couple recorded together to compare with)"))
+        lines.append(f"  hip distance median {both('distance_p50', ' heights')}, 10-90% "
+                     f"{r['distance_p10']:.2f}..{r['distance_p90']:.2f}" + ("" if rec is None else
+                     f" (recorded {rec['distance_p10']:.2f}..{rec['distance_p90']:.2f})"))
+        lines.append(f"  relative facing median {both('facing_p50', ' deg', '.0f')}, face to face "
+                     f"{both('face_to_face', '', '.0%')} of the frames")
     return lines
 
 
@@ -622,6 +654,9 @@ def report_json(rep: Report) -> dict:
                              "between_takes": _r(ref.between_takes)},
         "dancers": dancers,
         "stats": rep.stats,
+        "duet": None if rep.duet is None else {
+            **rep.duet, "render": {k: _r(v) for k, v in rep.duet["render"].items()},
+            "recorded": None if rep.duet["recorded"] is None else {k: _r(v) for k, v in rep.duet["recorded"].items()}},
     }
 
 
