@@ -142,3 +142,36 @@ def test_a_live_performance_switches_to_a_saved_version_and_its_take_replays_to_
     before = render_versions([(0, v1)], corpus, perf.seed, 6.0)
     assert np.array_equal(replay["lead"][2][:120], before["lead"][2][:120])
     assert not np.array_equal(replay["lead"][2][150:], before["lead"][2][150:])
+
+
+def test_gdance_live_watch_plays_each_saved_version_and_skips_a_broken_one(tmp_path, corpus):
+    import io
+    import os
+
+    from engine.live.watch import WatchedPerformance
+    from engine.rendering.stream import render_versions
+
+    score = tmp_path / "live.gds"
+    score.write_text(_V1.replace("duration 10s", "duration 4s"))
+    log = io.StringIO()
+    source = WatchedPerformance(score, corpus, control_delay=2, log=log)
+    source.prepare()
+
+    def save(text: str) -> None:
+        score.write_text(text)
+        st = os.stat(score)
+        os.utime(score, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # a new stamp on any clock
+
+    frames = []
+    for k in range(200):
+        if k == 60:
+            save(_V2.replace("duration 10s", "duration 4s").replace("density 24/s", "densty 24/s"))
+        if k == 90:
+            save(_V2.replace("duration 10s", "duration 4s"))
+        frames.append(source.next_frame())
+    perf = source.performance
+    assert source.errors == 1 and "densty" in log.getvalue()
+    assert [f for f, _ in perf.versions] == [0, 92]  # checked at frame 90, played from 2 frames later
+    replay = render_versions(perf.versions, corpus, perf.seed, 4.0, perf.timeline)
+    assert np.array_equal(np.stack([p[0][1] for p in frames]), replay["lead"][2])
+    assert np.array_equal(np.stack([p[1][1] for p in frames]), replay["partner"][2])

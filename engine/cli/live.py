@@ -33,6 +33,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--corpus", metavar="FILE", help="corpus to render from (default: the score's)")
     p.add_argument("--seed", type=int, help="seed (default: the score's)")
     p.add_argument("--no-status", action="store_true", help="no status line")
+    p.add_argument("--watch", action="store_true",
+                   help="live coding: when the score is saved, play the new version from the next frames (voices "
+                        "with unchanged names keep their state); a version with errors prints them and the old one "
+                        "plays on. Renders in the loop's thread (docs/live.md, 'Live coding')")
     p.add_argument("--rt", action="store_true",
                    help="run the frame loop with real-time scheduling (Linux, needs root or CAP_SYS_NICE): "
                         "steadier frames on a busy machine")
@@ -113,6 +117,10 @@ def cmd_live(args: argparse.Namespace) -> int:
             from corpus import read_bvh
 
             source = live.ReplaySource(read_bvh(args.replay_bvh, fps=args.replay_fps), start=args.replay_start)
+        elif args.score and getattr(args, "watch", False):
+            from engine.live.watch import WatchedPerformance
+
+            source = WatchedPerformance(args.score, args.corpus, args.seed)
         elif args.score:
             source = _score_source(args.score, args.corpus, args.seed)
         else:
