@@ -112,4 +112,23 @@ def test_the_signature_table_is_the_one_the_checker_uses():
 
     text = DOC.read_text(encoding="utf-8")
     for name, written in SIGNATURES.items():
-        assert f"| `{name}` | `{written}` |" in text, f"docs/score-language.md lacks the signature of {name}"
+        cell = written.replace("|", "\\|")  # a | inside a table cell is written \|
+        assert f"| `{name}` | `{cell}` |" in text, f"docs/score-language.md lacks the signature of {name}"
+
+
+def test_the_editor_grammar_knows_every_keyword_and_reads_the_shipped_scores():
+    import json
+
+    from engine.score.parser import KEYWORDS
+    from score_support import ROOT, shipped_scores
+
+    grammar = json.loads((ROOT / "editors" / "gds.tmLanguage.json").read_text(encoding="utf-8"))
+    assert grammar["scopeName"] == "source.gds" and grammar["fileTypes"] == ["gds"]
+    rules = grammar["repository"]
+    keyword = re.compile(rules["keyword"]["match"])
+    assert all(keyword.fullmatch(k) for k in KEYWORDS), sorted(k for k in KEYWORDS if not keyword.fullmatch(k))
+    comment, number = re.compile(rules["comment"]["match"], re.M), re.compile(rules["number"]["match"])
+    for path in shipped_scores():
+        text = path.read_text(encoding="utf-8")
+        assert len(comment.findall(text)) >= len(parse(text).comments)
+        assert number.search(text)
