@@ -184,11 +184,17 @@ def test_escape_codes_in_joint_names_are_printed_escaped(files):
 
 
 def test_a_day_long_render_held_in_memory_is_refused_up_front_at_its_duration_line(files):
-    # .npz output holds its arrays whole (a .bvh is written as it renders: test below)
-    rc, _, err, seconds = run(["render", "day.gds", "-o", "day.npz"], files, RENDER_SECONDS)
-    one_clear_error(rc, err, seconds, 1, "day.gds:3:1: duration:", "would need about", "GDANCE_MEMORY_BUDGET",
-                    "to a .bvh file", limit=RENDER_SECONDS)
-    assert not (files / "day.npz").exists()
+    # The Python API returns whole motions (`gdance render` writes frames as it renders: below).
+    import engine
+    from corpus.errors import GdanceError
+    from engine.rendering.inputs import open_corpus_for
+    from engine.rendering.offline import render_program
+
+    program = engine.load_score(files / "day.gds")
+    with pytest.raises(GdanceError, match="would need about .* GDANCE_MEMORY_BUDGET") as e:
+        render_program(program, open_corpus_for(program, None))
+    assert (e.value.path, e.value.line, e.value.column) == (str(files / "day.gds"), 3, 1)
+    assert "writes frames as it renders" in str(e.value)
 
 
 def test_a_day_long_bvh_render_is_refused_up_front_where_the_disk_has_no_room_for_it(files, monkeypatch):
@@ -202,11 +208,12 @@ def test_a_day_long_bvh_render_is_refused_up_front_where_the_disk_has_no_room_fo
     program = engine.load_score(files / "day.gds")
     corpus = open_corpus_for(program, None)
     usage = shutil.disk_usage(files)
-    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage._replace(free=10 << 30))  # 10 GiB free
-    with pytest.raises(GdanceError, match=r"24 h would need about 1\d\.\d GiB of disk space .* 10 GiB is free") as e:
-        render_to_file(program, corpus, files / "day.bvh")
-    assert (e.value.path, e.value.line, e.value.column) == (str(files / "day.gds"), 3, 1)
-    assert not (files / "day.bvh").exists()
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage._replace(free=4 << 30))  # 4 GiB free
+    for out, size in (("day.bvh", r"10\.6"), ("day.npz", r"5\.63")):  # text and scratch / float32 twice
+        with pytest.raises(GdanceError, match=rf"24 h would need about {size} GiB of disk space .* 4 GiB is free") as e:
+            render_to_file(program, corpus, files / out)
+        assert (e.value.path, e.value.line, e.value.column) == (str(files / "day.gds"), 3, 1)
+        assert not (files / out).exists()
 
 
 def test_seed_out_of_range_on_the_command_line_is_refused_like_in_a_score(files):

@@ -88,17 +88,15 @@ def render_to_file(program: P.ScoreProgram, corpus: Corpus, path: str | os.PathL
     Arguments as :func:`render_program`; ``path`` and ``split`` as
     :func:`engine.rendering.output.write_output`, whose bytes the files get. Each block of
     :data:`RENDER_BLOCK` timeline frames goes to the output as it is finished
-    (:class:`engine.rendering.output.OutputStream`), so a ``.bvh`` render's memory does not
-    grow with its length; it needs disk space instead (:func:`check_disk`: refused up front
-    when the output's folder lacks it). ``.npz`` output holds its arrays whole and keeps the
-    memory check (:func:`check_memory`). Returns the written paths and the statistics.
+    (:class:`engine.rendering.output.OutputStream`), so the render's memory does not grow with
+    its length; it needs disk space instead (:func:`check_disk`: refused up front when the
+    output's folder lacks it). Returns the written paths and the statistics.
     """
     from engine.rendering.output import OutputStream, check_output_path
 
     suffix = check_output_path(path, split)
-    dur, s = _resolved(program, corpus, seed, duration, in_memory=suffix == ".npz")
-    if suffix == ".bvh":
-        check_disk(program, corpus, dur, path, overridden=duration is not None)
+    dur, s = _resolved(program, corpus, seed, duration, in_memory=False)
+    check_disk(program, corpus, dur, path, overridden=duration is not None)
     started = _time.perf_counter()
     stream = StreamRender(program, corpus, s, dur, controllers)
     fps = float(program.fps)
@@ -200,25 +198,32 @@ def check_memory(program: P.ScoreProgram, corpus: Corpus, duration: float, overr
         return
     why = (f"a render of {_seconds(duration)} would need about {_gb(need)} of memory ({frames:,} frames x {dancers} "
            f"dancer{'s' * (dancers != 1)} x {joints} joints), more than the budget of {_gb(budget)}: render it in "
-           f"parts (--duration), to a .bvh file (written as it renders), or set {MEMORY_BUDGET_ENV} (GiB)")
+           f"parts (--duration), to a file (`gdance render` writes frames as it renders), or set "
+           f"{MEMORY_BUDGET_ENV} (GiB)")
     _refuse(program, duration, overridden, why)
 
 
-#: Disk bytes a streamed ``.bvh`` render needs per channel value and frame: the value waiting in
-#: the scratch file (8) and its text in the file (12: a separator, a sign, three integer digits,
-#: the point and six decimals; more where values pass 999).
-DISK_BYTES_PER_VALUE = 20
+#: Disk bytes a streamed render needs per value and frame: for ``.bvh`` per channel value, the
+#: value waiting in the scratch file (8) and its text in the file (12: a separator, a sign,
+#: three integer digits, the point and six decimals; more where values pass 999); for ``.npz``
+#: per float32 of root positions and rotations, 4 in the scratch file and 4 in the file.
+DISK_BYTES_PER_VALUE = {".bvh": 20, ".npz": 8}
 
 
 def check_disk(program: P.ScoreProgram, corpus: Corpus, duration: float, path: str | os.PathLike,
                overridden: bool = False) -> None:
-    """Refuse, before any work, a ``.bvh`` render the output's folder has no room for
-    (:data:`DISK_BYTES_PER_VALUE` per channel value and frame, against the free space); the
-    error names the score's duration line (or the override), as :func:`check_memory` does."""
+    """Refuse, before any work, a render to ``path`` (``.bvh`` or ``.npz``) the output's folder
+    has no room for (:data:`DISK_BYTES_PER_VALUE` per value and frame, against the free space);
+    the error names the score's duration line (or the override), as :func:`check_memory` does."""
     frames = int(math.ceil(duration * float(program.fps)))
-    values = sum(max(len(c), 6) if j == 0 else len(c) for j, c in enumerate(corpus.skeleton.channels))
+    if Path(path).suffix.lower() == ".npz":
+        values = 3 + 4 * corpus.skeleton.num_joints
+        per = DISK_BYTES_PER_VALUE[".npz"]
+    else:
+        values = sum(max(len(c), 6) if j == 0 else len(c) for j, c in enumerate(corpus.skeleton.channels))
+        per = DISK_BYTES_PER_VALUE[".bvh"]
     values *= max(1, len(program.dancers))
-    need = frames * values * DISK_BYTES_PER_VALUE
+    need = frames * values * per
     parent = Path(path).parent if str(Path(path).parent) else Path(".")
     try:
         free = shutil.disk_usage(parent).free
@@ -227,7 +232,7 @@ def check_disk(program: P.ScoreProgram, corpus: Corpus, duration: float, path: s
     if need <= free:
         return
     why = (f"a render of {_seconds(duration)} would need about {_gb(need)} of disk space in {parent} ({frames:,} "
-           f"frames x {values} channel values, the file and its scratch file), and {_gb(free)} is free: render "
+           f"frames x {values} values, the file and its scratch files), and {_gb(free)} is free: render "
            f"it in parts (--duration) or to a folder with room")
     _refuse(program, duration, overridden, why)
 

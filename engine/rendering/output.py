@@ -247,7 +247,21 @@ def write_split_bvh(path: str | os.PathLike, dancers: Dancers) -> list[Path]:
 def dancers_npz_bytes(dancers: Dancers) -> bytes:
     """The ``.npz`` file (module docstring) as bytes: an uncompressed zip with fixed timestamps,
     so the same motions always give the same bytes."""
-    items = _dancer_items(dancers)
+    arrays = _npz_arrays(_dancer_items(dancers))
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
+        for key, arr in arrays.items():
+            info = zipfile.ZipInfo(key + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.external_attr = 0o644 << 16
+            member = io.BytesIO()
+            np.lib.format.write_array(member, np.array(arr, order="C", copy=None), allow_pickle=False)
+            zf.writestr(info, member.getvalue())
+    return buf.getvalue()
+
+
+def _npz_arrays(items) -> dict[str, np.ndarray]:
+    """The ``.npz`` file's entries, in file order, for ``(name, Motion)`` pairs."""
+    items = list(items)
     arrays: dict[str, np.ndarray] = {"dancers": np.array([n for n, _ in items], dtype=str)}
     for name, m in items:
         sk = m.skeleton
@@ -262,15 +276,7 @@ def dancers_npz_bytes(dancers: Dancers) -> bytes:
         arrays[f"{name}/end_site_offsets"] = np.array([e.offset for e in sk.end_sites], dtype=np.float64).reshape(-1, 3)
         if m.translations is not None:
             arrays[f"{name}/translations"] = m.translations.astype(np.float32)
-    buf = io.BytesIO()
-    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_STORED) as zf:
-        for key, arr in arrays.items():
-            info = zipfile.ZipInfo(key + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
-            info.external_attr = 0o644 << 16
-            member = io.BytesIO()
-            np.lib.format.write_array(member, np.array(arr, order="C", copy=None), allow_pickle=False)
-            zf.writestr(info, member.getvalue())
-    return buf.getvalue()
+    return arrays
 
 
 def write_dancers_npz(path: str | os.PathLike, dancers: Dancers) -> Path:
@@ -387,11 +393,12 @@ class OutputStream:
             out.write({"lead": motion_block, "follow": motion_block})  # consecutive frames
         out.paths  # the written files
 
-    ``.bvh`` output (one file, or one per dancer with ``split``) keeps one block in memory
-    (:class:`corpus.bvh.BVHWriter`: frame values wait in a scratch file beside the output, 8
-    bytes a value, until the last block fixes the column width); ``.npz`` output gathers the
-    frames (its arrays are written whole). Files move into place, together, only when the
-    ``with`` block ends without an error; otherwise nothing is written.
+    Memory is one block whatever the length: ``.bvh`` output (one file, or one per dancer with
+    ``split``) goes through :class:`corpus.bvh.BVHWriter` (frame values wait in a scratch file
+    beside the output, 8 bytes a value, until the last block fixes the column width); ``.npz``
+    output keeps each dancer's root positions and rotations in scratch files beside it (float32,
+    as the file holds them) and copies them into the zip at the end. Files move into place,
+    together, only when the ``with`` block ends without an error; otherwise nothing is written.
     """
 
     def __init__(self, path: str | os.PathLike, skeleton: Skeleton, names: Iterable[str], num_frames: int,
@@ -404,11 +411,13 @@ class OutputStream:
         self.split = bool(split)
         self.suffix = check_output_path(path, split)
         self.paths = split_paths(path, self.names) if split else [self.path]
+        self.frames = 0
         self._stack: contextlib.ExitStack | None = None
         self._writers: list = []
-        self._parts: dict[str, list[Motion]] = {n: [] for n in self.names}
+        self._scratch: dict[str, tuple] = {}  # .npz: dancer -> (positions file, rotations file)
 
     def __enter__(self) -> "OutputStream":
+        from corpus.atomic import scratch_path
         from corpus.bvh import BVHWriter
 
         one = {n: Motion(self.skeleton, self.fps, np.zeros((1, 3), np.float32),
@@ -416,12 +425,15 @@ class OutputStream:
         _dancer_items(one)  # names usable in a file, none twice
         stack = contextlib.ExitStack()
         try:
-            tmps = stack.enter_context(_atomic_files(self.paths))
+            self._tmps = stack.enter_context(_atomic_files(self.paths))
             if self.suffix == ".bvh":
                 skels = ([m.skeleton for m in one.values()] if self.split else [combine_dancers(one).skeleton])
                 self._writers = [stack.enter_context(BVHWriter(tmp, sk, self.num_frames, self.fps, scratch_beside=p))
-                                 for tmp, sk, p in zip(tmps, skels, self.paths)]
-            self._tmps = tmps
+                                 for tmp, sk, p in zip(self._tmps, skels, self.paths)]
+            else:
+                for n in self.names:
+                    files = [stack.enter_context(scratch_path(self.path, f".{n}.{what}")) for what in ("pos", "rot")]
+                    self._scratch[n] = tuple(stack.enter_context(open(f, "w+b")) for f in files)
         except BaseException:
             stack.close()
             raise
@@ -430,28 +442,29 @@ class OutputStream:
 
     def write(self, dancers: Mapping[str, Motion]) -> None:
         """Append the next frames of every dancer (``name -> Motion``, the same frame count each)."""
+        f = dancers[self.names[0]].num_frames
+        if self.frames + f > self.num_frames:
+            raise ValueError(f"more frames than the {self.num_frames} announced")
         if self.suffix == ".npz":
             for n in self.names:
-                self._parts[n].append(dancers[n])
+                pos, rot = self._scratch[n]
+                np.ascontiguousarray(dancers[n].root_positions, np.float32).tofile(pos)
+                np.ascontiguousarray(dancers[n].rotations, np.float32).tofile(rot)
         elif self.split:
             for w, n in zip(self._writers, self.names):
                 w.write(dancers[n])
         else:
             self._writers[0].write(combine_dancers([(n, dancers[n]) for n in self.names]))
+        self.frames += f
 
     def __exit__(self, kind, value, tb) -> bool:
         stack, self._stack = self._stack, None
         if kind is None and self.suffix == ".npz":
             try:
-                whole = {}
-                for n in self.names:
-                    parts, self._parts[n] = self._parts[n], []
-                    whole[n] = Motion(self.skeleton, self.fps, np.concatenate([m.root_positions for m in parts]),
-                                      np.concatenate([m.rotations for m in parts]), name=n)
-                    del parts
-                    if whole[n].num_frames != self.num_frames:
-                        raise ValueError(f"{whole[n].num_frames} frames written, {self.num_frames} announced")
-                self._tmps[0].write_bytes(dancers_npz_bytes(whole))
+                if self.frames != self.num_frames:
+                    raise ValueError(f"{self.frames} frames written, {self.num_frames} announced")
+                with open(self._tmps[0], "wb") as fh:
+                    _write_npz(fh, self.skeleton, self.fps, self.names, self.num_frames, self._scratch)
             except BaseException:
                 import sys
 
@@ -459,3 +472,40 @@ class OutputStream:
                     raise
                 return False
         return bool(stack.__exit__(kind, value, tb))
+
+
+def _write_npz(fh, skeleton: Skeleton, fps: float, names: list[str], frames: int, scratch: dict) -> None:
+    """The bytes of :func:`dancers_npz_bytes` for dancers whose positions and rotations lie in
+    scratch files: the zip members are written as ``ZipFile.writestr`` writes them (the size
+    known up front), the big arrays copied in chunks."""
+    j = skeleton.num_joints
+    small = {n: Motion(skeleton, fps, np.zeros((1, 3), np.float32), quat.identity((1, j)).astype(np.float32), name=n)
+             for n in names}
+    layout = _npz_arrays(small.items())
+    shapes = {"root_positions": (frames, 3), "rotations": (frames, j, 4)}
+    with zipfile.ZipFile(fh, "w", compression=zipfile.ZIP_STORED) as zf:
+        for key, arr in layout.items():
+            name, _, field = key.partition("/")
+            info = zipfile.ZipInfo(key + ".npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.external_attr = 0o644 << 16
+            if field in shapes:
+                header = io.BytesIO()
+                d = np.lib.format.header_data_from_array_1_0(np.zeros((0,) + shapes[field][1:], np.float32))
+                d["shape"] = shapes[field]
+                np.lib.format.write_array_header_1_0(header, d)
+                src = scratch[name][0 if field == "root_positions" else 1]
+                size = int(np.prod(shapes[field])) * 4
+                info.file_size = header.tell() + size
+                src.flush()
+                src.seek(0)
+                with zf.open(info, "w") as dest:
+                    dest.write(header.getvalue())
+                    while True:
+                        chunk = src.read(16 << 20)
+                        if not chunk:
+                            break
+                        dest.write(chunk)
+            else:
+                member = io.BytesIO()
+                np.lib.format.write_array(member, np.array(arr, order="C", copy=None), allow_pickle=False)
+                zf.writestr(info, member.getvalue())
