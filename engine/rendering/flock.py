@@ -31,7 +31,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
+
+from engine.rendering.kernels import lfilter  # scipy's, without importing scipy.signal
 
 __all__ = ["CENTRE_TIME", "SEPARATION_TIME", "WANDER_TIME", "Flock", "StageFlock", "soft_cap"]
 
