@@ -359,3 +359,19 @@ def test_two_comments_that_land_on_one_printed_line_are_not_strung_together():
     text = "let a = 1 +  # one\n  2  # two\n"
     out = assert_layout_kept(text)
     assert out == "let a = 1 + 2  # one\n# two\n"
+
+
+def test_a_formatted_score_renders_the_same_bits(corpus, tmp_path):
+    """The composer's layout and fmt's print of it are the same score: the same BVH bytes."""
+    from engine.api import render_result, score_from_text
+    from engine.rendering.output import write_output
+
+    written = _WRITTEN.replace("duration 20s\n", "duration 20s\nscale 8\nseed 3\n")
+    printed = format_score(parse(written))
+    assert printed != written
+    out = []
+    for name, text in (("written", written), ("printed", printed)):
+        r = render_result(score_from_text(text, path=str(SCORES / f"{name}.gds")), corpus, duration=3)
+        (path,) = write_output(tmp_path / f"{name}.bvh", r.dancers)
+        out.append(path.read_bytes())
+    assert out[0] == out[1] and len(out[0]) > 1000
