@@ -45,6 +45,7 @@ mixer sums each frame's contributions in one canonical order.
 
 from __future__ import annotations
 
+import dataclasses
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -55,18 +56,42 @@ from corpus.errors import GdanceError
 from corpus.latent_units import latent_units
 from corpus.quat import slerp
 from corpus.store import Corpus
-from engine.rendering.latent import LatentContext, VoiceTrajectory, evaluate_source, signal_values
 from engine.rendering.decode import DECODE_MIN_ROWS, decode_latents, slice_grains
-from engine.rendering.events import RenderStats, VoiceEvents, VoiceRandom, event_windows, keep_events, match_request
+from engine.rendering.events import (
+    RenderStats,
+    VoiceEvents,
+    VoiceRandom,
+    event_windows,
+    keep_events,
+    match_request,
+)
 from engine.rendering.flock import Flock, StageFlock
+from engine.rendering.latent import (
+    LatentContext,
+    VoiceTrajectory,
+    evaluate_source,
+    signal_values,
+)
 from engine.rendering.mix import BasePose, GrainBatch, MixStream
 from engine.rendering.resolve import chosen_shifts, match_events
-from engine.rendering.scheduler import SchedulerState, jitter_delays, onsets_at_times, onsets_in_block
-from engine.rendering.stage import BODY_RADIUS, DEFAULT_TETHER, PersonalSpace, StagePath, tether_time
+from engine.rendering.scheduler import (
+    SchedulerState,
+    jitter_delays,
+    onsets_at_times,
+    onsets_in_block,
+)
+from engine.rendering.stage import (
+    BODY_RADIUS,
+    DEFAULT_TETHER,
+    PersonalSpace,
+    StagePath,
+    tether_time,
+)
 from engine.score import program as P
+from engine.score import signals as S
 from engine.score.signals import assign_generators
 
-__all__ = ["BlockFrames", "StreamRender"]
+__all__ = ["BlockFrames", "StreamRender", "render_versions"]
 
 
 #: Frames per dancer of one block: ``{dancer: (root_positions (n, 3), rotations (n, J, 4))}`` float32.
@@ -170,6 +195,23 @@ def _copy_state(obj, memo: dict):
     out = object.__new__(type(obj))
     memo[key] = out
     out.__dict__.update({k: _copy_state(v, memo) for k, v in obj.__dict__.items()})
+    return out
+
+
+#: Seconds over which a voice changed by a new version of the score blends from its old version
+#: into its new one (:meth:`StreamRender.switch`).
+SWITCH_FADE_S = 0.5
+
+
+def _source_shapes(src, path: str = "source") -> dict[str, str]:
+    """``{path: node type}`` of a source tree, by the paths its carried state is filed under
+    (:mod:`engine.rendering.latent`)."""
+    out = {path: type(src).__name__}
+    kids = {P.WalkSource: (("origin", "origin"),), P.OffsetSource: (("source", "source"),),
+            P.InterpolateSource: (("a", "a"), ("b", "b")),
+            getattr(P, "FlockSource", None): (("source", "source"),)}.get(type(src), ())
+    for attr, sub in kids:
+        out.update(_source_shapes(getattr(src, attr), f"{path}.{sub}"))
     return out
 
 
@@ -303,6 +345,118 @@ class StreamRender:
     @property
     def stats(self) -> RenderStats:
         return self.state.stats
+
+    def switch(self, program: P.ScoreProgram) -> StreamRender:
+        """A renderer of another version of the score that carries on from this one's next frame
+        (live coding: the score was edited and saved).
+
+        Voices and dancers whose qualified names are in both versions keep their state: the
+        scheduler's phase and delayed onsets, their random streams, what their latent sources
+        carry (a followed take's position, a walk's) where the source has the same shape, their
+        match history, and each dancer's mix -- grains already sounding play on, so the new
+        version's grains blend in through their windows instead of cutting in. Parameter signals
+        start afresh (a ``seq`` from its first value). A new voice starts with an event at the
+        next frame, a new dancer from the corpus's first pose; a voice or dancer left out stops
+        (its sounding grains fade out with their windows). The performance keeps its length
+        (this renderer's duration) and must keep its frame rate.
+        """
+        if float(program.fps) != self.out_fps:
+            raise GdanceError(f"the new version of the score has fps {program.fps:g}; a performance keeps its frame "
+                              f"rate ({self.out_fps:g})")
+        written = program
+        program, ghosts = self._crossfaded(program)
+        new = StreamRender(program, self.corpus, self.seed, self.duration, self.controllers,
+                           decode_cache=self._cache_size, keep_events=self.keep_events,
+                           small_decodes=self.small_decodes)
+        new._traj_cache, new.pause, new.events = self._traj_cache, self.pause, self.events
+        new._written = written
+        if self._cache is not None:
+            new._cache = self._cache
+        st, old = new.state, self.state
+        st.frame, st.out, st.stats = old.frame, old.out, old.stats
+        st.stats.dancers = len(program.dancers)
+        for qn, vs in st.voices.items():
+            if qn in ghosts:  # the old version of a changed voice: its own state, fading out
+                o, was = old.voices[ghosts[qn]], self.program.voice(ghosts[qn])
+                st.voices[qn] = o
+                continue
+            o = old.voices.get(qn)
+            if o is None:
+                continue
+            if qn in ghosts.values():  # the changed voice's new version continues from a copy
+                o = _copy_state(_copy_state(o, {}), {})
+            was, now = self.program.voice(qn), program.voice(qn)
+            vs.gens, vs.sched, vs.pending = o.gens, o.sched, o.pending
+            if (was.scale, was.latent_dim) == (now.scale, now.latent_dim):
+                vs.last, vs.match, vs.history = o.last, o.match, o.history
+                shapes = _source_shapes(now.source)
+                vs.carry = {p: c for p, c in o.carry.items() if _source_shapes(was.source).get(p) == shapes.get(p)}
+        for d in program.dancers:
+            o = old.dancers.get(d.name)
+            if o is None:
+                continue
+            ds = st.dancers[d.name]
+            ds.mixer, ds.base, ds.tail, ds.gens = o.mixer, o.base, o.tail, o.gens
+            try:
+                same_root = self._dancer_program(d.name).root.mode == d.root.mode
+            except KeyError:
+                same_root = False
+            ds.root = o.root if same_root else None
+            if ds.mixer is not None and ds.root is None:
+                ds.root = StagePath(d.root.mode, self.fps, new._tether_time(d))
+        if [d.name for d in program.dancers] == [d.name for d in self.program.dancers]:
+            st.space = old.space
+        for key in st.flocks:
+            if key in old.flocks:
+                st.flocks[key] = old.flocks[key]
+        return new
+
+    def _crossfaded(self, program: P.ScoreProgram) -> tuple[P.ScoreProgram, dict[str, str]]:
+        """``program`` with, for every voice of both versions whose definition changed, its old
+        version beside it (named ``NAME~``, its state carried) fading out while the new one fades
+        in over :data:`SWITCH_FADE_S` from the next frame -- a changed take or density blends
+        over, instead of replacing the grains within one grain's length. Returns the program and
+        ``{old version's qualname: voice's qualname}``."""
+        t0 = self.state.frame / self.fps
+        fade_in = S.ramp(0.0, 1.0, t0, t0 + SWITCH_FADE_S)
+        fade_out = S.ramp(1.0, 0.0, t0, t0 + SWITCH_FADE_S)
+        ghosts: dict[str, str] = {}
+        dancers = []
+        written = {d.name: d for d in getattr(self, "_written", self.program).dancers}
+        for d in program.dancers:
+            try:
+                before = self._dancer_program(d.name)
+            except KeyError:
+                dancers.append(d)
+                continue
+            old_voices = {v.name: v for v in before.voices}
+            as_written = {v.name: v for v in written[d.name].voices} if d.name in written else {}
+            old_mix = {m.voice: m.weight for m in before.mix}
+            voices, extra, mix = [], [], list(d.mix)
+            for v in d.voices:
+                w = old_voices.get(v.name)
+                if w is None or repr(as_written.get(v.name)) == repr(v):
+                    voices.append(v)
+                    continue
+                voices.append(dataclasses.replace(v, gain=S.BinOp("*", v.gain, fade_in)))
+                ghost = dataclasses.replace(w, name=f"{v.name}~", gain=S.BinOp("*", w.gain, fade_out),
+                                            seed_name=w.seed_name or w.qualname)
+                extra.append(ghost)
+                ghosts[ghost.qualname] = v.qualname
+                if v.name in old_mix:
+                    mix.append(P.MixEntry(ghost.name, old_mix[v.name]))
+            dancers.append(dataclasses.replace(d, voices=tuple(voices + extra), mix=tuple(mix)))
+        if not ghosts:
+            return program, ghosts
+        # each old version runs just before its voice (it follows what its voice followed)
+        order = [q for qn in program.voice_order for q in ([g for g, v in ghosts.items() if v == qn] + [qn])]
+        return dataclasses.replace(program, dancers=tuple(dancers), voice_order=tuple(order)), ghosts
+
+    def _dancer_program(self, name: str) -> P.DancerProgram:
+        for d in self.program.dancers:
+            if d.name == name:
+                return d
+        raise KeyError(name)
 
     def snapshot(self) -> _State:
         """A copy of everything the next block depends on (restore it with :meth:`restore`)."""
@@ -738,3 +892,33 @@ class StreamRender:
         keep = max(start, min(nxt, end))
         ds.tail = (keep, pos[keep - start:].copy(), rot[keep - start:].copy())
         return out_pos, out_rot
+
+
+def render_versions(versions, corpus: Corpus, seed: int, duration: float, controllers=None,
+                    block: int = 256) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Render a performance whose score changed while it played (live coding), offline.
+
+    ``versions``: ``(timeline frame, program)`` pairs, the first at frame 0, frames increasing:
+    each version takes over at its frame (:meth:`StreamRender.switch`). ``block``: timeline
+    frames per block; any block size gives the same frames (the switch frames are kept).
+
+    Returns ``{dancer: (output frame numbers (n,) int64, root positions (n, 3), rotations
+    (n, J, 4))}`` float32 for every dancer of any version, over the frames it danced.
+    """
+    versions = sorted(versions, key=lambda v: v[0])
+    if not versions or versions[0][0] != 0:
+        raise GdanceError("the first version of a performance starts at frame 0")
+    stream = StreamRender(versions[0][1], corpus, seed, duration, controllers)
+    out: dict[str, list] = {}
+
+    def run_to(frame: int) -> None:
+        while not stream.done and stream.frame < frame:
+            first, frames = stream.advance(min(block, frame - stream.frame))
+            for name, (pos, rot) in frames.items():
+                out.setdefault(name, []).append((np.arange(first, first + pos.shape[0]), pos, rot))
+
+    for frame, program in versions[1:]:
+        run_to(int(frame))
+        stream = stream.switch(program)
+    run_to(stream.num_frames)
+    return {name: tuple(np.concatenate(parts) for parts in zip(*chunks)) for name, chunks in out.items()}

@@ -22,6 +22,7 @@ __all__ = [
     # statements
     "Window", "Decode", "Match", "Setting", "SourceStmt", "OffsetStmt", "Voice", "MixEntry", "Mix",
     "Placement", "Root", "Dancer", "Header", "Let", "Include", "Comment", "Score",
+    "Dotted", "Trig", "Delay", "Section", "SectionRef", "Repeat",
     "Formation", "Around", "Flock", "EnsembleMode", "Member", "Group", "FLOCK_KEYS",
     "SETTING_KEYS", "HEADER_KEYS", "ROOT_MODES",
 ]
@@ -172,7 +173,32 @@ class MusicValue(Node):
     curve: Curve | None = None
 
 
-Value = Union[Number, Name, Neg, BinOp, Ramp, Env, Seq, Uniform, Gauss, Brown, Lfo, Midi, MusicValue]
+@dataclass(frozen=True)
+class Dotted(Node):
+    """``verse.start``, ``verse.end``, ``verse.length`` (a section's times) or ``i.count`` (a repeat's)."""
+
+    name: str
+    attr: str
+
+
+@dataclass(frozen=True)
+class Trig(Node):
+    """``cos(ANGLE)`` or ``sin(ANGLE)``."""
+
+    fn: str  # cos | sin
+    operand: "Value"
+
+
+@dataclass(frozen=True)
+class Delay(Node):
+    """``delay(VALUE, TIME)``: at score time t, the value (or latent source) at t - TIME."""
+
+    operand: "Value | Source"
+    time: "Value"
+
+
+Value = Union[Number, Name, Neg, BinOp, Ramp, Env, Seq, Uniform, Gauss, Brown, Lfo, Midi, MusicValue, Dotted, Trig,
+              Delay]
 
 
 # ---- latent sources --------------------------------------------------------------------------------
@@ -352,6 +378,7 @@ class Dancer(Node):
     name: str
     placement: Placement | None = None
     body: tuple = ()  # Voice, Mix, Root, Setting
+    index: str | None = None  # ``dancer d[i]`` inside ``repeat i in ...``: the copy's name is d_<i>
 
 
 #: The flock settings of a group, in the order ``gdance fmt`` prints them.
@@ -433,6 +460,31 @@ class Header(Node):
 class Let(Node):
     name: str
     value: "Value | Source"
+
+
+@dataclass(frozen=True)
+class Section(Node):
+    """``section verse 0s..16 beats``: a named span of score time."""
+
+    name: str
+    span: "Range"
+
+
+@dataclass(frozen=True)
+class SectionRef(Node):
+    """A section's name where a range goes (``ramp(0 -> 1, verse)``)."""
+
+    name: str
+
+
+@dataclass(frozen=True)
+class Repeat(Node):
+    """``repeat i in 1..4 { dancer d[i] ... }``: the dancers once per whole number of the range,
+    ``i`` standing for that number inside them."""
+
+    name: str
+    span: "Range"
+    body: tuple = ()  # Dancer
 
 
 @dataclass(frozen=True)

@@ -133,6 +133,11 @@ def _line_of(text: str, line: int | None) -> str | None:
     return lines[line - 1] if line <= len(lines) else ""
 
 
+def _num_text(v: float) -> str:
+    """A scale number as its name: ``8``, not ``8.0``."""
+    return str(int(v)) if float(v).is_integer() and abs(v) < 1e16 else repr(float(v))
+
+
 def _unquote(tok: str) -> str:
     body = tok[1:-1]
     if "\\" not in body:
@@ -244,9 +249,36 @@ class _Builder(Transformer):
     # -- dancers, voices, mix
     def dancer(self, c):
         a = _args(c)
+        index = None
+        if len(a) > 2 and isinstance(a[2], Token) and a[2].type == "NAME":  # dancer d[i]
+            index = str(a.pop(2))
         placement = a[2] if len(a) > 2 and isinstance(a[2], ast.Placement) else None
         body = tuple(x for x in a[2:] if not isinstance(x, (ast.Placement, Token)))
-        return self._node(ast.Dancer, c, str(a[1]), placement, body)
+        return self._node(ast.Dancer, c, str(a[1]), placement, body, index)
+
+    # -- composing: sections, repeats, delays
+    def section(self, c):
+        a = _args(c)
+        return self._node(ast.Section, c, str(a[1]), a[2])
+
+    def section_range(self, c):
+        return self._node(ast.SectionRef, c, c[0].value)
+
+    def repeat(self, c):
+        a = _args(c)
+        return self._node(ast.Repeat, c, str(a[1]), a[3], tuple(x for x in a[4:] if isinstance(x, ast.Dancer)))
+
+    def dotted(self, c):
+        name, attr = c[0].value.split(".", 1)
+        return self._node(ast.Dotted, c, name, attr)
+
+    def delay(self, c):
+        a = _args(c)
+        return self._node(ast.Delay, c, a[1], a[2])
+
+    def trig(self, c):
+        a = _args(c)
+        return self._node(ast.Trig, c, a[0].value, a[1])
 
     # -- groups
     def group(self, c):
@@ -361,7 +393,13 @@ class _Builder(Transformer):
     # -- settings
     def scale(self, c):
         a = _args(c)
-        name = _unquote(a[1]) if a[1].type == "STRING" else str(a[1])
+        v = a[1]
+        if isinstance(v, Token):  # a quoted scale name
+            name = _unquote(v)
+        elif isinstance(v, ast.Number) and v.unit is None and v.value >= 0:
+            name = _num_text(v.value)  # `scale 8`: the scale named 8
+        else:
+            name = v  # a value: the scale of each event, chosen at its onset
         return self._node(ast.Setting, c, "scale", name)
 
     def _setting_value(self, c):
@@ -427,7 +465,7 @@ class _Builder(Transformer):
         a = _args(c)
         take = _unquote(a[2])
         rest = a[3:]
-        span = rest.pop(0) if rest and isinstance(rest[0], ast.Range) else None
+        span = rest.pop(0) if rest and isinstance(rest[0], (ast.Range, ast.SectionRef)) else None
         opts = _options(rest, None, "follow")
         get = lambda k: opts[k].value if k in opts else None  # noqa: E731
         return self._node(ast.Follow, c, take, span, get("rate"), get("at"), "loop" in opts)
@@ -507,7 +545,7 @@ class _Builder(Transformer):
 
     def ramp(self, c):
         a = _args(c)
-        span = next((x for x in a[3:] if isinstance(x, ast.Range)), None)
+        span = next((x for x in a[3:] if isinstance(x, (ast.Range, ast.SectionRef))), None)
         curve = next((x for x in a[3:] if isinstance(x, ast.Curve)), None)
         return self._node(ast.Ramp, c, a[1], a[2], span, curve)
 
@@ -905,8 +943,8 @@ def parse(source: str | bytes, path: str | os.PathLike | None = None) -> ast.Sco
         _state.text, _state.comments, _state.depth, _state.errors, _state.too_deep = text, [], {}, [], False
         try:
             found = _parse_recovering(lark)
-        except (RecursionError, ScoreError, UnexpectedInput, AssertionError, KeyError, IndexError):
-            found = []  # the recovery lost its way: the first mistake alone is still right
+        except Exception:  # noqa: BLE001  (the recovery lost its way: the first mistake alone is still right)
+            found = []
         finally:
             _state.text, _state.comments, _state.depth, _state.errors = "", [], {}, None
         if not found:
@@ -1078,10 +1116,31 @@ def _is_sync(ps) -> bool:
     return action is not None and action[0] is Shift
 
 
+def _reduce_before(ps, ttype: str) -> None:
+    """Make the reductions the parser would make seeing a ``ttype`` next, without shifting it."""
+    states, callbacks = ps.parse_conf.states, ps.parse_conf.callbacks
+    while True:
+        action, rule = states[ps.position][ttype]
+        if action is Shift:
+            return
+        size = len(rule.expansion)
+        children = ps.value_stack[-size:] if size else []
+        if size:
+            del ps.state_stack[-size:]
+            del ps.value_stack[-size:]
+        value = callbacks[rule](children) if callbacks else children
+        _, new_state = states[ps.position][rule.origin.name]
+        ps.state_stack.append(new_state)
+        ps.value_stack.append(value)
+
+
 def _panic(ps, tok: Token, tokens) -> Token | None:
     """Unwind ``ps`` to the innermost statement list, then skip tokens from ``tok`` on (brackets
     balanced) up to one that list can take; that token is returned (None at the end)."""
     popped = False
+    density = _strings()["density"]
+    if _accepts(ps, _make_token(density, tok)):  # what was read is complete: keep it
+        _reduce_before(ps, density)
     while len(ps.state_stack) > 1 and not _is_sync(ps):
         ps.state_stack.pop()
         ps.value_stack.pop()
@@ -1102,6 +1161,12 @@ def _panic(ps, tok: Token, tokens) -> Token | None:
     return None
 
 
+def _starts_line(tok: Token) -> bool:
+    """Whether ``tok`` is the first thing on its line."""
+    text = _state.text
+    return tok.start_pos is not None and text[text.rfind("\n", 0, tok.start_pos) + 1:tok.start_pos].strip() == ""
+
+
 def _token_error(ps, tok: Token, closers: list) -> Diagnostic:
     """The diagnostic for ``tok`` arriving where ``ps`` cannot take it, in the composer's words."""
     accepts = _state_accepts(ps)
@@ -1120,31 +1185,10 @@ def _token_error(ps, tok: Token, closers: list) -> Diagnostic:
             expected = ", then ".join(f"'}}' to close {what} (opened at {o.line}:{o.column})" for o, what in opened)
     else:
         if re.fullmatch(_WORD, tok.value or "-"):
-def _reduce_before(ps, ttype: str) -> None:
-    """Make the reductions the parser would make seeing a ``ttype`` next, without shifting it."""
-    states, callbacks = ps.parse_conf.states, ps.parse_conf.callbacks
-    while True:
-        action, rule = states[ps.position][ttype]
-        if action is Shift:
-            return
-        size = len(rule.expansion)
-        children = ps.value_stack[-size:] if size else []
-        if size:
-            del ps.state_stack[-size:]
-            del ps.value_stack[-size:]
-        value = callbacks[rule](children) if callbacks else children
-        _, new_state = states[ps.position][rule.origin.name]
-        ps.state_stack.append(new_state)
-        ps.value_stack.append(value)
-
-
             words_here = [v for k, v in ((t, _descriptions.get(t, "")) for t in accepts)
                           if v.startswith("'") and re.fullmatch(_WORD, v[1:-1])]
             message += _did_you_mean(tok.value, [w[1:-1] for w in words_here])
         call = _open_call(ps)
-    density = _strings()["density"]
-    if _accepts(ps, _make_token(density, tok)):  # what was read is complete: keep it
-        _reduce_before(ps, density)
         if call is not None:
             message += f": {call} is written {signature(call)}"
     return Diagnostic(message, _state.path, line, column, _line_of(_state.text, line), expected or None,
@@ -1165,12 +1209,6 @@ def _block_name(ps, opener: Token) -> str:
             v = stack[k]
             if type(v) is Token and v.type != "NAME" and v.value in ("dancer", "voice"):
                 name = stack[k + 1] if k + 1 < len(stack) and type(stack[k + 1]) is Token else None
-def _starts_line(tok: Token) -> bool:
-    """Whether ``tok`` is the first thing on its line."""
-    text = _state.text
-    return tok.start_pos is not None and text[text.rfind("\n", 0, tok.start_pos) + 1:tok.start_pos].strip() == ""
-
-
                 return f"the block '{v.value} {name}'" if name is not None else f"the {v.value} block"
         return "the block"
     before = stack[i - 1] if i > 0 else None
