@@ -32,7 +32,7 @@ import numpy as np
 
 from corpus.store import Corpus
 
-__all__ = ["MatchRequest", "chosen_shifts", "match_events"]
+__all__ = ["MatchRequest", "chosen_shifts", "match_events", "match_fetch", "search_candidates"]
 
 
 @dataclass
@@ -64,7 +64,54 @@ class MatchRequest:
     exact_dist: np.ndarray | None = None
 
 
-def match_events(corpus: Corpus, scale: str, req: MatchRequest, state: dict | None = None) -> np.ndarray:
+def match_fetch(corpus: Corpus, scale: str, req: MatchRequest, state: dict | None = None) -> int:
+    """How many neighbours :func:`match_events` fetches for ``req`` (its events' ``k`` plus their
+    taboo margins): what a batch of several voices' queries (:func:`search_candidates`) must give."""
+    if req.z.shape[0] == 0:
+        return 0
+    hist_f = (state or {}).get("frames", np.zeros(0, np.int64))
+    _, extra, _ = _taboo_margin(corpus, req, hist_f)
+    return int(np.max(np.minimum(req.k + extra, len(corpus.scale(scale)))))
+
+
+def search_candidates(corpus: Corpus, scale: str, reqs: list[MatchRequest], fetch: int
+                      ) -> list[tuple[np.ndarray, np.ndarray]] | None:
+    """The ``fetch`` nearest grains of every event of several voices' requests (the same scale
+    and ``takes``) in one index query, split back per request as ``(ids, distances)``; ``None``
+    where the index is approximate (its answers depend on ``k``: each voice asks its own).
+    An exact index re-ranks by (distance, id), so an event's first neighbours are the same in
+    any batch and for any larger ``fetch``."""
+    index = corpus.index(scale)
+    if getattr(index, "kind", "exact") != "exact" or fetch <= 0:
+        return None
+    q = np.concatenate([r.z for r in reqs]).astype(np.float32)
+    res = index.search(q, k=fetch, takes=reqs[0].takes)
+    ids = np.asarray(res.ids, dtype=np.int64).reshape(q.shape[0], -1)
+    dist = np.asarray(res.distances, dtype=np.float64).reshape(q.shape[0], -1)
+    out, start = [], 0
+    for r in reqs:
+        n = r.z.shape[0]
+        out.append((ids[start:start + n], dist[start:start + n]))
+        start += n
+    return out
+
+
+def _taboo_margin(corpus: Corpus, req: MatchRequest, hist_f: np.ndarray):
+    """(horizon, extra, taboo on): each event's first event inside its taboo span (history
+    included), and how many more candidates it needs to survive its taboo."""
+    e = req.z.shape[0]
+    h = hist_f.size
+    all_frames = np.concatenate([hist_f, req.frames]) if h else req.frames
+    horizon = np.searchsorted(all_frames, req.frames - req.taboo * corpus.fps, side="left")
+    taboo_on = bool(np.any(req.taboo > 0))
+    extra = np.zeros(e, np.int64)
+    if taboo_on:
+        extra = np.where(req.taboo > 0, h + np.arange(e) - horizon, 0)
+    return horizon, extra, taboo_on
+
+
+def match_events(corpus: Corpus, scale: str, req: MatchRequest, state: dict | None = None,
+                 candidates: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Chosen grain id per event ``(E,)`` int64, ``-1`` where no candidate is acceptable.
 
     ``state`` (a dict, updated in place; start with ``{}``) carries what the choices of later
@@ -74,6 +121,8 @@ def match_events(corpus: Corpus, scale: str, req: MatchRequest, state: dict | No
     caller) bounds how far back the taboo history is kept (``None``: all of it).
     Each event's result depends only on its own query, never on the other events of the batch:
     the index re-ranks every candidate with exact float64 distances, sorted by (distance, id).
+    ``candidates``: ``(ids, distances)`` of at least :func:`match_fetch` neighbours per event from
+    an exact index (:func:`search_candidates`, several voices at once), instead of a query here.
     """
     e = req.z.shape[0]
     if state is None:
@@ -98,7 +147,9 @@ def match_events(corpus: Corpus, scale: str, req: MatchRequest, state: dict | No
     need = np.minimum(req.k + extra, len(s))
     fetch = int(np.max(need))
     q = req.z.astype(np.float32)
-    if getattr(index, "kind", "exact") == "exact":
+    if candidates is not None and candidates[0].shape[1] >= fetch:
+        ids, dist = candidates  # one query for several voices (search_candidates); the same answers
+    elif getattr(index, "kind", "exact") == "exact":
         # Exact answers re-ranked by (distance, id): an event's first `need` neighbours are the
         # same whatever `fetch` its batch asks for.
         res = index.search(q, k=fetch, takes=req.takes)

@@ -57,36 +57,13 @@ from corpus.latent_units import latent_units
 from corpus.quat import slerp
 from corpus.store import Corpus
 from engine.rendering.decode import DECODE_MIN_ROWS, decode_latents, slice_grains
-from engine.rendering.events import (
-    RenderStats,
-    VoiceEvents,
-    VoiceRandom,
-    event_windows,
-    keep_events,
-    match_request,
-)
+from engine.rendering.events import RenderStats, VoiceEvents, VoiceRandom, event_windows, keep_events, match_request
 from engine.rendering.flock import Flock, StageFlock
-from engine.rendering.latent import (
-    LatentContext,
-    VoiceTrajectory,
-    evaluate_source,
-    signal_values,
-)
+from engine.rendering.latent import LatentContext, VoiceTrajectory, evaluate_source, signal_values
 from engine.rendering.mix import BasePose, GrainBatch, MixStream
-from engine.rendering.resolve import chosen_shifts, match_events
-from engine.rendering.scheduler import (
-    SchedulerState,
-    jitter_delays,
-    onsets_at_times,
-    onsets_in_block,
-)
-from engine.rendering.stage import (
-    BODY_RADIUS,
-    DEFAULT_TETHER,
-    PersonalSpace,
-    StagePath,
-    tether_time,
-)
+from engine.rendering.resolve import chosen_shifts, match_events, match_fetch, search_candidates
+from engine.rendering.scheduler import SchedulerState, jitter_delays, onsets_at_times, onsets_in_block
+from engine.rendering.stage import BODY_RADIUS, DEFAULT_TETHER, PersonalSpace, StagePath, tether_time
 from engine.score import program as P
 from engine.score import signals as S
 from engine.score.signals import assign_generators
@@ -702,13 +679,19 @@ class StreamRender:
     def _resolve(self, events: dict[str, VoiceEvents]) -> None:
         stats = self.state.stats
         decode_jobs: dict[str, list[str]] = {}
+        reqs = {}
         for qn, ev in events.items():
             keep_events(ev, ev.gains > 0)  # only events that are heard need frames
             if isinstance(ev.voice.resolve, P.MatchSpec):
                 vs = self.state.voices[qn]
-                req = match_request(self.corpus, ev, lambda p, sig, times, vs=vs, qn=qn: self._ev(vs, qn, p, sig, times))
+                reqs[qn] = match_request(self.corpus, ev, lambda p, sig, times, vs=vs, qn=qn: self._ev(vs, qn, p, sig, times))
+        candidates = self._batched_candidates(events, reqs)
+        for qn, ev in events.items():
+            if isinstance(ev.voice.resolve, P.MatchSpec):
+                vs = self.state.voices[qn]
+                req = reqs[qn]
                 vs.match["keep_frames"] = self._taboo_keep[qn]
-                ids = match_events(self.corpus, ev.voice.scale, req, vs.match)
+                ids = match_events(self.corpus, ev.voice.scale, req, vs.match, candidates.get(qn))
                 shifts = chosen_shifts(req, ids)
                 if self.pause is not None:
                     self.pause()
@@ -737,6 +720,25 @@ class StreamRender:
         if self.keep_events:
             for qn, ev in events.items():
                 self.events.setdefault(qn, []).append(ev)
+
+    def _batched_candidates(self, events: dict, reqs: dict) -> dict:
+        """Neighbours for the match voices of a block that share a scale and ``takes`` (a
+        group's members), from one index query each (resolve.search_candidates): the same
+        answers as a query per voice."""
+        groups: dict = {}
+        for qn, req in reqs.items():
+            if req.z.shape[0]:
+                groups.setdefault((events[qn].voice.scale, None if req.takes is None else tuple(req.takes)),
+                                  []).append(qn)
+        out = {}
+        for (scale, _), qns in groups.items():
+            if len(qns) < 2:
+                continue
+            fetch = max(match_fetch(self.corpus, scale, reqs[q], self.state.voices[q].match) for q in qns)
+            got = search_candidates(self.corpus, scale, [reqs[q] for q in qns], fetch)
+            if got is not None:
+                out.update(zip(qns, got))
+        return out
 
     def _decode(self, model, scale: str, z: np.ndarray):
         least = model.invariant_rows(DECODE_MIN_ROWS) if self.small_decodes else DECODE_MIN_ROWS
