@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import fields as _fields
 from itertools import pairwise
 
@@ -375,3 +376,24 @@ def test_a_formatted_score_renders_the_same_bits(corpus, tmp_path):
         (path,) = write_output(tmp_path / f"{name}.bvh", r.dancers)
         out.append(path.read_bytes())
     assert out[0] == out[1] and len(out[0]) > 1000
+
+
+def _break_lines(text: str, picks: list[int]) -> str:
+    """``text`` with line breaks put after some commas and opening brackets (outside strings)."""
+    parts = re.split(r'("(?:[^"\\\n]|\\.)*")', text)
+    spots = [(i, m.end()) for i in range(0, len(parts), 2) for m in re.finditer(r"[(,]", parts[i])]
+    if not spots:
+        return text
+    chosen = sorted({spots[p % len(spots)] for p in picks}, reverse=True)
+    for i, at in chosen:
+        parts[i] = parts[i][:at] + "\n   " + parts[i][at:]
+    return "".join(parts)
+
+
+@settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@given(scores, st.lists(st.integers(0, 10 ** 6), min_size=1, max_size=6))
+def test_any_layout_of_line_breaks_formats_to_a_fixed_point_of_the_same_tree(tree, picks):
+    text = _break_lines(format_score(tree), picks)
+    once = format_score(parse(text))
+    assert parse(once) == tree, once
+    assert format_score(parse(once)) == once, once
