@@ -361,3 +361,25 @@ def test_on_the_floor_a_group_keeps_together_and_travels_alike(corpus):
 def test_stage_separation_is_not_a_setting_the_personal_space_is():
     errs = errors(HEAD + 'group g 3 {\n  stage separation 1\n  voice v { follow take "61_03" }\n}\n')
     assert len(errs) == 1 and errs[0].startswith("t.gds:5:3: stage separation is not a setting of a group")
+
+
+def test_formations_place_and_turn_the_members():
+    def spots(place: str, n: int = 4):
+        p = check_text(HEAD + f'group g {n} {{\n  place {place}\n  voice v {{ follow take "61_03" }}\n}}\n',
+                       salsa_catalog(), path="t.gds")
+        return (np.array([[s.value for s in d.position] for d in p.dancers]),
+                np.array([d.facing.value for d in p.dancers]))
+
+    xyz, facing = spots("circle radius 2 center (1, -1) facing center")
+    assert np.allclose(xyz, [[1, 0, 1], [3, 0, -1], [1, 0, -3], [-1, 0, -1]])
+    # facing 0 faces +z; each member faces the circle's centre
+    toward = np.stack([np.sin(np.radians(facing)), np.cos(np.radians(facing))], axis=1)
+    assert np.allclose(toward, -(xyz[:, [0, 2]] - [1, -1]) / 2)
+    xyz, facing = spots("line from (-3, 2) to (3, 2) facing out", n=3)
+    assert np.allclose(xyz, [[-3, 0, 2], [0, 0, 2], [3, 0, 2]]) and np.allclose(facing, [-90, 0, 90])
+    a, _ = spots("scatter (-4..4, -3..3)", n=12)
+    b, _ = spots("scatter (-4..4, -3..3)", n=12)
+    d = np.linalg.norm(a[:, None, [0, 2]] - a[None, :, [0, 2]], axis=-1) + np.eye(12) * 9
+    assert np.array_equal(a, b) and d.min() >= 0.6 and np.all(np.abs(a[:, 0]) <= 4) and np.all(np.abs(a[:, 2]) <= 3)
+    xyz, _ = spots("at (0, 0, 0), (1, 0.5, 2)", n=2)
+    assert np.allclose(xyz, [[0, 0, 0], [1, 0.5, 2]])
