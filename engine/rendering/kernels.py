@@ -98,6 +98,11 @@ def csr_matmul(data: np.ndarray, indices: np.ndarray, indptr: np.ndarray, shape:
     indices = np.ascontiguousarray(indices, dtype=itype)
     if len(indptr) != m + 1:
         raise ValueError(f"indptr has {len(indptr)} entries, expected {m + 1}")
+    # What scipy's constructor checks, so that the C loop never reads out of bounds.
+    if indptr[0] != 0 or indptr[-1] != len(indices) or len(data) != len(indices) or (np.diff(indptr) < 0).any():
+        raise ValueError("indptr must rise from 0 to the number of entries, one datum per index")
+    if len(indices) and (indices.min() < 0 or indices.max() >= n):
+        raise ValueError(f"column indices must lie in 0..{n - 1}")
     data = np.asarray(data)
     # Called as scipy's own ``_matmul_multivector`` calls it.
     out = np.zeros((m, dense.shape[1]), dtype=np.result_type(data.dtype, dense.dtype))
