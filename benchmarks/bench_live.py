@@ -246,11 +246,13 @@ def main() -> None:
     if args.burst > 0:
         a, b = int(args.burst_at * res.fps), int((args.burst_at + args.burst_seconds) * res.fps) + 1
         during = clock.compute_times[a:b] * 1e3
+        cpu = clock.cpu_times[a:b] * 1e3  # the loop thread's own work: what the burst itself costs it
         inside = int(np.count_nonzero((missed >= a) & (missed < b + int(res.fps))))
         print(f"  burst             {args.burst:g} msg/s of ch 1 cc 1 for {args.burst_seconds:g} s from "
               f"{args.burst_at:g} s: {inside} missed deadlines from its start to 1 s after its end"
               + (f"; compute per frame during it p50 {np.percentile(during, 50):.3f} ms "
-                 f"p99 {np.percentile(during, 99):.3f} ms" if during.size else ""))
+                 f"p99 {np.percentile(during, 99):.3f} ms (wall), CPU p50 {np.percentile(cpu, 50):.3f} ms "
+                 f"p99 {np.percentile(cpu, 99):.3f} ms" if during.size else ""))
     print(f"  MIDI              {res.counts.summary()}")
     print(f"  OSC               {res.osc_sent} sent, {res.osc_errors} failed, {received[0]} received")
     if hasattr(source, "frames_rerendered"):
