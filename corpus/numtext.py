@@ -23,6 +23,7 @@ __all__ = ["parse_decimal_rows"]
 
 #: The bytes a frame block may hold: separators (space, tab, CR, LF), digits, point, signs.
 _ALLOWED = b" \t\r\n0123456789.+-"
+_MARGIN = b" " * 16
 _U = np.uint64
 _ZEROS = _U(0x3030303030303030)  # eight ASCII '0'
 _ONES = _U(0x0101010101010101)
@@ -118,12 +119,14 @@ def parse_decimal_rows(data: bytes | memoryview, rows: int, cols: int) -> np.nda
     before the point, 7 after; either run may be empty, not both). The values are bit for bit
     ``float()``'s.
     """
-    raw = bytes(data)
-    if rows < 1 or cols < 1 or raw.translate(None, _ALLOWED):
+    if rows < 1 or cols < 1:
+        return None
+    # Separators around the text, so that every word below stays inside the array (one copy).
+    raw = b"".join((_MARGIN, data, _MARGIN))
+    if raw.translate(None, _ALLOWED):
         return None  # a byte no plain decimal has (letters: exponents, nan, inf, junk)
     n = rows * cols
-    # Separators around the text, so that every word below stays inside the array.
-    pad = np.frombuffer(b" " * 16 + raw + b" " * 16, np.uint8)
+    pad = np.frombuffer(raw, np.uint8)
     points = np.flatnonzero(pad == 46)
     if points.size != n:
         return None
