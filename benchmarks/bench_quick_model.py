@@ -1,14 +1,14 @@
 """The quick linear (PCA) models against the default models: fit time and reconstruction error.
 
-    python benchmarks/bench_quick_model.py [--heldout DIR] [--threads 2]
+    python benchmarks/bench_quick_model.py [--heldout BVH_OR_DIR ...] [--every N] [--threads 2]
 
 Fits the quick models (``corpus.store.quick_sources``, what ``gdance corpus build --quick``
 does) on the follow dancer's takes in tests/data/cmu_salsa (the takes the default models were
 trained on), times the fit per scale, and reports the mean joint angle error of encoding and
-decoding (``corpus.evaluate.evaluate_model``, grains at each scale's corpus hop) for the quick
-and the default models, on those takes and on held-out takes (``--heldout``: a folder of BVH
-files of the same skeleton, e.g. the lead dancer's takes; default: none). Prints one JSON
-object.
+decoding (``corpus.evaluate.evaluate_model``, every ``--every``-th grain at each scale's corpus
+hop; the default models with their own encode-time refinement) for the quick and the default
+models, on those takes and on held-out takes (``--heldout``: BVH files of the same skeleton,
+e.g. some of the lead dancer's takes; default: none). Prints one JSON object.
 """
 
 from __future__ import annotations
@@ -19,9 +19,11 @@ import os
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from corpus.evaluate import evaluate_model
+from corpus.grains import Grains
 from corpus.model import load_default_models
 from corpus.store import quick_sources
 from corpus.train import load_takes, take_grains
@@ -31,12 +33,13 @@ DATA = Path(__file__).resolve().parent.parent / "tests" / "data" / "cmu_salsa"
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--heldout", default=None, metavar="DIR", help="BVH files the models never saw")
+    ap.add_argument("--heldout", nargs="+", default=None, metavar="BVH_OR_DIR", help="BVH files the models never saw")
+    ap.add_argument("--every", type=int, default=4, help="evaluate every N-th grain (default 4)")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     takes = load_takes([DATA], 50.0, source_fps=60.0)
-    held = load_takes([args.heldout], 50.0, source_fps=60.0) if args.heldout else []
+    held = load_takes(args.heldout, 50.0, source_fps=60.0) if args.heldout else []
     t0 = time.perf_counter()
     sources = quick_sources([t.features for t in takes], takes[0].motion.skeleton, 50.0)
     fit_s = time.perf_counter() - t0
@@ -46,11 +49,16 @@ def main() -> None:
     for src in sources:
         quick, default = src.model, defaults[src.name]
         length, hop = quick.config.grain_length, quick.config.hop
-        row = {"latent_dim": quick.config.latent_dim, "train_grains": quick.info.get("train_grains")}
+        row = {"latent_dim": quick.config.latent_dim, "train_grains": quick.info.get("train_grains"),
+               "default_refine_steps": default.config.refine_steps}
         for label, group in (("seen", takes), ("heldout", held)):
             if not group:
                 continue
             g = take_grains(group, length, hop)
+            pick = np.arange(0, len(g), args.every)
+            g = Grains(g.rotations[pick], g.root_height[pick], g.root_velocity[pick], g.yaw_rate[pick],
+                       g.starts[pick], g.fps)
+            row[f"{label}_grains"] = int(len(g))
             with torch.no_grad():
                 row[f"{label}_quick_angle_deg"] = round(evaluate_model(quick, g)["angle_error_deg"], 3)
             row[f"{label}_default_angle_deg"] = round(evaluate_model(default, g)["angle_error_deg"], 3)

@@ -87,9 +87,9 @@ def fit_stats(config: ModelConfig, grains: Grains, constant_rotations: np.ndarra
     """Normalization and PCA statistics of training ``grains`` for ``config``.
 
     PCA is exact, in float64: ``solver="eigh"`` is the eigendecomposition of the covariance
-    of the normalized, flattened grains; ``"svd"`` the singular value decomposition of the
-    centred grains themselves (the same components, faster when there are fewer grains than
-    channels x frames). ``constant_rotations`` defaults to the first frame of the first grain.
+    of the normalized, flattened grains; ``"gram"`` the same, or when there are fewer grains
+    than channels x frames the eigendecomposition of the centred grains' Gram matrix (the
+    same components from the smaller matrix). ``constant_rotations`` defaults to the first frame of the first grain.
     """
     x = grain_channels(grains, config.joint_indices).astype(np.float64)
     c = x.shape[-1]
@@ -100,23 +100,26 @@ def fit_stats(config: ModelConfig, grains: Grains, constant_rotations: np.ndarra
     centered = flat - pmean
     dim = centered.shape[1]
     k = min(config.latent_dim, dim)
-    if solver == "svd":
-        # The same components from the data matrix: O(N^2 C L) instead of O((C L)^3), what
-        # makes a linear model of long grains (C L ~ 10^4) fit in seconds from a few
-        # thousand grains.
-        from scipy.linalg import svd
+    if solver == "gram" and len(centered) < dim:
+        # The same components from the grains' Gram matrix (N x N): one matrix product and
+        # the top-k eigenpairs of a small matrix instead of a (C L)^2 covariance, what makes
+        # a linear model of long grains (C L ~ 10^4) fit in seconds from a few thousand grains.
+        from scipy.linalg import eigh
 
-        _, sv, vt = svd(centered, full_matrices=False, lapack_driver="gesdd")
-        k = min(k, len(sv))
-        evals = sv[:k][::-1] ** 2 / max(len(flat) - 1, 1)
-        evecs = vt[:k][::-1].T
-    elif solver == "eigh":
+        gram = centered @ centered.T
+        n = len(gram)
+        k = min(k, n)
+        gvals, u = eigh(gram, subset_by_index=[n - k, n - 1])
+        sv = np.sqrt(np.maximum(gvals, 1e-24))
+        evecs = (centered.T @ u) / sv
+        evals = gvals / max(len(flat) - 1, 1)
+    elif solver in ("eigh", "gram"):
         cov = centered.T @ centered / max(len(flat) - 1, 1)
         from scipy.linalg import eigh  # only the top-k eigenpairs: much faster for long grains
 
         evals, evecs = eigh(cov, subset_by_index=[dim - k, dim - 1])
     else:
-        raise ValueError(f"unknown PCA solver {solver!r}; use 'eigh' or 'svd'")
+        raise ValueError(f"unknown PCA solver {solver!r}; use 'eigh' or 'gram'")
     order = np.argsort(evals)[::-1]
     comps = evecs[:, order].T
     # Deterministic sign: the largest-magnitude entry of each component is positive.

@@ -98,7 +98,7 @@ def quick_sources(features: Sequence["Features"], skeleton: "Skeleton", fps: flo
             grains = Grains(grains.rotations[pick], grains.root_height[pick], grains.root_velocity[pick],
                             grains.yaw_rate[pick], grains.starts[pick], grains.fps)
         cfg = cfg.replace(latent_dim=max(1, min(int(cfg.latent_dim), len(grains) - 1)))
-        model = GrainModel.from_training_grains(cfg, skeleton, grains, solver="svd")
+        model = GrainModel.from_training_grains(cfg, skeleton, grains, solver="gram")
         model.info = {"kind": "pca", "train_grains": int(len(grains))}  # no time: same input, same bytes
         out.append(ScaleSource(model, hop=hops.get(str(cfg.name))))
     if not out:
