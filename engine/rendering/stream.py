@@ -57,13 +57,36 @@ from corpus.latent_units import latent_units
 from corpus.quat import slerp
 from corpus.store import Corpus
 from engine.rendering.decode import DECODE_MIN_ROWS, decode_latents, slice_grains
-from engine.rendering.events import RenderStats, VoiceEvents, VoiceRandom, event_windows, keep_events, match_request
+from engine.rendering.events import (
+    RenderStats,
+    VoiceEvents,
+    VoiceRandom,
+    event_windows,
+    keep_events,
+    match_request,
+)
 from engine.rendering.flock import Flock, StageFlock
-from engine.rendering.latent import LatentContext, VoiceTrajectory, evaluate_source, signal_values
+from engine.rendering.latent import (
+    LatentContext,
+    VoiceTrajectory,
+    evaluate_source,
+    signal_values,
+)
 from engine.rendering.mix import BasePose, GrainBatch, MixStream
 from engine.rendering.resolve import chosen_shifts, match_events, match_fetch, search_candidates
-from engine.rendering.scheduler import SchedulerState, jitter_delays, onsets_at_times, onsets_in_block
-from engine.rendering.stage import BODY_RADIUS, DEFAULT_TETHER, PersonalSpace, StagePath, tether_time
+from engine.rendering.scheduler import (
+    SchedulerState,
+    jitter_delays,
+    onsets_at_times,
+    onsets_in_block,
+)
+from engine.rendering.stage import (
+    BODY_RADIUS,
+    DEFAULT_TETHER,
+    PersonalSpace,
+    StagePath,
+    tether_time,
+)
 from engine.score import program as P
 from engine.score import signals as S
 from engine.score.signals import assign_generators
