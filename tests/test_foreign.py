@@ -286,3 +286,22 @@ def test_foreign_file_to_blender_through_the_command_line(gdance_cmd, blender_ex
     # It dances: the hands move, at speeds a person reaches (under 10 heights/s).
     speed = np.linalg.norm(np.diff(view.heads, axis=0), axis=-1) * 50 / height
     assert 0.05 < np.median(speed.max(axis=0)) and speed.max() < 10
+
+
+def test_train_pca_preset_and_corpus_add_agree_on_the_foreign_skeleton(gdance_cmd, tmp_path):
+    from corpus.model import load_model
+    from corpus.store import read_catalog
+
+    rooted = tmp_path / "mine.bvh"
+    _run(gdance_cmd + ["convert", str(FOREIGN), str(rooted), "--root", "Hips", "--rotation-only"])
+    trained = _run(gdance_cmd + ["train", str(rooted), "--preset", "pca8", "-o", str(tmp_path / "m8.safetensors")])
+    assert "turned upright" in trained.stderr  # train reads the take as a build does
+    model = load_model(tmp_path / "m8.safetensors")
+    assert model.config.kind == "pca" and model.info["best_val_angle_error_deg"] < 10
+    corpus = tmp_path / "mine.h5"
+    _run(gdance_cmd + ["corpus", "build", str(rooted), "-o", str(corpus), "--model", str(tmp_path / "m8.safetensors")])
+    # Another take of the same skeleton (frames 20.. of it) gets the same upright rest pose.
+    second = tmp_path / "mine_b.bvh"
+    _run(gdance_cmd + ["convert", str(rooted), str(second), "--trim-start", "20"])
+    _run(gdance_cmd + ["corpus", "add", str(corpus), str(second)])
+    assert sorted(read_catalog(corpus).takes) == ["mine", "mine_b"]
