@@ -203,6 +203,9 @@ def main() -> None:
     disp = Dispatcher()
     disp.map("/gdance/frame", lambda *a: received.__setitem__(0, received[0] + 1))
     server = ThreadingOSCUDPServer(("127.0.0.1", 0), disp)
+    # socketserver reads at most 8,192 bytes of a datagram unless told otherwise; a frame of six
+    # or more dancers is larger (1.6 KB each), so the counter would see none of them.
+    server.max_packet_size = 65507
     threading.Thread(target=server.serve_forever, daemon=True).start()
 
     stop = threading.Event()
