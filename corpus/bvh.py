@@ -22,6 +22,7 @@ float32 and Euler angles that are continuous along time (see
 
 from __future__ import annotations
 
+import functools
 import io
 import math
 import os
@@ -727,9 +728,82 @@ def _format_rows(v: np.ndarray, decimals: int, nint: int) -> bytes:
         return b"".join(pool.map(work, spans))
 
 
+_PIECE = {1: np.uint8, 2: np.uint16, 4: np.uint32}
+
+
+@functools.lru_cache(maxsize=None)
+def _piece_tables(nint: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The three byte tables of :func:`_format_block_tables` for fields of ``nint`` integer
+    digits and 6 decimals, each entry one piece of a field read as an unsigned integer:
+
+    - heads, index ``neg * 10**(nint-1) + ip // 10``: separator, sign and the integer digits
+      but the last, right-aligned (``nint + 1`` bytes; ``nint`` bytes, without the separator,
+      where ``nint + 1`` is not 1, 2 or 4 bytes);
+    - mids, index ``(ip % 10) * 100 + fp // 10000``: last integer digit, point, 2 decimals;
+    - tails, index ``fp % 10000``: the last 4 decimals.
+    """
+    def table(strings: list[str]) -> np.ndarray:
+        w = len(strings[0])
+        b = np.frombuffer("".join(strings).encode("ascii"), np.uint8).reshape(-1, w)
+        return np.ascontiguousarray(b).view(_PIECE[w]).reshape(-1)
+
+    q = 10 ** (nint - 1)
+    heads = [" " + (("-" if neg else "") + (str(i) if i else "")).rjust(nint) for neg in (0, 1) for i in range(q)]
+    if nint + 1 not in _PIECE:
+        heads = [h[1:] for h in heads]
+    return (table(heads), table([f"{d}.{i:02d}" for d in range(10) for i in range(100)]),
+            table([f"{i:04d}" for i in range(10000)]))
+
+
 def _format_block(v: np.ndarray, decimals: int, nint: int) -> bytes:
     """Rows ``v (F, C)`` as fixed-width text: fields of separator, sign, ``nint`` integer
-    digits, point and ``decimals`` digits, built digit position by digit position (each a
+    digits, point and ``decimals`` digits; lines without the first field's separator, each
+    ending with a space. :func:`_format_block_tables` where it applies (6 decimals, up to 4
+    integer digits: every BVH a render writes), else :func:`_format_block_digits`; both give
+    the same bytes."""
+    if decimals == 6 and 1 <= nint <= 4 and v.shape[1]:
+        return _format_block_tables(v, nint)
+    return _format_block_digits(v, decimals, nint)
+
+
+def _format_block_tables(v: np.ndarray, nint: int) -> bytes:
+    """:func:`_format_block` with 6 decimals and ``nint <= 4``: each field is three pieces of
+    1 to 4 bytes looked up in :func:`_piece_tables` and stored as integers straight into the
+    lines (about 2x faster than computing digit by digit: a lookup of 4 bytes costs about what
+    one digit's division does)."""
+    f, c = v.shape
+    mag = np.rint(np.abs(v) * 1_000_000).astype(np.int64)
+    neg = (v < 0) & (mag > 0)
+    ip64, fp64 = np.divmod(mag, 1_000_000)
+    ip, fp = ip64.astype(np.int32), fp64.astype(np.int32)  # int32 arithmetic is twice as fast
+    heads, mids, tails = _piece_tables(nint)
+    top, last = np.divmod(ip, 10)
+    one = neg & (top == 0)  # a negative value of one integer digit: its sign is left of that digit
+    top += (neg & ~one) * np.int32(10 ** (nint - 1))
+    hi, lo = np.divmod(fp, 10000)
+    width = nint + 9
+    line = c * width + 1
+    # Row r's fields fill flat[r*line : r*line + c*width], its closing space follows; the
+    # first field's separator is overwritten by the previous line's newline and the text
+    # starts one byte in.
+    flat = np.empty(f * line + 1, dtype=np.uint8)
+    rows = flat[: f * line].reshape(f, line)
+    fields = rows[:, : c * width].reshape(f, c, width)
+    hw = heads.dtype.itemsize
+    fields[:, :, nint + 1 - hw: nint + 1].view(heads.dtype)[..., 0] = heads[top]
+    if hw == nint:
+        fields[:, :, 0] = ord(" ")
+    fields[:, :, nint + 1: nint + 5].view(np.uint32)[..., 0] = mids[last * 100 + hi]
+    fields[:, :, nint + 5:].view(np.uint32)[..., 0] = tails[lo]
+    fields[:, :, nint][one] = ord("-")
+    rows[:, -1] = ord(" ")
+    rows[1:, 0] = ord("\n")
+    flat[-1] = ord("\n")
+    return flat[1:].tobytes()
+
+
+def _format_block_digits(v: np.ndarray, decimals: int, nint: int) -> bytes:
+    """:func:`_format_block` for any field: built digit position by digit position (each a
     contiguous row of ``cols``) and transposed into place once at the end."""
     f, c = v.shape
     scale = 10 ** decimals

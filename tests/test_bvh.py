@@ -444,6 +444,27 @@ def test_fixed_point_writer_matches_percent_formatting():
     assert "-0.000000" not in text and all(line.endswith(" ") for line in text.splitlines())
 
 
+@pytest.mark.parametrize("nint", [1, 2, 3, 4])
+def test_fixed_point_text_is_the_same_for_every_field_width(nint):
+    # the writer looks fields up in byte tables (up to 4 integer digits); the digit-by-digit
+    # formatter, which wider fields use, must give the same text, and both the values
+    from corpus.bvh import _format_block_digits, format_fixed
+
+    rng = np.random.default_rng(nint)
+    top = 10.0 ** nint - 1e-3
+    v = rng.normal(0, 10.0 ** rng.uniform(-7, nint, (40, 1)), (40, 13))
+    v[rng.random(v.shape) < 0.1] = 0.0
+    v.ravel()[:12] = [-4e-7, 4e-7, -5e-7, 5e-7, -9.9999996, 9.9999994, -0.5, -1.0, top, -top, -0.0, 1e-6]
+    v = np.clip(v, -top, top)
+    text = format_fixed(v)
+    assert text == _format_block_digits(v, 6, nint).decode("ascii")
+    lines = text.splitlines()
+    assert len({len(line) for line in lines}) == 1 and len(lines[0]) == 13 * (nint + 9)  # one width: the largest's
+    back = np.array(text.split(), dtype=np.float64).reshape(v.shape)
+    assert np.abs(back - v).max() <= 5e-7 + 1e-12
+    assert "-0.000000" not in text and all(line.endswith(" ") for line in lines)
+
+
 def test_a_file_written_block_by_block_has_the_bytes_of_one_write(tmp_path, salsa_take):
     from corpus.bvh import BVHWriter, format_bvh_bytes
 
