@@ -302,3 +302,111 @@ def test_the_sheet_shows_the_stage_from_above_so_travel_is_seen(tmp_path):
         cols = np.flatnonzero((np.abs(strip - blue).sum(axis=-1) < 60).any(axis=0))
         spans[name] = (cols.max() - cols.min()) / rgb.shape[1] if cols.size else 0.0
     assert spans["travel"] > 0.5 and spans["still"] < 0.1, spans
+
+
+# --- ensembles --------------------------------------------------------------------------------
+ENSEMBLE = """corpus default
+fps 25
+duration 4s
+seed 3
+scale 8
+root in place
+
+dancer lead at (0, 0, 0) {
+  voice v { follow take "61_10" 0s..19s loop }
+}
+
+group chorus 15 {
+  place grid 5 spacing 1.6 center (0, -3)
+  around lead.v
+  unison
+  density 10/s
+  voice v { resolve match k=4 }
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def ensemble() -> Motion:
+    """Sixteen dancers (a lead and a chorus of 15 in a 5 x 3 grid behind it), 4 s at 25 fps."""
+    import engine
+    from engine.rendering.output import combine_dancers
+
+    m = combine_dancers(engine.render(ENSEMBLE))
+    return Motion(m.skeleton, m.fps, m.root_positions, m.rotations, m.translations, name="ens")
+
+
+def hex_rgb(c: str) -> np.ndarray:
+    return np.array([int(c[i:i + 2], 16) for i in (1, 3, 5)])
+
+
+def test_sixteen_dancers_get_sixteen_distinct_colours():
+    colours = [figures.dancer_color(k) for k in range(16)]
+    assert len(set(colours)) == 16
+    rgb = np.array([hex_rgb(c) for c in colours])
+    gaps = np.abs(rgb[:, None] - rgb[None]).sum(-1)[~np.eye(16, dtype=bool)]
+    assert gaps.min() > 60  # far apart in RGB, not shades of one another
+    assert colours[:6] == list(figures.DANCER_COLORS[:6])  # a duet's colours are the ones it always had
+
+
+def test_the_ensemble_sheet_shows_every_dancer_as_a_disc_at_its_spot_on_the_stage(ensemble, tmp_path):
+    """In the top view under the poses each of the 16 dancers is a disc of its own colour, at
+    the place the render put its hips, and the discs are large enough to read."""
+    out = tmp_path / "ens.png"
+    pv.preview(ensemble, out, every=25)
+    rgb = np.asarray(Image.open(out).convert("RGB")).astype(int)
+    dancers = figures.find_dancers(ensemble.skeleton, ensemble.name)
+    assert len(dancers) == 16
+    pos = __import__("corpus.fk", fromlist=["fk_motion"]).fk_motion(ensemble)[0]
+    hips = np.array([pos[d.joints[0]][[0, 2]] for d in dancers])  # (16, 2) x, z at the first moment
+    found = []
+    for k in range(16):
+        near = np.abs(rgb - hex_rgb(figures.dancer_color(k))).sum(-1) < 12
+        near[: rgb.shape[0] // 2] = False  # the top view is the lower part of the sheet
+        ys, xs = np.nonzero(near)
+        assert ys.size > 150, f"dancer {k} has no disc ({ys.size} px)"  # a disc of radius ~9 px
+        found.append((np.median(xs), np.median(ys)))
+    found = np.array(found)
+    # Sheet x grows with world x, sheet y with world z (z drawn downwards): the discs keep the
+    # order and proportions of the stage.
+    for axis in (0, 1):
+        r = np.corrcoef(found[:, axis], hips[:, axis])[0, 1]
+        assert r > 0.97, (axis, r)
+    gaps = np.linalg.norm(found[:, None] - found[None], axis=-1)[~np.eye(16, dtype=bool)]
+    assert gaps.min() > 40  # pixels between the closest two: none overlaps another
+    again = tmp_path / "again.png"
+    pv.preview(ensemble, again, every=25)
+    assert again.read_bytes() == out.read_bytes()
+
+
+def test_the_legend_names_every_dancer_of_an_ensemble_on_more_lines(ensemble, tmp_path):
+    """No "+ N more": the legend of 16 dancers wraps onto a second line of the sheet and of the
+    video, and every dancer's colour is in the legend band."""
+    fig, cv, _ = canvas.new_figure(1600, 200)
+    labels = canvas.draw_legend(fig, cv, figures.find_dancers(ensemble.skeleton), 12, 190, 11.0, title="ens")
+    texts = [t.get_text() for t in labels]
+    assert not any("more" in t for t in texts)
+    assert [t.split(" ", 1)[1] for t in texts[1:]] == ["lead"] + [f"chorus_{i}" for i in range(1, 16)]
+    assert canvas.legend_lines(labels, 11.0) >= 2
+    out = tmp_path / "ens.mp4"
+    pv.preview(ensemble, out, end=0.4, progress=False)
+    frame = decode(out)[0].astype(int)
+    band = frame[: int(frame.shape[0] * 0.2)]
+    for k in range(16):
+        c = hex_rgb(figures.dancer_color(k))
+        assert (np.abs(band - c).sum(-1) < 40).sum() > 20, f"dancer {k} missing from the legend"
+    rows = np.nonzero(figure_mask(band).any(axis=1))[0]
+    assert rows.max() - rows.min() > 25  # two lines of names, not one
+
+
+def test_the_ensemble_video_frames_every_dancer_and_a_gif_keeps_their_colours(ensemble, tmp_path):
+    mp4, gif = tmp_path / "ens.mp4", tmp_path / "ens.gif"
+    pv.preview(ensemble, mp4, end=0.4, progress=False)
+    pv.preview(ensemble, gif, end=0.2, progress=False)
+    frame = decode(mp4)[0]
+    assert not touches_border(figure_mask(frame))
+    g = np.asarray(Image.open(gif).convert("RGB")).astype(int)
+    stage = g[int(g.shape[0] * 0.2):]
+    for k in range(16):
+        c = hex_rgb(figures.dancer_color(k))
+        assert (np.abs(stage - c).sum(-1) == 0).sum() > 10, f"dancer {k}'s colour is lost in the GIF"

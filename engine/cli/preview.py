@@ -26,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="pixels (default 16:9 of the width for videos; what the rows need for PNG)")
     p.add_argument("--every", type=int, default=None, metavar="N",
                    help="PNG: a pose every N frames of the motion (default: about 24 poses)")
-    p.add_argument("--columns", type=int, default=8, help="PNG: poses per row (default 8)")
+    p.add_argument("--columns", type=int, default=None,
+                   help="PNG: poses per row (default 8; for an ensemble, as many as keep each body 110 px tall)")
     p.add_argument("--azimuth", type=float, default=None,
                    help="view angle about the vertical in degrees, 0 = from +Z (default 20)")
     p.add_argument("--elevation", type=float, default=None,

@@ -15,7 +15,6 @@ from corpus.fk import figure_height
 from corpus.motion import Motion, Skeleton
 from engine.views.figures import (
     BACKGROUND,
-    DANCER_COLORS,
     DEFAULT_SIZE,
     DPI,
     FORMATS,
@@ -23,6 +22,7 @@ from engine.views.figures import (
     SHADOW_COLOR,
     TEXT_COLOR,
     Dancer,
+    dancer_color,
     figure_points,
     find_dancers,
     nice_step,
@@ -31,7 +31,7 @@ from engine.views.figures import (
     stick_figure,
 )
 
-__all__ = ["check_angles", "DancerTrack", "PreviewResult", "TextStamp", "canvas_rgba", "dancer_tracks", "draw_legend", "floor_grid", "frame_range", "ink_top", "new_figure", "output_format", "output_size", "stroke_artists"]
+__all__ = ["check_angles", "DancerTrack", "PreviewResult", "TextStamp", "canvas_rgba", "dancer_tracks", "draw_legend", "floor_grid", "frame_range", "ink_top", "legend_line_height", "legend_lines", "measure_legend", "new_figure", "output_format", "output_size", "stroke_artists"]
 
 
 @dataclass(frozen=True)
@@ -118,32 +118,57 @@ def _pixels():
     return IdentityTransform()
 
 
-def draw_legend(fig, canvas, dancers: list[Dancer], x_px: float, y_px: float, size: float, title: str = "") -> list:
-    """Title then the dancers' names in their colours, in a row from pixel (x, y) (top-left
-    of the first item); names that do not fit the canvas's width (a large ensemble) are
-    counted in a last item, ``+ N more``. Returns the Text artists."""
+def legend_line_height(size: float) -> float:
+    """Pixels from one legend line's top to the next for a font of ``size`` points."""
+    return 1.55 * size * DPI / 72
+
+
+def draw_legend(fig, canvas, dancers: list[Dancer], x_px: float, y_px: float, size: float, title: str = "",
+                right_px: float | None = None) -> list:
+    """Title then the dancers' names in their colours, in rows from pixel (x, y) (top-left
+    of the first item, pixels from the bottom-left corner). A name that does not fit before
+    ``right_px`` (default the canvas's width less a small margin) starts a new line under the
+    first name, so a large ensemble is named in full over several lines. Returns the Text
+    artists; :func:`legend_lines` counts the lines they take."""
     renderer = canvas.get_renderer()
-    x = x_px
-    items = ([(title, TEXT_COLOR, "normal")] if title else []) + [
-        ("\u25cf " + d.name, DANCER_COLORS[k % len(DANCER_COLORS)], "bold") for k, d in enumerate(dancers)]
-    limit = fig.bbox.width - 0.5 * size * DPI / 72
-    probe = fig.text(0, 0, f"+ {len(items)} more", transform=_pixels(), fontsize=size)
-    reserve = probe.get_window_extent(renderer).width + 1.2 * size * DPI / 72
-    probe.remove()
+    gap = 1.2 * size * DPI / 72
+    limit = (fig.bbox.width - 0.5 * size * DPI / 72) if right_px is None else float(right_px)
+    line_h = legend_line_height(size)
+    x, y = x_px, y_px
+    indent = x_px
     out = []
-    for i, (text, color, weight) in enumerate(items):
-        t = fig.text(x, y_px, text, transform=_pixels(), color=color, fontsize=size, fontweight=weight,
-                     va="top", ha="left", zorder=10)
+    if title:
+        t = fig.text(x, y, title, transform=_pixels(), color=TEXT_COLOR, fontsize=size, va="top", ha="left", zorder=10)
+        x += t.get_window_extent(renderer).width + gap
+        # Later lines line up under the first name, unless the title takes most of the width.
+        indent = x if x - x_px < 0.4 * (limit - x_px) else x_px
+        out.append(t)
+    for k, d in enumerate(dancers):
+        t = fig.text(x, y, "\u25cf " + d.name, transform=_pixels(), color=dancer_color(k), fontsize=size,
+                     fontweight="bold", va="top", ha="left", zorder=10)
         width = t.get_window_extent(renderer).width
-        if i > 0 and x + width + (reserve if i < len(items) - 1 else 0.0) > limit:
-            t.remove()
-            more = len(items) - i
-            out.append(fig.text(x, y_px, f"+ {more} more", transform=_pixels(), color=TEXT_COLOR, fontsize=size,
-                                va="top", ha="left", zorder=10))
-            break
-        x += width + 1.2 * size * DPI / 72
+        if x + width > limit and x > indent:  # the next line (a name wider than a line stays on its own)
+            x, y = indent, y - line_h
+            t.set_position((x, y))
+        x += width + gap
         out.append(t)
     return out
+
+
+def legend_lines(labels: list, size: float) -> int:
+    """How many lines the legend ``labels`` (from :func:`draw_legend`) take."""
+    if not labels:
+        return 0
+    ys = [t.get_position()[1] for t in labels]
+    return int(round((max(ys) - min(ys)) / legend_line_height(size))) + 1
+
+
+def measure_legend(width: int, dancers: list[Dancer], x_px: float, size: float, title: str = "",
+                   right_px: float | None = None) -> int:
+    """Lines the legend of ``dancers`` takes on a canvas ``width`` pixels wide (drawn on a
+    throwaway canvas, so a layout can make room before its own figure exists)."""
+    fig, canvas, _ = new_figure(width, 100)
+    return legend_lines(draw_legend(fig, canvas, dancers, x_px, 90, size, title, right_px), size)
 
 
 def ink_top(rgba: np.ndarray) -> int:
@@ -268,7 +293,7 @@ def stroke_artists(ax, tracks: list[DancerTrack], f: int, lw: float) -> list[tup
 
     out = []
     for k, t in enumerate(tracks):
-        color = DANCER_COLORS[k % len(DANCER_COLORS)]
+        color = dancer_color(k)
         style = dict(solid_capstyle="round", solid_joinstyle="round")
         sh = Line2D(t.shadow[f, :, 0], t.shadow[f, :, 1], color=SHADOW_COLOR, lw=lw, zorder=2, **style)
         bo = Line2D(t.bones[f, :, 0], t.bones[f, :, 1], color=color, lw=lw, zorder=4 + 2 * k, **style)

@@ -19,11 +19,15 @@ import numpy as np
 from corpus.fk import end_site_positions, forward_kinematics
 from corpus.motion import Motion, Skeleton
 
-__all__ = ["BACKGROUND", "DANCER_COLORS", "DEFAULT_AZIMUTH", "DEFAULT_ELEVATION", "DEFAULT_SIZE", "DIVIDER_COLOR", "DPI", "Dancer", "FORMATS", "GRID_COLOR", "HEAD_RADIUS", "SHADOW_COLOR", "TEXT_COLOR", "bone_segments", "figure_points", "find_dancers", "frame_camera", "nice_step", "polylines", "project", "screen_axes", "stick_figure"]
+__all__ = ["BACKGROUND", "DANCER_COLORS", "dancer_color", "DEFAULT_AZIMUTH", "DEFAULT_ELEVATION", "DEFAULT_SIZE", "DIVIDER_COLOR", "DPI", "Dancer", "FORMATS", "GRID_COLOR", "HEAD_RADIUS", "SHADOW_COLOR", "TEXT_COLOR", "bone_segments", "figure_points", "find_dancers", "frame_camera", "nice_step", "polylines", "project", "screen_axes", "stick_figure"]
 
 
-#: One colour per dancer, in order (repeats after six): blue, red, green, orange, purple, teal.
-DANCER_COLORS = ("#1f5fa8", "#d1344b", "#23935a", "#e07b12", "#7a4cb3", "#138d9c")
+#: One colour per dancer, in order: blue, red, green, orange, purple, teal (a duet's two come
+#: first), then fourteen more for ensembles, chosen so that any two of the twenty differ by
+#: at least 21 in CIELAB (delta E 1976); the twenty-first dancer takes the first colour again.
+DANCER_COLORS = ("#1f5fa8", "#d1344b", "#23935a", "#e07b12", "#7a4cb3", "#138d9c",
+                 "#8c564b", "#e377c2", "#9a9a1a", "#0b2f6b", "#7d1128", "#5fb4e8", "#e8b400",
+                 "#6cc24a", "#c77dff", "#ff7f66", "#0f5c3a", "#4d4d4d", "#3b3bd6", "#2bc4b4")
 BACKGROUND = "#ffffff"
 GRID_COLOR = "#dedede"
 SHADOW_COLOR = "#d2d2d2"
@@ -35,6 +39,11 @@ HEAD_RADIUS = 0.06  # head circle radius, in body heights
 DEFAULT_SIZE = {"mp4": (960, 540), "gif": (640, 360), "png": (1600, None)}
 FORMATS = {".mp4": "mp4", ".gif": "gif", ".png": "png"}
 DPI = 100
+
+
+def dancer_color(k: int) -> str:
+    """The colour of the ``k``-th dancer (0-based) of a file: ``DANCER_COLORS`` in order."""
+    return DANCER_COLORS[k % len(DANCER_COLORS)]
 
 
 @dataclass(frozen=True)

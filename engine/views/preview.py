@@ -15,7 +15,7 @@ from engine.views.video import render_video
 __all__ = ["preview", "render_video", "render_contact_sheet", "PreviewResult", "output_format"]
 
 
-def preview(motion: Motion, path: str | os.PathLike, *, every: int | None = None, columns: int = 8,
+def preview(motion: Motion, path: str | os.PathLike, *, every: int | None = None, columns: int | None = None,
             progress: bool = True, **view) -> PreviewResult:
     """Render ``motion`` to ``path``: a video for ``.mp4``/``.gif``, a contact sheet for
     ``.png``. ``view`` holds the options both share (``fps`` is for videos only): see

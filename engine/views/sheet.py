@@ -18,6 +18,8 @@ from engine.views.canvas import (
     dancer_tracks,
     draw_legend,
     frame_range,
+    legend_line_height,
+    measure_legend,
     new_figure,
     output_format,
     output_size,
@@ -31,6 +33,7 @@ from engine.views.figures import (
     GRID_COLOR,
     HEAD_RADIUS,
     TEXT_COLOR,
+    dancer_color,
     polylines,
 )
 
@@ -42,7 +45,7 @@ def render_contact_sheet(
     path: str | os.PathLike,
     *,
     every: int | None = None,
-    columns: int = 8,
+    columns: int | None = None,
     start: float | None = None,
     end: float | None = None,
     width: int | None = None,
@@ -63,7 +66,9 @@ def render_contact_sheet(
     ----------
     every : frames between poses (of the motion's frame rate); default so that about 24
         poses cover the range.
-    columns : poses per row (default 8; fewer if there are fewer poses).
+    columns : poses per row; default 8, and for an ensemble (three dancers or more) as many
+        as keep each body at least ``ENSEMBLE_BODY_PX`` pixels tall (at least 2); never more
+        than there are poses.
     start, end : seconds, both included.
     width : image width in pixels (default 1600). height: default what the rows need; if
         given, the poses are scaled to fit it.
@@ -81,7 +86,7 @@ def render_contact_sheet(
         every = max(1, math.ceil((i1 - i0) / 24))
     if every < 1:
         raise GdanceError(f"--every must be at least 1 frame, got {every}")
-    if columns < 1:
+    if columns is not None and columns < 1:
         raise GdanceError(f"--columns must be at least 1, got {columns}")
     idx = np.arange(i0, i1, every)
     if idx.size > 1000:
@@ -97,20 +102,31 @@ def render_contact_sheet(
     top, bottom = float(hi[:, 1].max()) + pad, float(lo[:, 1].min()) - pad - label_h
     row_h = top - bottom
     s = idx.size
+    margin = 0.15 * fig_h
+    if columns is None:
+        columns = 8
+        if len(dancers) >= 3:  # an ensemble's cell is as wide as the group: fewer, larger cells
+            fit = ((w - 2) * fig_h / ENSEMBLE_BODY_PX - 2 * margin) / cell_w
+            columns = int(np.clip(math.floor(fit), 2, 8))
     cols = min(columns, s)
     rows = math.ceil(s / cols)
     # Layout in world units: cell (r, c) spans x in [c, c + 1] * cell_w and y in
     # [-(r + 1), -r] * row_h; every pose is shifted into its cell.
-    margin = 0.15 * fig_h
     title_px = 40.0
     content_w = cols * cell_w + 2 * margin
     content_h = rows * row_h + 2 * margin
-    hips = _hip_paths(motion, dancers, i0, i1) if stage else None
+    floor = _hip_paths(motion, dancers, i0, i1) if stage else None
+    hips, facing = (None, None) if floor is None else floor
+    px = (w - 2) / content_w  # pixels per world unit
+    legend_font = 11.0
+    title = (f"{motion.name + '   ' if motion.name and len(dancers) > 1 else ''}every {every} frames "
+             f"({every / motion.fps:.2f} s), {idx[0] / motion.fps:.2f}-{idx[-1] / motion.fps:.2f} s")
+    # A legend of many dancers wraps onto more lines; the band above the rows grows with it.
+    title_px += (measure_legend(w, dancers, 12, legend_font, title) - 1) * legend_line_height(legend_font)
     strip = None
     if hips is not None:
-        strip = _stage_layout(hips, cols * cell_w, row_h, fig_h)
+        strip = _stage_layout(hips, cols * cell_w, row_h, fig_h, px)
         content_h += strip["height"] + strip["gap"]
-    px = (w - 2) / content_w  # pixels per world unit
     if h is None:
         h = int(math.ceil(content_h * px + title_px))
         if h > 20000:
@@ -159,10 +175,9 @@ def render_contact_sheet(
                 f"{idx[k] / motion.fps:.2f} s", color=TEXT_COLOR, fontsize=font, ha="center", va="center",
                 zorder=10)
     if strip is not None:
-        _draw_stage(ax, strip, hips, idx - i0, -rows * row_h - strip["gap"], [d.name for d in dancers], font, lw)
-    title = (f"{motion.name + '   ' if motion.name and len(dancers) > 1 else ''}every {every} frames "
-             f"({every / motion.fps:.2f} s), {idx[0] / motion.fps:.2f}-{idx[-1] / motion.fps:.2f} s")
-    draw_legend(fig, canvas, dancers, 12, h - 10, 11.0, title=title)
+        _draw_stage(ax, strip, hips, facing, idx - i0, -rows * row_h - strip["gap"], [d.name for d in dancers],
+                    font, lw, px)
+    draw_legend(fig, canvas, dancers, 12, h - 10, legend_font, title=title)
     canvas.draw()
     rgb = canvas_rgba(canvas, w, h)[..., :3]
 
@@ -175,34 +190,68 @@ def render_contact_sheet(
     return PreviewResult(Path(path), "png", w, h, int(s), None)
 
 
-def _hip_paths(motion: Motion, dancers, i0: int, i1: int) -> np.ndarray | None:
-    """``(D, F, 2)`` every dancer's hip (its root joint) on the floor plane, (x, z), frames i0..i1-1."""
+#: The top view of an ensemble (three dancers or more) is scaled so that the two dancers that
+#: stand closest at the first moment are at least this many pixels apart, and is at least
+#: ENSEMBLE_STAGE_MIN_PX tall (at most ENSEMBLE_STAGE_MAX_PX), so every disc and label reads.
+ENSEMBLE_STAGE_SPACING_PX = 64.0
+#: With the default ``columns``, an ensemble's poses get as many columns as keep a body this
+#: many pixels tall.
+ENSEMBLE_BODY_PX = 110.0
+ENSEMBLE_STAGE_MIN_PX = 340.0
+ENSEMBLE_STAGE_MAX_PX = 900.0
+
+
+def _hip_paths(motion: Motion, dancers, i0: int, i1: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(D, F, 2)`` every dancer's hip (its root joint) on the floor plane, (x, z), frames
+    i0..i1-1, and ``(D, F, 2)`` the unit direction it faces there (its root's +Z on the floor)."""
+    from corpus import quat
     from corpus.fk import forward_kinematics
 
     clip = motion.slice(i0, i1)
     t = clip.translations if clip.translations is not None else clip.skeleton.offsets
-    pos, _ = forward_kinematics(clip.skeleton.parents, clip.rotations, t, clip.root_positions)
+    pos, world = forward_kinematics(clip.skeleton.parents, clip.rotations, t, clip.root_positions)
     if not dancers:
         return None
-    return np.stack([pos[:, d.joints[0]][:, [0, 2]] for d in dancers]).astype(np.float64)
+    roots = np.array([d.joints[0] for d in dancers])
+    hips = pos[:, roots][..., [0, 2]].transpose(1, 0, 2).astype(np.float64)
+    fwd = quat.rotate(world[:, roots], np.array([0.0, 0.0, 1.0], dtype=world.dtype))[..., [0, 2]]
+    fwd = fwd.transpose(1, 0, 2).astype(np.float64)
+    norm = np.linalg.norm(fwd, axis=-1, keepdims=True)
+    fwd = np.where(norm > 1e-6, fwd / np.maximum(norm, 1e-12), np.array([0.0, 1.0]))
+    return hips, fwd
 
 
-def _stage_layout(hips: np.ndarray, width: float, row_h: float, fig_h: float) -> dict:
-    """Where the top view goes: a box ``width`` wide under the rows, scaled to the paths."""
+def _stage_layout(hips: np.ndarray, width: float, row_h: float, fig_h: float, px: float) -> dict:
+    """Where the top view goes: a box ``width`` wide under the rows, scaled to the paths
+    (sheet world units; ``px`` pixels per unit). For three dancers or more the box is sized
+    so they read one by one (see ``ENSEMBLE_STAGE_SPACING_PX``)."""
     lo, hi = hips.reshape(-1, 2).min(axis=0), hips.reshape(-1, 2).max(axis=0)
     pad = 0.5 * fig_h
+    ensemble = hips.shape[0] >= 3
+    if ensemble:
+        pad = max(pad, 0.9 * fig_h)  # room for the name labels under the outer discs
     lo, hi = lo - pad, hi + pad
-    span = hi - lo
+    span = np.maximum(hi - lo, 1e-6)
     height = float(np.clip(width * span[1] / span[0], 0.6 * row_h, 1.2 * row_h))
+    if ensemble:
+        first = hips[:, 0]
+        gaps = np.linalg.norm(first[:, None] - first[None], axis=-1)
+        closest = float(gaps[~np.eye(len(first), dtype=bool)].min())
+        want = ENSEMBLE_STAGE_SPACING_PX / max(closest, 1e-3) * span[1]  # pixels tall
+        want = np.clip(want, ENSEMBLE_STAGE_MIN_PX, ENSEMBLE_STAGE_MAX_PX)
+        height = max(height, float(min(want / px, width * span[1] / span[0])))
     scale = min(width / span[0], height / span[1])
     return {"lo": lo, "hi": hi, "scale": scale, "width": width, "height": height, "gap": 0.35 * row_h,
-            "fig_h": fig_h}
+            "fig_h": fig_h, "ensemble": ensemble}
 
 
-def _draw_stage(ax, strip: dict, hips: np.ndarray, marks: np.ndarray, y_top: float, names: list[str],
-                font: float, lw: float) -> None:
-    """The top view: world x to the right, world z downwards (the audience at the bottom)."""
-    from engine.views.figures import DANCER_COLORS, nice_step
+def _draw_stage(ax, strip: dict, hips: np.ndarray, facing: np.ndarray, marks: np.ndarray, y_top: float,
+                names: list[str], font: float, lw: float, px: float) -> None:
+    """The top view: world x to the right, world z downwards (the audience at the bottom).
+    Every dancer's hip path, a dot at each pose of the sheet and a mark at the first moment:
+    an open circle, or for an ensemble a disc in the dancer's colour with a tick the way it
+    faces and its name under it."""
+    from engine.views.figures import nice_step
 
     s, lo, hi = strip["scale"], strip["lo"], strip["hi"]
     cx = strip["width"] / 2 - (lo[0] + hi[0]) / 2 * s
@@ -218,13 +267,28 @@ def _draw_stage(ax, strip: dict, hips: np.ndarray, marks: np.ndarray, y_top: flo
     for gz in np.arange(np.ceil(lo[1] / step), np.floor(hi[1] / step) + 1) * step:
         _, y = to_sheet(np.array([0.0, gz]))
         ax.plot([cx + lo[0] * s, cx + hi[0] * s], [y, y], color=GRID_COLOR, lw=0.6, zorder=1)
+    ensemble = strip.get("ensemble", False)
+    disc_px = 9.0  # disc radius of an ensemble's first-moment mark, pixels
     for k, path in enumerate(hips):
-        color = DANCER_COLORS[k % len(DANCER_COLORS)]
+        color = dancer_color(k)
         x, y = to_sheet(path)
         ax.plot(x, y, color=color, lw=max(1.0, 0.7 * lw), alpha=0.8, zorder=3)
         m = np.clip(marks, 0, path.shape[0] - 1)
         ax.plot(x[m], y[m], "o", color=color, ms=max(2.5, 1.6 * lw), zorder=4)
-        ax.plot(x[:1], y[:1], "o", mfc="white", mec=color, ms=max(5.0, 3.0 * lw), mew=1.2, zorder=5)
-    ax.text(cx + lo[0] * s, y_top + 0.05 * strip["height"], f"stage from above (grid {step:g} units; "
-            "open circle: the first moment, dots: the poses above)", color=TEXT_COLOR, fontsize=font,
+        if not ensemble:
+            ax.plot(x[:1], y[:1], "o", mfc="white", mec=color, ms=max(5.0, 3.0 * lw), mew=1.2, zorder=5)
+            continue
+        r = disc_px / px  # sheet units
+        ax.plot(x[:1], y[:1], "o", color=color, mec="white", ms=2 * disc_px * 72 / DPI, mew=1.0, zorder=6)
+        # The facing tick: from the disc's edge outwards, as long as the radius (z is drawn downwards).
+        d = facing[k, 0] * np.array([1.0, -1.0])
+        ax.plot([x[0] + d[0] * r, x[0] + d[0] * 2.1 * r], [y[0] + d[1] * r, y[0] + d[1] * 2.1 * r],
+                color=color, lw=2.0, solid_capstyle="round", zorder=6)
+        below = d[1] >= -0.5  # the name goes under the disc, or over it when the tick points down
+        ax.text(x[0], y[0] + (-1.35 if below else 1.35) * r, names[k], color=color, fontsize=max(7.0, font - 0.5),
+                fontweight="bold", ha="center", va="top" if below else "bottom", zorder=7)
+    first = "disc: the first moment, tick: the way the dancer faces" if ensemble else "open circle: the first moment"
+    # The caption sits just over the box (an ensemble's tall box would lift 5 % of it into the poses).
+    ax.text(cx + lo[0] * s, y_top + (4.0 / px if ensemble else 0.05 * strip["height"]), f"stage from above (grid {step:g} units; "
+            f"{first}, dots: the poses above)", color=TEXT_COLOR, fontsize=font,
             ha="left", va="bottom", zorder=10)

@@ -28,6 +28,8 @@ from engine.views.canvas import (
     floor_grid,
     frame_range,
     ink_top,
+    legend_line_height,
+    measure_legend,
     new_figure,
     output_format,
     output_size,
@@ -40,10 +42,11 @@ from engine.views.figures import (
     GRID_COLOR,
     HEAD_RADIUS,
     TEXT_COLOR,
+    dancer_color,
     frame_camera,
 )
 
-__all__ = ["render_video"]
+__all__ = ["gif_palette", "render_video"]
 
 
 def _clock_text(t: float, frame: int, digits: int) -> str:
@@ -115,10 +118,23 @@ def render_video(
     # stage less a margin that covers line width and head outline.
     px = h / 540.0
     band = int(round(max(22, 34 * px)))
-    stage_h = h - band
     ml = mr = max(10.0, 20 * px)
     mb = mt = max(8.0, 14 * px)
     dancers, tracks, keep_xy, fig_h = dancer_tracks(clip, azimuth, elevation)
+    font = max(7.0, 11.0 * px)
+    src_frames = np.rint(times * motion.fps).astype(np.int64)
+    digits = len(str(motion.num_frames - 1))
+    clock = TextStamp("0123456789.-: sframe", font, TEXT_COLOR)
+    clock_len = len(_clock_text(times[-1], src_frames[-1], digits))
+    cx1 = int(round(w - mr * 0.6))
+    cx0 = max(0, cx1 - clock.cell * clock_len)
+    # The legend wraps before the clock; a large ensemble's extra lines make the band taller.
+    legend_y = h - 0.22 * band
+    legend_title = motion.name if len(dancers) > 1 and motion.name else ""
+    legend_right = cx0 - 1.2 * font * DPI / 72
+    lines = measure_legend(w, dancers, ml * 0.6, font, legend_title, legend_right)
+    band += int(math.ceil(max(0, lines - 1) * legend_line_height(font)))
+    stage_h = h - band
     head_r = HEAD_RADIUS * fig_h
     safe_w, safe_h = w - ml - mr, stage_h - mb - mt
     center, half = frame_camera(keep_xy, safe_w / safe_h, out_fps, min_half_height=0.75 * fig_h)
@@ -134,11 +150,9 @@ def render_video(
     grid = floor_grid(xlim, ylim, azimuth, elevation, fig_h)
     ax.plot(grid[:, 0], grid[:, 1], color=GRID_COLOR, lw=max(0.6, 0.9 * px), zorder=1)
     artists = stroke_artists(ax, tracks, 0, lw)
-    font = max(7.0, 11.0 * px)
     # The static labels are drawn once; their pixels are pasted into every frame, because
     # drawing text is the slowest thing Agg does here.
-    labels = draw_legend(fig, canvas, dancers, ml * 0.6, h - 0.22 * band, font,
-                     title=motion.name if len(dancers) > 1 and motion.name else "")
+    labels = draw_legend(fig, canvas, dancers, ml * 0.6, legend_y, font, title=legend_title, right_px=legend_right)
     ax.set_xlim(xlim[0])
     ax.set_ylim(ylim[0])
     canvas.draw()
@@ -146,15 +160,9 @@ def render_video(
     label_band = canvas_rgba(canvas, w, h)[:band].copy()
     for t in labels:
         t.remove()
-    src_frames = np.rint(times * motion.fps).astype(np.int64)
-    digits = len(str(motion.num_frames - 1))
-    clock = TextStamp("0123456789.-: sframe", font, TEXT_COLOR)
-    clock_len = len(_clock_text(times[-1], src_frames[-1], digits))
-    cx1 = int(round(w - mr * 0.6))
-    cx0 = max(0, cx1 - clock.cell * clock_len)
     label_px = max(0, min(label_px, cx0 - 4))  # on a narrow frame the clock wins over the legend
     # Line the clock's ink up with the legend's.
-    shift = (ink_top(label_band) if labels else int(0.22 * band)) - clock.ink_top
+    shift = (ink_top(label_band) if labels else int(h - legend_y)) - clock.ink_top
     cy0, skip = max(0, shift), max(0, -shift)  # frame rows from cy0 take stamp rows from skip
     cy1 = min(band, cy0 + clock.height - skip)
 
@@ -181,7 +189,7 @@ def render_video(
         if fmt == "mp4":
             _write_mp4(path, draw, n, w, h, out_fps, bar, audio, audio_start + i0 / motion.fps)
         else:
-            _write_gif(path, draw, n, _gif_delay_cs(out_fps), bar)
+            _write_gif(path, draw, n, _gif_delay_cs(out_fps), bar, [dancer_color(k) for k in range(len(dancers))])
     finally:
         bar.close()
     return PreviewResult(Path(path), fmt, w, h, n, out_fps)
@@ -243,22 +251,33 @@ def _mux_audio(video, audio, start: float, out, seconds: float, path) -> None:
         raise GdanceError(f"muxing the music failed (ffmpeg: {last[:200]})", str(path))
 
 
-def _write_gif(path, draw, n: int, delay_cs: int, bar) -> None:
+def gif_palette(colors: list[str]) -> np.ndarray:
+    """``(P, 3)`` uint8 GIF palette: each of ``colors`` (``#rrggbb``) in 8 steps from itself to
+    white (the anti-aliased edges of its lines), the greys of text, grid and shadow from black
+    to white, and white. Every dancer keeps its exact colour, so no two dancers of an ensemble
+    merge into one palette entry (a palette fitted to the pixels would merge the rare ones)."""
+    rgb = np.array([[int(c[i: i + 2], 16) for i in (1, 3, 5)] for c in colors], dtype=np.float64).reshape(-1, 3)
+    t = np.linspace(0.0, 1.0, 8, endpoint=False)[:, None, None]  # 0 = the colour itself
+    ramps = (rgb[None] * (1 - t) + 255.0 * t).reshape(-1, 3)
+    greys = np.repeat(np.linspace(0.0, 255.0, 32)[:, None], 3, axis=1)
+    pal = np.unique(np.rint(np.concatenate([ramps, greys])).astype(np.uint8), axis=0)
+    if len(pal) > 256:  # more than about 28 dancers: fewer steps per colour
+        pal = np.unique(np.rint(np.concatenate([rgb * 0.5 + 127.5, rgb, greys])).astype(np.uint8), axis=0)[:256]
+    return pal
+
+
+def _write_gif(path, draw, n: int, delay_cs: int, bar, colors: list[str] | None = None) -> None:
     from PIL import Image
 
     from corpus.atomic import atomic_path
 
+    # One fixed palette for the whole clip, so colours do not flicker between frames.
+    pal = gif_palette(list(colors or []))
+    palette = Image.new("P", (1, 1))
+    palette.putpalette(pal.ravel().tolist() + pal[-1].tolist() * (256 - len(pal)))
     frames = []
-    palette = None
     for f in range(n):
-        im = Image.fromarray(draw(f)[..., :3])
-        if palette is None:
-            # One palette for the whole clip, from the first frame (it shows every colour the
-            # clip uses), so colours do not flicker between frames.
-            palette = im.quantize(colors=96, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
-            frames.append(palette)
-        else:
-            frames.append(im.quantize(palette=palette, dither=Image.Dither.NONE))
+        frames.append(Image.fromarray(draw(f)[..., :3]).quantize(palette=palette, dither=Image.Dither.NONE))
         bar.update()
     with atomic_path(path, suffix=".gif") as tmp:
         frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=delay_cs * 10,
