@@ -22,6 +22,7 @@ float32 and Euler angles that are continuous along time (see
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import io
 import math
@@ -840,6 +841,20 @@ def _format_block_digits(v: np.ndarray, decimals: int, nint: int) -> bytes:
     return out.tobytes()
 
 
+def _stack_carry(rows: list) -> quat.EulerCarry:
+    """One :class:`corpus.quat.EulerCarry` of several joints from theirs."""
+    return quat.EulerCarry(*(np.stack(f) for f in zip(*(_carry_fields(r) for r in rows))))
+
+
+def _carry_row(carry: quat.EulerCarry, n: int) -> quat.EulerCarry:
+    """Joint ``n``'s :class:`corpus.quat.EulerCarry` of a carry of several."""
+    return quat.EulerCarry(*(np.array(f[n]) for f in _carry_fields(carry)))
+
+
+def _carry_fields(carry: quat.EulerCarry) -> list:
+    return [getattr(carry, f.name) for f in dataclasses.fields(carry)]
+
+
 def write_bvh(motion: Motion, path: str | os.PathLike, frame_time: float | None = None) -> None:
     """Write ``motion`` to ``path`` as UTF-8 BVH, atomically (a failed write leaves no partial file)."""
     atomic_write_bytes(path, format_bvh_bytes(motion, frame_time))
@@ -860,8 +875,11 @@ class BVHWriter:
     beside ``path`` (8 bytes a value, :func:`corpus.atomic.scratch_path`). Leaving the
     ``with`` block formats them into ``path`` -- header first (``Frames:`` is ``num_frames``,
     known in advance), fields as wide as the largest value needs, as the whole-file writer
-    makes them -- and removes the scratch file. ``path`` is written in place: pass a
-    temporary (:func:`corpus.atomic.atomic_path`) for an atomic write. Fewer or more frames
+    makes them -- and removes the scratch file. Joints still so far (and away from gimbal
+    lock) are not converted: those that never move get frame 0 converted once, as in the
+    whole-file writer, and one that starts moving later gets its still frames' angles from
+    two frames of frame 0 converted (about 60 % of a duet's joints, fingers and toes, never
+    move). ``path`` is written in place: pass a temporary (:func:`corpus.atomic.atomic_path`) for an atomic write. Fewer or more frames
     than ``num_frames`` raise ``ValueError``.
     """
 
@@ -894,6 +912,9 @@ class BVHWriter:
                 joints.append(ji)
                 rcols.append([c for c, ch in zip(cols, chans) if ch.endswith("rotation")])
         self._carry: dict = {}
+        self._jcarry: dict = {}    # 3-axis joint -> its quat.EulerCarry (a joint's row of one)
+        self._prefix: list = []    # (columns, row, frames): a joint's constant row before it moved
+        self._skippable = None
         self._first = None         # (J, 4) rotations of frame 0
         self._still = None         # (J,) joints equal to frame 0 so far
         self._top = np.zeros(col)  # largest magnitude of each column so far
@@ -948,15 +969,29 @@ class BVHWriter:
             if order and len(order) < 3:
                 rc = [c for c, ch in zip(cols, chans) if ch.endswith("rotation")]
                 out[:, rc] = self._partial_euler(ji, rot[:, ji], order)
-        tasks = [(order, k) for order, (joints, _) in self._orders.items() for k in range(0, len(joints), EULER_BLOCK)]
+        # Joints still so far are not converted (their columns stay 0 in the scratch file):
+        # _finish writes the still ones from frame 0 converted once, and a joint that starts
+        # moving later gets its constant prefix from _start_moving.
+        first = self.frames == 0
+        if first:
+            self._skippable = self._away_from_lock()
+        tasks = []
+        for order, (joints, _) in self._orders.items():
+            idx = [i for i, ji in enumerate(joints) if not (self._still[ji] and self._skippable[ji])]
+            for i in idx:
+                if not first and joints[i] not in self._jcarry:
+                    self._start_moving(order, i)
+            tasks += [(order, idx[k:k + EULER_BLOCK]) for k in range(0, len(idx), EULER_BLOCK)]
 
         def work(task) -> None:  # as _euler_columns: a few joints at a time stay in the caches
-            order, k = task
+            order, idx = task
             joints, rcols = self._orders[order]
-            sl = slice(k, k + EULER_BLOCK)
-            e, self._carry[task] = quat.to_euler_continuous_block(rot[:, joints[sl]].astype(np.float64), order,
-                                                                  self._carry.get(task))
-            out[:, np.array(rcols[sl])] = np.degrees(e)
+            js = [joints[i] for i in idx]
+            carry = None if first else _stack_carry([self._jcarry[j] for j in js])
+            e, carry = quat.to_euler_continuous_block(rot[:, js].astype(np.float64), order, carry)
+            for n, j in enumerate(js):
+                self._jcarry[j] = _carry_row(carry, n)
+            out[:, np.array([rcols[i] for i in idx])] = np.degrees(e)
 
         if f * self.skeleton.num_joints < 50_000 or len(tasks) < 2:
             for t in tasks:
@@ -967,6 +1002,28 @@ class BVHWriter:
             with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
                 list(pool.map(work, tasks))
         return out
+
+    def _away_from_lock(self) -> np.ndarray:
+        """(J,) whether frame 0 of each 3-axis joint is far from gimbal lock: a still prefix of
+        such a joint converts to one row repeated, whatever its length (no lock fill)."""
+        ok = np.zeros(self.skeleton.num_joints, bool)
+        for order, (joints, _) in self._orders.items():
+            e = quat.to_euler(self._first[np.array(joints)].astype(np.float64), order)
+            ok[np.array(joints)] = np.cos(e[:, 1]) > 1e-3
+        return ok
+
+    def _start_moving(self, order: str, i: int) -> None:
+        """Joint ``i`` of ``order`` moves from this block on, still before (so never converted):
+        convert its constant prefix (two frames of frame 0 give the carry and the row of any
+        length) and have _finish write that row over the prefix's frames."""
+        joints, rcols = self._orders[order]
+        ji = joints[i]
+        q = np.repeat(self._first[None, [ji]], 2, axis=0).astype(np.float64)
+        e, carry = quat.to_euler_continuous_block(q, order, None)
+        self._jcarry[ji] = _carry_row(carry, 0)
+        row = np.degrees(e[0, 0])
+        self._prefix.append((np.array(rcols[i]), row, self.frames))
+        self._top[rcols[i]] = np.maximum(self._top[rcols[i]], np.abs(row))
 
     def _partial_euler(self, ji: int, q: np.ndarray, order: str) -> np.ndarray:
         """:func:`_joint_euler` of a 1- or 2-axis joint, its unwrapping continued."""
@@ -1019,6 +1076,9 @@ class BVHWriter:
                 for a in range(0, self.frames, rows):
                     n = min(rows, self.frames - a)
                     v = np.fromfile(fh, dtype=np.float64, count=n * c).reshape(n, c)
+                    for cols, row, m in self._prefix:
+                        if a < m:
+                            v[: m - a, cols] = row
                     if len(fixed_cols):
                         v[:, fixed_cols] = fixed
                     out.write(_format_rows(v, 6, nint))

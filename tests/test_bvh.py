@@ -465,6 +465,26 @@ def test_fixed_point_text_is_the_same_for_every_field_width(nint):
     assert "-0.000000" not in text and all(line.endswith(" ") for line in lines)
 
 
+def test_joints_that_start_moving_late_are_written_as_one_write_writes_them(tmp_path, salsa_take):
+    # the block writer does not convert joints while they are still; one that starts moving in a
+    # later block (or late in one) must still get the angles the whole-file conversion gives
+    from corpus.bvh import BVHWriter, format_bvh_bytes
+
+    m = salsa_take.slice(0, 1200)
+    rot = m.rotations.copy()
+    for joint, frames in ((3, 2), (6, 400), (9, 450), (12, 1199)):
+        rot[:frames, joint] = rot[0, joint]
+    rot[:, 15] = rot[0, 15]  # never moves
+    m = m.copy(rotations=rot)
+    whole = format_bvh_bytes(m)
+    out = tmp_path / "out.bvh"
+    for cuts in ([1, 400, 800], [300, 301, 1100], [600]):
+        with BVHWriter(out, m.skeleton, m.num_frames, m.fps) as w:
+            for a, b in zip([0, *cuts], [*cuts, m.num_frames]):
+                w.write(m.slice(a, b))
+        assert out.read_bytes() == whole, cuts
+
+
 def test_a_file_written_block_by_block_has_the_bytes_of_one_write(tmp_path, salsa_take):
     from corpus.bvh import BVHWriter, format_bvh_bytes
 
