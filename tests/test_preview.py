@@ -410,3 +410,16 @@ def test_the_ensemble_video_frames_every_dancer_and_a_gif_keeps_their_colours(en
     for k in range(16):
         c = hex_rgb(figures.dancer_color(k))
         assert (np.abs(stage - c).sum(-1) == 0).sum() > 10, f"dancer {k}'s colour is lost in the GIF"
+
+
+def test_on_a_tiny_frame_the_legend_keeps_to_its_lines_and_counts_the_rest(ensemble, tmp_path):
+    dancers = figures.find_dancers(ensemble.skeleton)
+    fig, cv, _ = canvas.new_figure(200, 100)
+    labels = canvas.draw_legend(fig, cv, dancers, 6, 95, 7.0, title="ens", max_lines=2)
+    assert canvas.legend_lines(labels, 7.0) <= 2
+    shown = [t.get_text() for t in labels[1:-1]]
+    assert labels[-1].get_text() == f"+ {16 - len(shown)} more"
+    out = tmp_path / "tiny.mp4"
+    pv.preview(ensemble, out, end=0.2, width=200, progress=False)
+    frame = decode(out)[0]
+    assert figure_mask(frame[frame.shape[0] // 2:]).sum() > 200  # the dancers still have the frame

@@ -124,12 +124,13 @@ def legend_line_height(size: float) -> float:
 
 
 def draw_legend(fig, canvas, dancers: list[Dancer], x_px: float, y_px: float, size: float, title: str = "",
-                right_px: float | None = None) -> list:
+                right_px: float | None = None, max_lines: int | None = None) -> list:
     """Title then the dancers' names in their colours, in rows from pixel (x, y) (top-left
     of the first item, pixels from the bottom-left corner). A name that does not fit before
     ``right_px`` (default the canvas's width less a small margin) starts a new line under the
-    first name, so a large ensemble is named in full over several lines. Returns the Text
-    artists; :func:`legend_lines` counts the lines they take."""
+    first name, so a large ensemble is named in full over several lines. Only where that
+    would take more than ``max_lines`` lines (a tiny frame) does the last name give way to
+    ``+ N more``. Returns the Text artists; :func:`legend_lines` counts the lines they take."""
     renderer = canvas.get_renderer()
     gap = 1.2 * size * DPI / 72
     limit = (fig.bbox.width - 0.5 * size * DPI / 72) if right_px is None else float(right_px)
@@ -143,12 +144,24 @@ def draw_legend(fig, canvas, dancers: list[Dancer], x_px: float, y_px: float, si
         # Later lines line up under the first name, unless the title takes most of the width.
         indent = x if x - x_px < 0.4 * (limit - x_px) else x_px
         out.append(t)
+    lines = 1
     for k, d in enumerate(dancers):
         t = fig.text(x, y, "\u25cf " + d.name, transform=_pixels(), color=dancer_color(k), fontsize=size,
                      fontweight="bold", va="top", ha="left", zorder=10)
         width = t.get_window_extent(renderer).width
         if x + width > limit and x > indent:  # the next line (a name wider than a line stays on its own)
+            if max_lines is not None and lines >= max_lines:
+                t.remove()
+                last = out.pop() if len(out) > (1 if title else 0) else None
+                if last is not None:
+                    last.remove()
+                more = len(dancers) - k + (last is not None)
+                at = last.get_position() if last is not None else (x, y)
+                out.append(fig.text(at[0], at[1], f"+ {more} more", transform=_pixels(), color=TEXT_COLOR,
+                                    fontsize=size, va="top", ha="left", zorder=10))
+                break
             x, y = indent, y - line_h
+            lines += 1
             t.set_position((x, y))
         x += width + gap
         out.append(t)
@@ -164,11 +177,11 @@ def legend_lines(labels: list, size: float) -> int:
 
 
 def measure_legend(width: int, dancers: list[Dancer], x_px: float, size: float, title: str = "",
-                   right_px: float | None = None) -> int:
+                   right_px: float | None = None, max_lines: int | None = None) -> int:
     """Lines the legend of ``dancers`` takes on a canvas ``width`` pixels wide (drawn on a
     throwaway canvas, so a layout can make room before its own figure exists)."""
     fig, canvas, _ = new_figure(width, 100)
-    return legend_lines(draw_legend(fig, canvas, dancers, x_px, 90, size, title, right_px), size)
+    return legend_lines(draw_legend(fig, canvas, dancers, x_px, 90, size, title, right_px, max_lines), size)
 
 
 def ink_top(rgba: np.ndarray) -> int:

@@ -132,7 +132,9 @@ def render_video(
     legend_y = h - 0.22 * band
     legend_title = motion.name if len(dancers) > 1 and motion.name else ""
     legend_right = cx0 - 1.2 * font * DPI / 72
-    lines = measure_legend(w, dancers, ml * 0.6, font, legend_title, legend_right)
+    # At most a third of the frame for names: a tiny frame keeps room for the dancers.
+    max_lines = max(1, int((h / 3 - band) // legend_line_height(font)) + 1)
+    lines = measure_legend(w, dancers, ml * 0.6, font, legend_title, legend_right, max_lines)
     band += int(math.ceil(max(0, lines - 1) * legend_line_height(font)))
     stage_h = h - band
     head_r = HEAD_RADIUS * fig_h
@@ -152,7 +154,8 @@ def render_video(
     artists = stroke_artists(ax, tracks, 0, lw)
     # The static labels are drawn once; their pixels are pasted into every frame, because
     # drawing text is the slowest thing Agg does here.
-    labels = draw_legend(fig, canvas, dancers, ml * 0.6, legend_y, font, title=legend_title, right_px=legend_right)
+    labels = draw_legend(fig, canvas, dancers, ml * 0.6, legend_y, font, title=legend_title, right_px=legend_right,
+                         max_lines=max_lines)
     ax.set_xlim(xlim[0])
     ax.set_ylim(ylim[0])
     canvas.draw()
