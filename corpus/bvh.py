@@ -732,7 +732,7 @@ def _format_rows(v: np.ndarray, decimals: int, nint: int) -> bytes:
 _PIECE = {1: np.uint8, 2: np.uint16, 4: np.uint32}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _piece_tables(nint: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The three byte tables of :func:`_format_block_tables` for fields of ``nint`` integer
     digits and 6 decimals, each entry one piece of a field read as an unsigned integer:
