@@ -717,16 +717,21 @@ def _integer_digits(top: float, decimals: int) -> int:
 
 def _format_rows(v: np.ndarray, decimals: int, nint: int) -> bytes:
     """Rows of finite float64 ``v (F, C)`` in fields of ``nint`` integer digits, on up to two threads."""
+    return b"".join(_format_chunks(v, decimals, nint))
+
+
+def _format_chunks(v: np.ndarray, decimals: int, nint: int) -> list:
+    """:func:`_format_rows` as consecutive bytes-like chunks (a file takes them without a join)."""
     f, c = v.shape
     rows = max(1, FORMAT_BLOCK // max(c, 1))
     spans = [(a, min(a + rows, f)) for a in range(0, f, rows)]
     work = lambda span: _format_block(v[span[0]:span[1]], decimals, nint)  # noqa: E731
     if len(spans) < 4:
-        return b"".join(map(work, spans))
+        return list(map(work, spans))
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
-        return b"".join(pool.map(work, spans))
+        return list(pool.map(work, spans))
 
 
 _PIECE = {1: np.uint8, 2: np.uint16, 4: np.uint32}
@@ -756,18 +761,18 @@ def _piece_tables(nint: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             table([f"{i:04d}" for i in range(10000)]))
 
 
-def _format_block(v: np.ndarray, decimals: int, nint: int) -> bytes:
+def _format_block(v: np.ndarray, decimals: int, nint: int) -> bytes | memoryview:
     """Rows ``v (F, C)`` as fixed-width text: fields of separator, sign, ``nint`` integer
     digits, point and ``decimals`` digits; lines without the first field's separator, each
     ending with a space. :func:`_format_block_tables` where it applies (6 decimals, up to 4
     integer digits: every BVH a render writes), else :func:`_format_block_digits`; both give
-    the same bytes."""
+    the same bytes (the first as a memoryview: no copy)."""
     if decimals == 6 and 1 <= nint <= 4 and v.shape[1]:
         return _format_block_tables(v, nint)
     return _format_block_digits(v, decimals, nint)
 
 
-def _format_block_tables(v: np.ndarray, nint: int) -> bytes:
+def _format_block_tables(v: np.ndarray, nint: int) -> memoryview:
     """:func:`_format_block` with 6 decimals and ``nint <= 4``: each field is three pieces of
     1 to 4 bytes looked up in :func:`_piece_tables` and stored as integers straight into the
     lines (about 2x faster than computing digit by digit: a lookup of 4 bytes costs about what
@@ -800,7 +805,7 @@ def _format_block_tables(v: np.ndarray, nint: int) -> bytes:
     rows[:, -1] = ord(" ")
     rows[1:, 0] = ord("\n")
     flat[-1] = ord("\n")
-    return flat[1:].tobytes()
+    return memoryview(flat)[1:]
 
 
 def _format_block_digits(v: np.ndarray, decimals: int, nint: int) -> bytes:
@@ -1081,4 +1086,4 @@ class BVHWriter:
                             v[: m - a, cols] = row
                     if len(fixed_cols):
                         v[:, fixed_cols] = fixed
-                    out.write(_format_rows(v, 6, nint))
+                    out.writelines(_format_chunks(v, 6, nint))
