@@ -1109,10 +1109,7 @@ class MixStream:
             if g is None or g["starts"].size == 0:
                 self.groups[length] = new  # kept as it is, with its canonical order (no copy)
             else:
-                a, c = _in_order(g), _in_order(new)
-                merged = {k: np.concatenate([a[k], c[k]]) for k in a if k != "order"}
-                merged["order"] = np.arange(merged["starts"].size)
-                self.groups[length] = merged
+                self.groups[length] = _merged(_in_order(g), new)
 
     def mix(self, a: int, b: int) -> Mix:
         """Frames ``a .. b - 1`` of the timeline (a :class:`Mix` of ``b - a`` frames)."""
@@ -1156,6 +1153,28 @@ class MixStream:
                 self.history = {"starts": h["starts"][~old], "gamma": h["gamma"][~old],
                                 "before": float(h["gamma"][old][-1])}
         return out
+
+
+def _merged(a: dict, new: dict) -> dict:
+    """Group ``a`` (in canonical order) followed by ``new``'s events gathered into its canonical
+    order: what concatenating ``a`` and ``_in_order(new)`` gives, gathered straight into place
+    (one copy of the grains' rotations, not two)."""
+    o = new["order"]
+    identity = np.array_equal(o, np.arange(o.size))
+    out = {}
+    for k, x in a.items():
+        if k == "order":
+            continue
+        y = new[k]
+        m = np.empty((x.shape[0] + y.shape[0],) + x.shape[1:], dtype=np.result_type(x, y))
+        m[: x.shape[0]] = x
+        if identity:
+            m[x.shape[0]:] = y
+        else:
+            np.take(y, o, axis=0, out=m[x.shape[0]:])
+        out[k] = m
+    out["order"] = np.arange(out["starts"].size)
+    return out
 
 
 def _in_order(g: dict) -> dict:
