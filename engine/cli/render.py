@@ -33,31 +33,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 WATCH_POLL_S = 0.2
 
 
-def _stamps(paths) -> dict:
-    """``{path: (mtime_ns, size)}`` of the files a watch looks at (None for a missing one)."""
-    import os
-
-    out = {}
-    for p in paths:
-        try:
-            st = os.stat(p)
-            out[p] = (st.st_mtime_ns, st.st_size)
-        except OSError:
-            out[p] = None
-    return out
-
-
-def _score_files(path: str) -> list[str]:
-    """The score and every file it includes (just the score when it does not load)."""
-    from corpus.errors import GdanceError
-    from engine.score import load
-
-    try:
-        return list(load(path).files) or [path]
-    except (GdanceError, OSError):  # a score with errors: watch what we know, the next save may fix it
-        return [path]
-
-
 def cmd_watch(args: argparse.Namespace) -> int:
     """``gdance render --watch``: render, then render again on every save of the score's files.
 
@@ -70,10 +45,11 @@ def cmd_watch(args: argparse.Namespace) -> int:
 
     from corpus.errors import GdanceError
     from engine.cli.args import printable
+    from engine.score.loading import file_stamps, score_files
 
     once = argparse.Namespace(**{**vars(args), "watch": False})
     renders, started = 0, time.monotonic()
-    seen = _stamps(_score_files(args.score))  # as they were when this render read them
+    seen = file_stamps(score_files(args.score))  # as they were when this render read them
     while True:
         try:
             cmd_render(once)
@@ -85,16 +61,16 @@ def cmd_watch(args: argparse.Namespace) -> int:
         renders += 1
         sys.stdout.flush()
         sys.stderr.flush()
-        files = _score_files(args.score)  # includes may have come or gone
-        seen = {p: seen[p] if p in seen else _stamps([p])[p] for p in files}
+        files = score_files(args.score)  # includes may have come or gone
+        seen = {p: seen[p] if p in seen else file_stamps([p])[p] for p in files}
         while True:
             if args.watch_renders is not None and renders >= args.watch_renders:
                 return 0
             if args.watch_seconds is not None and time.monotonic() - started > args.watch_seconds:
                 return 0
-            if _stamps(files) != seen:
+            if file_stamps(files) != seen:
                 time.sleep(WATCH_POLL_S / 2)  # let an editor finish writing the file
-                seen = _stamps(files)
+                seen = file_stamps(files)
                 print(f"gdance render: {os.path.basename(args.score)} changed: rendering again", file=sys.stderr)
                 break
             time.sleep(WATCH_POLL_S)

@@ -21,31 +21,12 @@ from typing import TextIO
 
 from corpus.errors import GdanceError
 from engine.live.performance import LIVE_CONTROL_DELAY, Performance
+from engine.score.loading import file_stamps, score_files
 
 __all__ = ["CHECK_EVERY", "WatchedPerformance"]
 
 #: Frames between two looks at the score's files (0.1 s at 50 fps).
 CHECK_EVERY = 5
-
-
-def _stamps(paths) -> dict:
-    out = {}
-    for p in paths:
-        try:
-            st = os.stat(p)
-            out[p] = (st.st_mtime_ns, st.st_size)
-        except OSError:
-            out[p] = None
-    return out
-
-
-def _files(path: str) -> list[str]:
-    from engine.score import load
-
-    try:
-        return list(load(path).files) or [path]
-    except (GdanceError, OSError):
-        return [path]
 
 
 class WatchedPerformance:
@@ -66,8 +47,8 @@ class WatchedPerformance:
         self.log = log if log is not None else sys.stderr
         self.performance = Performance(self.path, corpus, seed, control_delay=control_delay)
         self.errors = 0
-        self._files = _files(self.path)
-        self._seen = _stamps(self._files)
+        self._files = score_files(self.path)
+        self._seen = file_stamps(self._files)
 
     def __getattr__(self, name):  # fps, duration, dancers, bindings, motions, work, prepare, ...
         return getattr(self.performance, name)
@@ -81,7 +62,7 @@ class WatchedPerformance:
     def check(self) -> bool:
         """Look at the score's files; switch to a changed version that checks clean. Returns
         whether the performance switched."""
-        now = _stamps(self._files)
+        now = file_stamps(self._files)
         if now == self._seen:
             return False
         self._seen = now
@@ -95,9 +76,9 @@ class WatchedPerformance:
                 print(e.detail, file=self.log)
             return False
         finally:
-            files = _files(self.path)
+            files = score_files(self.path)
             if files != self._files:
-                self._files, self._seen = files, _stamps(files)
+                self._files, self._seen = files, file_stamps(files)
         print(f"gdance live: {os.path.basename(self.path)} version {len(perf.versions)} plays from "
               f"{frame / perf.stream.fps:.2f} s", file=self.log)
         return True

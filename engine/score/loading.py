@@ -17,7 +17,7 @@ from .limits import (MAX_INCLUDE_DEPTH, MAX_INCLUDES, MAX_SCORE_BYTES, MAX_TOTAL
                      library_folders, read_score_bytes, too_large)
 from .parser import parse
 
-__all__ = ["Loaded", "diagnostic", "include_roots", "load", "load_text", "read_catalog"]
+__all__ = ["Loaded", "diagnostic", "file_stamps", "include_roots", "load", "load_text", "read_catalog", "score_files"]
 
 
 @dataclass
@@ -231,3 +231,30 @@ def read_catalog(corpus: str, base_dir: str | None = None) -> Catalog:
         if not os.path.exists(path):
             raise GdanceError("corpus file not found", path=path)
     return store.read_catalog(str(path))
+
+
+def score_files(path: str) -> list[str]:
+    """The score at ``path`` and every file it includes; just ``path`` when it does not load.
+
+    What a ``--watch`` looks at: a score with errors is watched by its own file, since the next
+    save may fix it.
+    """
+    try:
+        return list(load(path).files) or [path]
+    except (GdanceError, OSError):
+        return [path]
+
+
+def file_stamps(paths) -> dict:
+    """``{path: (mtime_ns, size)}`` of each file, ``None`` for one that is missing.
+
+    Two equal results mean no file was saved in between (as far as the file system tells).
+    """
+    out = {}
+    for p in paths:
+        try:
+            st = os.stat(p)
+            out[p] = (st.st_mtime_ns, st.st_size)
+        except OSError:
+            out[p] = None
+    return out
