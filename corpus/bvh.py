@@ -574,14 +574,23 @@ def _joint_euler(q: np.ndarray, order: str) -> np.ndarray:
     """
     if len(order) == 3:
         return np.degrees(quat.to_euler_continuous(q.astype(np.float64), order))
+    e = _partial_axes_euler(q, order)
+    return np.degrees(np.unwrap(e, axis=0) if e.shape[0] > 1 else e)
+
+
+def _partial_axes_euler(q: np.ndarray, order: str) -> np.ndarray:
+    """``(F, len(order))`` radians of a 1- or 2-axis joint's channels, not unwrapped.
+
+    The order is completed to 3 axes, and of the two Euler solutions the one whose extra
+    angles are (near) zero is taken: exact for rotations built from those channels.
+    """
     full = order + "".join(a for a in "XYZ" if a not in order)[: 3 - len(order)]
     e = quat.to_euler(q.astype(np.float64), full)
     alt = quat.euler_alternative(e)
     # With 1 channel both extra angles should vanish, with 2 the last one does.
     extra = np.abs(e[:, len(order):]).max(axis=1) if len(order) == 1 else np.abs(e[:, 2])
     extra_alt = np.abs(alt[:, len(order):]).max(axis=1) if len(order) == 1 else np.abs(alt[:, 2])
-    e = np.where((extra_alt < extra)[:, None], alt, e)[:, : len(order)]
-    return np.degrees(np.unwrap(e, axis=0) if e.shape[0] > 1 else e)
+    return np.where((extra_alt < extra)[:, None], alt, e)[:, : len(order)]
 
 
 def motion_channels(motion: Motion) -> np.ndarray:
@@ -1032,12 +1041,7 @@ class BVHWriter:
 
     def _partial_euler(self, ji: int, q: np.ndarray, order: str) -> np.ndarray:
         """:func:`_joint_euler` of a 1- or 2-axis joint, its unwrapping continued."""
-        full = order + "".join(a for a in "XYZ" if a not in order)[: 3 - len(order)]
-        e = quat.to_euler(q.astype(np.float64), full)
-        alt = quat.euler_alternative(e)
-        extra = np.abs(e[:, len(order):]).max(axis=1) if len(order) == 1 else np.abs(e[:, 2])
-        extra_alt = np.abs(alt[:, len(order):]).max(axis=1) if len(order) == 1 else np.abs(alt[:, 2])
-        e = np.where((extra_alt < extra)[:, None], alt, e)[:, : len(order)]
+        e = _partial_axes_euler(q, order)
         prev, corr = self._carry.get(ji, (None, None))
         up, corr = quat.unwrap_block(e, prev, corr)
         self._carry[ji] = (e[-1].copy(), corr)

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from engine.api import render as render_score
 from engine.api import score_from_text
@@ -126,11 +127,8 @@ def test_a_live_performance_switches_to_a_saved_version_and_its_take_replays_to_
     v1, v2 = score_from_text(_V1), score_from_text(_V2)
     perf = Performance(v1, corpus, duration=6.0)
     played = [perf.next_frame() for _ in range(120)]
-    try:  # a broken save: an error, and the old version plays on
+    with pytest.raises(ScoreError):  # a broken save: an error, and the old version plays on
         perf.switch(_V2.replace("density 24/s", "densty 24/s"))
-        raise AssertionError("a broken score was accepted")
-    except ScoreError:
-        pass
     at = perf.switch(v2)
     assert at == 120
     played += [perf.next_frame() for _ in range(180)]

@@ -358,26 +358,26 @@ def _body(out: _Out, depth: int, items) -> None:
         prev = item
 
 
+def _placement(pl) -> str:
+    """`` at (x, y, z) [facing F]`` of a dancer's or member's spot ('' when it has none)."""
+    if pl is None:
+        return ""
+    text = f" at ({format_value(pl.x)}, {format_value(pl.y)}, {format_value(pl.z)})"
+    return text if pl.facing is None else text + f" facing {format_value(pl.facing)}"
+
+
 def _item(out: _Out, depth: int, item) -> None:
     if isinstance(item, ast.Group):
         _block(out, depth, f"group {item.name} {format_value(item.size)}", item, item.body)
     elif isinstance(item, ast.Member):
         opener = f"member {_num(item.index)}"
-        pl = item.placement
-        if pl is not None:
-            opener += f" at ({format_value(pl.x)}, {format_value(pl.y)}, {format_value(pl.z)})"
-            if pl.facing is not None:
-                opener += f" facing {format_value(pl.facing)}"
+        opener += _placement(item.placement)
         _block(out, depth, opener, item, item.body)
     elif isinstance(item, ast.Repeat):
         _block(out, depth, f"repeat {item.name} in {_range(item.span)}", item, item.body)
     elif isinstance(item, ast.Dancer):
         opener = f"dancer {item.name}" + ("" if item.index is None else f"[{item.index}]")
-        pl = item.placement
-        if pl is not None:
-            opener += f" at ({format_value(pl.x)}, {format_value(pl.y)}, {format_value(pl.z)})"
-            if pl.facing is not None:
-                opener += f" facing {format_value(pl.facing)}"
+        opener += _placement(item.placement)
         _block(out, depth, opener, item, item.body)
     elif isinstance(item, ast.Voice):
         _voice(out, depth, item)
