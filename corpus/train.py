@@ -30,6 +30,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import re
 import time
 from dataclasses import dataclass
 from typing import Callable
@@ -47,7 +48,7 @@ from .model import GrainModel, ModelConfig, detect_animated_joints, grain_channe
 from .motion import Motion, Skeleton
 from .store import expand_inputs  # noqa: F401  (re-exported: the one way to name inputs)
 
-__all__ = ["Take", "load_takes", "expand_inputs", "split_takes", "mirror_features", "mirror_map",
+__all__ = ["Take", "load_takes", "expand_inputs", "take_group", "split_takes", "mirror_features", "mirror_map",
            "concat_grains", "take_grains", "speed_variant", "Trainer", "build_trainer", "load_checkpoint", "train"]
 
 
@@ -59,13 +60,15 @@ class Take:
 
 
 def load_takes(paths: list[str | os.PathLike], fps: float, source_fps: float | None = None,
-               trim_start: int = 8) -> list[Take]:
+               trim_start: int = 8, clean: bool = True) -> list[Take]:
     """Read BVH files/directories; trim ``trim_start`` source frames, resample to ``fps``.
 
-    Every recording goes through the check ``corpus build`` makes (:func:`corpus.layout.corpus_motion`:
-    rotation-only joints, an upright rest pose; a moving non-root joint is refused), its
-    notes printed on stderr. All takes must share one skeleton (:class:`GdanceError` naming
-    the odd file otherwise).
+    Every recording goes through the steps ``corpus build`` takes: the layout check
+    (:func:`corpus.layout.corpus_motion`: rotation-only joints, an upright rest pose; a
+    moving non-root joint is refused), its notes printed on stderr, and with ``clean`` the
+    repair of tracking glitches (:func:`corpus.glitches.clean_motion`; one note per take
+    with glitches), so a model learns the motion a corpus built from the same files holds.
+    All takes must share one skeleton (:class:`GdanceError` naming the odd file otherwise).
     """
     from .layout import corpus_motion
     from .progress import note
@@ -75,6 +78,12 @@ def load_takes(paths: list[str | os.PathLike], fps: float, source_fps: float | N
         m, notes = corpus_motion(read_bvh(path, fps=source_fps), str(path))
         for n in notes:
             note(f"{path.name}: {n}")
+        if clean:
+            from .glitches import clean_motion
+
+            m, found = clean_motion(m, start=trim_start)
+            if found:
+                note(f"{path.name}: repaired {len(found)} tracking glitch{'es' if len(found) != 1 else ''}")
         m = prepare_take(m, fps, trim_start)
         if takes and not takes[0].motion.skeleton.same_hierarchy(m.skeleton):
             raise GdanceError(f"skeleton differs from {takes[0].name}'s", path=str(path))
@@ -82,23 +91,42 @@ def load_takes(paths: list[str | os.PathLike], fps: float, source_fps: float | N
     return takes
 
 
-def split_takes(names: list[str], val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
-    """Indices of training and validation takes: a seeded split of the sorted names.
+_CMU_TAKE = re.compile(r"\d{1,3}_(\d{1,3})(?:_|$)")
 
-    ``round(val_fraction * n)`` validation takes, at least one when there are two or more
-    takes and ``val_fraction > 0``; with one take, it trains and validates on it.
+
+def take_group(name: str) -> str:
+    """The recording session a take belongs to: the trial number of a CMU ``SUBJECT_TRIAL``
+    name (``60_05_scaled`` -> ``05``), else the name itself.
+
+    Partners of one couple are captured together under one trial number (``60_05`` and
+    ``61_05`` share a world frame): holding out one while training on the other leaks the
+    held-out recording's partner, so :func:`split_takes` keeps a group on one side.
     """
-    n = len(names)
-    order = sorted(range(n), key=lambda i: names[i])
+    m = _CMU_TAKE.match(name)
+    return m.group(1) if m else name
+
+
+def split_takes(names: list[str], val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
+    """Indices of training and validation takes: a seeded split of the sorted take groups.
+
+    Takes are grouped by :func:`take_group` (the trial number of CMU names: both partners
+    of a recorded duet go to the same side) and ``round(val_fraction * groups)`` groups are
+    held out, at least one when there are two or more groups and ``val_fraction > 0``; with
+    one group, it trains and validates on it. With one take per group (one dancer) this is
+    a seeded split of the sorted names.
+    """
+    keys = sorted({take_group(nm) for nm in names})
+    n = len(keys)
     perm = np.random.default_rng([seed, 0x5EED]).permutation(n)
-    order = [order[i] for i in perm]
+    order = [keys[i] for i in perm]
     k = int(round(val_fraction * n))
     if val_fraction > 0 and n >= 2:
         k = min(max(k, 1), n - 1)
     else:
         k = 0
-    val = sorted(order[:k])
-    train = sorted(order[k:])
+    held = set(order[:k])
+    val = [i for i, nm in enumerate(names) if take_group(nm) in held]
+    train = [i for i, nm in enumerate(names) if take_group(nm) not in held]
     return train, (val if val else train)
 
 
@@ -528,12 +556,15 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
 def train(takes: list[Take], config: ModelConfig, seed: int = 0, epochs: int | None = None,
           resume: str | os.PathLike | None = None, checkpoint: str | os.PathLike | None = None,
           checkpoint_every: int = 1, metrics: str | os.PathLike | None = None,
-          progress: bool = True, max_steps: int | None = None, all_takes: bool = False) -> GrainModel:
+          progress: bool = True, max_steps: int | None = None, all_takes: bool = False,
+          snapshots: str | os.PathLike | None = None) -> GrainModel:
     """Train a model on ``takes`` and return it with its best validation weights.
 
     ``all_takes``: no held-out takes; trains exactly ``epochs`` epochs and returns the last
-    weights (see :func:`build_trainer`). A config of kind ``"pca"`` is fitted, not trained:
-    its validation angle error is reported in ``info``.
+    weights (see :func:`build_trainer`). ``snapshots``: a folder that gets the model after
+    every epoch, ``epoch-NNN.safetensors`` (to choose an epoch afterwards, for example by its
+    random draws or by a held-out run's curve). A config of kind ``"pca"`` is fitted, not
+    trained: its validation angle error is reported in ``info``.
     """
     if config.kind == "pca":  # a linear model: the fit is the whole model, nothing to train
         trainer = build_trainer(takes, config, seed, all_takes)
@@ -549,6 +580,19 @@ def train(takes: list[Take], config: ModelConfig, seed: int = 0, epochs: int | N
     trainer = build_trainer(takes, config, seed, all_takes)
     if ck is not None:
         trainer.load_state_dict(ck)
+    on_epoch = None
+    if snapshots is not None:
+        from .model import save_model
+
+        folder = os.fspath(snapshots)
+        os.makedirs(folder, exist_ok=True)
+
+        def on_epoch(rec: dict) -> None:
+            m = trainer.model
+            m.info = dict(trainer.info, best_epoch=rec["epoch"], epochs_run=rec["epoch"],
+                          train_time_s=round(trainer.elapsed, 1), final_val=rec)
+            save_model(m, os.path.join(folder, f"epoch-{rec['epoch']:03d}.safetensors"))
+
     trainer.run(epochs if epochs is not None else config.epochs, checkpoint, checkpoint_every, metrics,
-                progress, max_steps)
+                progress, max_steps, on_epoch=on_epoch)
     return trainer.best_model()

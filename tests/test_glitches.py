@@ -18,8 +18,8 @@ LEAD = DATA / "cmu_salsa_lead"
 FOLLOW = DATA / "cmu_salsa"
 TRIM = 8
 #: tests/data/cmu_salsa_lead/README.md: frames whose root step is over 4 cm
-LISTED = {"60_04": [346, 347, 350], "60_10": [317, 356, 361, 366], "60_13": [625, 626, 627, 628, 635],
-          "60_15": [733]}
+LISTED = {"60_03": [916], "60_04": [346, 347, 350], "60_06": [1008], "60_09": [387, 393, 394, 395],
+          "60_10": [317, 356, 361, 366], "60_13": [625, 626, 627, 628, 635], "60_15": [733]}
 
 
 def _steps(m) -> np.ndarray:
@@ -30,7 +30,7 @@ def _steps(m) -> np.ndarray:
 @pytest.mark.parametrize("take", sorted(LISTED))
 def test_every_listed_lead_glitch_is_found_and_repaired(take):
     m = read_bvh(LEAD / f"{take}_scaled.bvh", fps=60)
-    assert _steps(m).max() > 0.06  # the recording as it is: a jump of several centimetres
+    assert _steps(m).max() > 0.04  # the recording as it is: a jump of over 4 cm (the README's list)
     cleaned, glitches = clean_motion(m, start=TRIM)
     spiking = set(np.concatenate([g.frames for g in glitches]).tolist())
     assert set(LISTED[take]) <= spiking

@@ -16,7 +16,7 @@ from corpus.errors import GdanceError
 from corpus.grains import cut_grains
 from corpus.model import ModelConfig, load_model
 from corpus.train import (Trainer, build_trainer, load_checkpoint, load_takes, mirror_features, mirror_map,
-                          speed_variant, split_takes)
+                          speed_variant, split_takes, take_group)
 from engine.cli.main import main
 
 DATA = Path(__file__).parent / "data" / "cmu_salsa"
@@ -41,6 +41,32 @@ def test_split_is_by_take_and_deterministic():
     assert (tr2, va2) == (tr, va)
     assert split_takes(names, 0.2, seed=6) != (tr, va)
     assert split_takes(["only"], 0.2, 0) == ([0], [0])  # one take: train and validate on it
+
+
+def test_split_keeps_the_partners_of_a_recorded_duet_together():
+    # CMU trial k of subjects 60 and 61 is one duet in one world frame: holding out one
+    # partner while training on the other would leak the held-out recording.
+    names = [f"{s}_{k:02d}_scaled" for s in (60, 61) for k in (1, 2, 3, 4, 5, 6, 7, 9, 10, 11, 13, 15)]
+    for seed in range(6):
+        tr, va = split_takes(names, 0.2, seed)
+        held = {names[i][3:5] for i in va}
+        assert len(held) == 2 and len(va) == 4  # two trial numbers, both dancers of each
+        assert not held & {names[i][3:5] for i in tr}
+    # One dancer: the split is the split of the names, as it always was.
+    one = [n for n in names if n.startswith("61")]
+    assert [one[i] for i in split_takes(one, 0.2, 0)[1]] == ["61_06_scaled", "61_13_scaled"]
+    assert take_group("61_05_scaled") == take_group("60_05") == "05" and take_group("solo") == "solo"
+
+
+def test_training_takes_are_cleaned_of_tracking_glitches_unless_kept():
+    lead = Path(__file__).parent / "data" / "cmu_salsa_lead" / "60_15_scaled.bvh"
+    cleaned, = load_takes([lead], 50, 60)
+    raw, = load_takes([lead], 50, 60, clean=False)
+
+    def largest_step(t):
+        return float(np.linalg.norm(np.diff(t.motion.root_positions, axis=0), axis=1).max())
+
+    assert largest_step(raw) > 0.1 and largest_step(cleaned) < 0.04  # the 13.5 cm jump of frame 733
 
 
 def test_validation_takes_never_trained_on(takes):

@@ -34,6 +34,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "from a held-out run of the same recipe) and keeps the last weights")
     p.add_argument("--refine-steps", type=int, default=None, metavar="N",
                    help="encode-time refinement steps stored in the model (default: the preset's)")
+    p.add_argument("--snapshots", metavar="DIR", default=None,
+                   help="also write the model after every epoch to DIR/epoch-NNN.safetensors")
+    p.add_argument("--keep-glitches", action="store_true",
+                   help="train on the takes as recorded (default: repair tracking glitches first, as corpus build does)")
     p.add_argument("--max-steps", type=int, default=None, metavar="N", help="stop after N steps (for tests)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads per process")
     p.add_argument("--half", action="store_true", help="store weights as float16")
@@ -89,11 +93,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         dist.init_process_group("gloo")
     torch.use_deterministic_algorithms(True)
     try:
-        takes = load_takes(args.inputs, cfg.fps, args.source_fps, cfg.trim_start)
+        takes = load_takes(args.inputs, cfg.fps, args.source_fps, cfg.trim_start, clean=not args.keep_glitches)
         ckpt = args.checkpoint or (args.output + ".ckpt")
         model = train(takes, cfg, seed=args.seed, epochs=args.epochs, resume=args.resume, checkpoint=ckpt,
                       checkpoint_every=args.checkpoint_every, metrics=args.metrics,
-                      progress=not args.no_progress, max_steps=args.max_steps, all_takes=args.all_takes)
+                      progress=not args.no_progress, max_steps=args.max_steps, all_takes=args.all_takes,
+                      snapshots=args.snapshots)
         rank = dist.get_rank() if distributed else 0
         if rank == 0:
             save_model(model, args.output, half=args.half)
