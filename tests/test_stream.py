@@ -159,7 +159,7 @@ def test_decoded_rows_do_not_depend_on_their_batch(corpus):
 
     rng = np.random.default_rng(4)
     for scale in ("8", "64"):
-        model = corpus.model(scale)
+        model = corpus.decoder(scale)  # what a render decodes with
         lat = corpus.latents(scale)
         z = (lat[rng.integers(0, len(lat), 40)] + rng.normal(0, 0.3, (40, lat.shape[1]))).astype(np.float32)
         whole = decode_latents(model, z)

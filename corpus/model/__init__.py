@@ -33,6 +33,7 @@ The package, one idea per module:
 * :mod:`~corpus.model.stats` -- the model channels of grains, and the statistics fitted to training grains;
 * :mod:`~corpus.model.networks` -- the torch modules: encoder, decoders, discriminator;
 * :mod:`~corpus.model.threads` -- spreading batches over threads, one torch thread each;
+* :mod:`~corpus.model.inference` -- :class:`NumpyDecoder`: the decoder in numpy, without torch;
 * :mod:`~corpus.model.fileformat` -- what a model file holds besides tensors (format, skeleton);
 * :mod:`~corpus.model.grain_model` -- :class:`GrainModel`: encode, decode, losses, bytes;
 * :mod:`~corpus.model.files` -- model files on disk and the embedded default models.
@@ -40,18 +41,36 @@ The package, one idea per module:
 
 from __future__ import annotations
 
+from ..lazy import lazy_names
 from .config import PRESETS, ROOT_CHANNELS, ModelConfig, preset
 from .fileformat import MODEL_FORMAT, MODEL_FORMAT_VERSION, read_safetensors_metadata
-from .files import DEFAULT_MODELS, DEFAULT_MODELS_DIR, load_default_models, load_model, save_model
-from .grain_model import GrainModel
-from .networks import DENSE_MIN_ROWS, Autoencoder, Decoder, Discriminator, Encoder, PartsDecoder, limb_parts
+from .inference import NumpyDecoder, load_numpy_decoder
 from .stats import STD_FLOOR, ModelStats, detect_animated_joints, fit_stats, grain_channels
 from .threads import decode_workers
+
+# The torch modules load on first use: the numpy decoder (and a render) needs none of them.
+__getattr__, __dir__ = lazy_names(__name__, globals(), {
+    "GrainModel": ("corpus.model.grain_model", "GrainModel"),
+    "DEFAULT_MODELS": ("corpus.model.files", "DEFAULT_MODELS"),
+    "DEFAULT_MODELS_DIR": ("corpus.model.files", "DEFAULT_MODELS_DIR"),
+    "load_default_models": ("corpus.model.files", "load_default_models"),
+    "load_model": ("corpus.model.files", "load_model"),
+    "save_model": ("corpus.model.files", "save_model"),
+    "DENSE_MIN_ROWS": ("corpus.model.networks", "DENSE_MIN_ROWS"),
+    "Autoencoder": ("corpus.model.networks", "Autoencoder"),
+    "Decoder": ("corpus.model.networks", "Decoder"),
+    "Discriminator": ("corpus.model.networks", "Discriminator"),
+    "Encoder": ("corpus.model.networks", "Encoder"),
+    "PartsDecoder": ("corpus.model.networks", "PartsDecoder"),
+    "limb_parts": ("corpus.model.networks", "limb_parts"),
+})
 
 __all__ = [
     "ModelConfig",
     "ModelStats",
     "GrainModel",
+    "NumpyDecoder",
+    "load_numpy_decoder",
     "PRESETS",
     "preset",
     "DEFAULT_MODELS_DIR",

@@ -8,13 +8,16 @@ of every joint, the PCA of the normalized grains and how fast each joint turns i
 from __future__ import annotations
 
 from dataclasses import MISSING, asdict, dataclass, fields
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from .. import quat
 from ..grains import Grains
 from .config import ModelConfig
+
+if TYPE_CHECKING:  # torch only where tensors are made: the numpy decoder reads stats without it
+    import torch
 
 __all__ = ["STD_FLOOR", "detect_animated_joints", "grain_channels", "ModelStats", "fit_stats"]
 
@@ -71,12 +74,14 @@ class ModelStats:
     pca_scale: np.ndarray
     joint_speed_max: np.ndarray | None = None
 
-    def tensors(self) -> dict[str, torch.Tensor]:
+    def tensors(self) -> dict[str, "torch.Tensor"]:
+        import torch
+
         return {f"stats.{k}": torch.as_tensor(np.ascontiguousarray(v, dtype=np.float32))
                 for k, v in asdict(self).items() if v is not None}
 
     @classmethod
-    def from_tensors(cls, t: dict[str, torch.Tensor]) -> "ModelStats":
+    def from_tensors(cls, t: dict[str, "torch.Tensor"]) -> "ModelStats":
         # A field with a default may be missing from a file: it then takes its default.
         return cls(**{f.name: t[f"stats.{f.name}"].float().numpy() for f in fields(cls)
                       if f"stats.{f.name}" in t or f.default is MISSING})

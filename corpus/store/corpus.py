@@ -28,6 +28,7 @@ from .records import Scale, Take
 if TYPE_CHECKING:  # heavy imports only for type checkers
     from ..index import GrainIndex
     from ..model import GrainModel
+    from ..model.inference import NumpyDecoder
 
 __all__ = ["Corpus"]
 
@@ -271,6 +272,20 @@ class Corpus:
             return GrainModel.from_bytes(s.model_blob, source=f"{self.source}:/scales/{s.name}/model")
 
         return self.cached(("model", s.name), load)
+
+    def decoder(self, scale: str | int | None = None) -> "NumpyDecoder":
+        """The scale's model's decoder in numpy, from the same blob (no torch; cached): what a
+        render decodes with (:class:`corpus.model.NumpyDecoder`, the same grains as
+        :meth:`model` ``.decode`` to float32 rounding)."""
+        s = self.scale(scale)
+
+        def load() -> "NumpyDecoder":
+            check_model_blob(s.model_blob, s.model_sha256, s.name, self.source)
+            from ..model.inference import NumpyDecoder
+
+            return NumpyDecoder.from_bytes(s.model_blob, source=f"{self.source}:/scales/{s.name}/model")
+
+        return self.cached(("decoder", s.name), load)
 
     def index(self, scale: str | int | None = None, space: str = "latent", kind: str = "auto") -> "GrainIndex":
         """A :class:`~corpus.index.GrainIndex` over a scale's latents or standardized descriptors (cached)."""

@@ -404,8 +404,8 @@ class Performance:
 
     def _warm_up(self) -> None:
         """Load now what the first event of each voice would load in the middle of a live run:
-        each scale's model and the decode batch size it needs (a measurement, up to 0.6 s:
-        :meth:`corpus.model.GrainModel.invariant_rows`), and the index of each matched scale."""
+        each scale's decoder and the decode batch size it needs
+        (:meth:`corpus.model.NumpyDecoder.invariant_rows`), and the index of each matched scale."""
         from engine.rendering.decode import DECODE_MIN_ROWS
         from engine.score import program as P
 
@@ -414,7 +414,7 @@ class Performance:
             if isinstance(v.resolve, P.MatchSpec):
                 self.corpus.index(v.scale)
             else:
-                self.corpus.model(v.scale).invariant_rows(DECODE_MIN_ROWS)
+                self.corpus.decoder(v.scale).invariant_rows(DECODE_MIN_ROWS)
 
     def prepare(self) -> None:
         """Render now what the next frames need (a live loop calls this before its clock starts,

@@ -16,21 +16,20 @@ __all__ = ["DECODE_BATCH", "DECODE_MIN_ROWS", "decode_latents", "slice_grains"]
 
 #: Latents decoded per model call at most.
 DECODE_BATCH = 256
-#: Rows decoded per model call at least: batch size changes the kernels torch uses, and with
-#: them the last bits. Measured on the default models (torch 2.13, CPU): from 12 rows on every
-#: row's output is bit-identical whatever its position in the batch, the batch's size (up to
-#: 256) and the other rows (tests/test_stream.py checks it). A live performance decodes its
-#: few events per block in smaller calls, as small as
-#: :meth:`corpus.model.GrainModel.invariant_rows` measures on the machine (1 on a 2.0 GHz
-#: AMD EPYC, where padding one grain to 16 made a live block's decode 5x dearer). So an
-#: event decodes to the same frames in a block of one event as in the whole render's batches.
+#: Rows decoded per model call at least (a decoder whose kernels depend on the batch size,
+#: as torch's do below 12 rows, is then bit-exact). A render decodes with
+#: :class:`corpus.model.NumpyDecoder`, which keeps every row's bits whatever the call's size
+#: (it pads inside; tests/test_numpy_decoder.py checks it), so a live performance decodes its
+#: few events per block in calls as small as its
+#: :meth:`~corpus.model.NumpyDecoder.invariant_rows` (1). So an event decodes to the same
+#: frames in a block of one event as in the whole render's batches (tests/test_stream.py).
 DECODE_MIN_ROWS = 16
 
 
 def decode_latents(model, z: np.ndarray, full: bool = True, least: int = DECODE_MIN_ROWS):
     """Decode ``z`` ``(E, D)`` in calls of ``least`` .. :data:`DECODE_BATCH` rows (fewer are
     padded with zero latents; ``full=False``: the model's joints only, see
-    :meth:`corpus.model.GrainModel.decode`)."""
+    :meth:`corpus.model.NumpyDecoder.decode`)."""
     e = z.shape[0]
     rest = e % DECODE_BATCH
     rows = e + (least - rest if 0 < rest < least else 0)

@@ -21,7 +21,7 @@ so reconstruction plays the take's own frames at any density or jitter; an offse
 when the follow is offset.
 
 ``decode``: every decode event of a scale in the whole render goes through the model's decoder
-in batches (:meth:`corpus.model.GrainModel.decode`).
+in batches (:meth:`corpus.model.NumpyDecoder.decode`, numpy, no torch).
 """
 
 from __future__ import annotations

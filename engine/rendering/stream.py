@@ -228,11 +228,10 @@ class StreamRender:
         controller change decodes again); 0 for none.
     keep_events : collect every resolved event in :attr:`events` (one :class:`RenderResult`'s
         ``voices``; the offline render keeps them).
-    small_decodes : decode a block's events in calls of as few rows as this machine keeps
-        bit-exact (:meth:`corpus.model.GrainModel.invariant_rows`, measured once per process
-        and model, 0.1-0.6 s) instead of at least :data:`engine.rendering.decode.DECODE_MIN_ROWS`: a
-        live performance's blocks hold one or two decode events, an offline render's whole
-        batches, where the measurement would cost more than it saves.
+    small_decodes : decode a block's events in calls of as few rows as the decoder keeps
+        bit-exact (:meth:`corpus.model.NumpyDecoder.invariant_rows`: 1, it pads inside)
+        instead of at least :data:`engine.rendering.decode.DECODE_MIN_ROWS`: a live
+        performance's blocks hold one or two decode events, an offline render's whole batches.
 
     Attributes
     ----------
@@ -731,7 +730,8 @@ class StreamRender:
             if not any(sizes):
                 continue
             # One model call for every voice of the scale: rows do not depend on the other rows.
-            model = self.corpus.model(scale)
+            # The numpy decoder: a render that decodes imports no torch.
+            model = self.corpus.decoder(scale)
             got = self._decode(model, scale, np.concatenate([events[qn].z for qn in qns]))
             if self.pause is not None:
                 self.pause()
@@ -803,7 +803,7 @@ class StreamRender:
         if ev.grains is not None:
             return self.corpus.grain_features(ev.voice.scale, ev.grains[:1], canonical=False,
                                               shifts=ev.grain_shift[:1]).rotations[0, 0]
-        model = self.corpus.model(ev.voice.scale)  # decoded: the model's constant joints
+        model = self.corpus.decoder(ev.voice.scale)  # decoded: the model's constant joints
         full = np.array(model.stats.constant_rotations, np.float32)
         full[np.asarray(model.config.joint_indices)] = rot
         return full
