@@ -1,5 +1,6 @@
-"""Start-up that matches the score: a render that never decodes imports no torch and none of
-scipy's heavy packages, and gives the same bytes as one that has them all imported."""
+"""Start-up that matches the score: a render imports no torch (it decodes with numpy) and, when
+it never decodes, none of scipy's heavy packages; it gives the same bytes as one that has them
+all imported."""
 
 from __future__ import annotations
 
@@ -46,12 +47,17 @@ def test_a_match_only_render_imports_no_torch_and_no_scipy_package_and_keeps_its
     assert light.stat().st_size > 100_000
 
 
-def test_a_decoding_render_still_loads_its_model(tmp_path):
-    out = tmp_path / "duet.npz"
-    loaded = _render_in_subprocess(SCORES / "duet.gds", out, 2)
-    assert "torch" in loaded
-    with np.load(out) as z:
-        rot = [z[k] for k in z.files if "rot" in k]
+def test_a_decoding_render_imports_no_torch_and_keeps_its_bytes(tmp_path):
+    """The shipped duet decodes (its `resolve decode` voices) with the numpy decoder: no torch,
+    and the same bytes as with torch imported first."""
+    assert "resolve decode" in (SCORES / "duet.gds").read_text()
+    light, heavy = tmp_path / "light.npz", tmp_path / "heavy.npz"
+    assert "torch" not in _render_in_subprocess(SCORES / "duet.gds", light, 2)
+    assert "torch" in _render_in_subprocess(SCORES / "duet.gds", heavy, 2, preload="import torch\n")
+    with np.load(light) as a, np.load(heavy) as b:
+        assert a.files == b.files
+        rot = [a[k] for k in a.files if "rot" in k]
+        assert all(np.array_equal(a[k], b[k]) for k in a.files)
     assert rot and all(np.isfinite(r).all() and r.shape[0] == 100 for r in rot)
 
 
