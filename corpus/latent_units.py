@@ -46,7 +46,19 @@ def latent_unit(latents: np.ndarray, takes: np.ndarray, starts: np.ndarray | Non
             same = one_hop
     if not same.any():
         raise CorpusError("no take has two grains at this scale: the latent unit is undefined")
-    return float(np.median(np.linalg.norm(np.diff(z, axis=0), axis=1)[same]))
+    return float(_median(np.linalg.norm(np.diff(z, axis=0), axis=1)[same]))
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a non-empty 1-D float64 array, the same bits: the middle value, or the
+    mean of the two middle ones (NaN if any value is NaN). Written out because ``np.median``'s
+    NaN check imports ``numpy.ma``, 50 ms of every render's start-up."""
+    n = x.size
+    k = n // 2
+    part = np.partition(x, [k - 1, k, n - 1] if n % 2 == 0 else [k, n - 1])
+    if np.isnan(part[-1]):  # partition sorts NaN last
+        return float("nan")
+    return float(part[k]) if n % 2 else float(np.mean(part[k - 1:k + 1]))
 
 
 def latent_units(corpus: Corpus) -> dict[str, float]:

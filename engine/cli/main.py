@@ -37,11 +37,25 @@ def build_parser() -> argparse.ArgumentParser:
         prog="gdance",
         description="Granular synthesis for dance: render text scores into motion from a mocap corpus.",
     )
-    parser.add_argument("--version", action="version", version=f"gdance {_version()}")
+    parser.add_argument("--version", action=_VersionAction)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).register(sub)
     return parser
+
+
+class _VersionAction(argparse.Action):
+    """``--version``: the installed version, looked up only when asked for (reading the package
+    metadata imports ``importlib.metadata`` and ``email`` and scans the install: tens of ms that
+    every other command would pay at start-up)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0,
+                         help=help or "show program's version number and exit")
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"gdance {_version()}")  # on stdout, as argparse's own version action
+        parser.exit()
 
 
 def _version() -> str:
