@@ -1002,7 +1002,7 @@ class BVHWriter:
             joints, rcols = self._orders[order]
             js = [joints[i] for i in idx]
             carry = None if first else _stack_carry([self._jcarry[j] for j in js])
-            e, carry = quat.to_euler_continuous_block(rot[:, js].astype(np.float64), order, carry)
+            e, carry = quat.to_euler_continuous_block(rot[:, js], order, carry)  # float64 inside
             for n, j in enumerate(js):
                 self._jcarry[j] = _carry_row(carry, n)
             out[:, np.array([rcols[i] for i in idx])] = np.degrees(e)

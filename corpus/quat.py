@@ -231,15 +231,45 @@ def _order_indices(order: str) -> tuple[int, int, int, float]:
     return i, j, k, (1.0 if (j - i) % 3 == 1 else -1.0)  # +1 for even permutations (XYZ, YZX, ZXY)
 
 
+def _rows_first(m: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` as ``(3, 3, ...)`` (a view): ``m[r, c]`` is one entry of all."""
+    return np.moveaxis(m, (-2, -1), (0, 1))
+
+
+def _unit_matrix_rows_first(q: np.ndarray) -> np.ndarray:
+    """``_rows_first(to_matrix(normalize(q)))`` of quaternions ``q (..., 4)`` in float64, the
+    same bits, with every entry a contiguous ``(...)`` array.
+
+    The Euler conversion reads the entries one by one: computed component by component on
+    contiguous arrays (and only the quaternion components copied, never the whole ``(..., 4)``
+    array) it runs about twice as fast as the ``(..., 4)`` layout's strided reads and stacks.
+    """
+    w, x, y, z = (q[..., k].astype(np.float64) for k in range(4))
+    n = np.sqrt(w * w + x * x + y * y + z * z)  # np.sum(q * q, axis=-1): numpy adds 4 values left to right
+    if np.all(n > 0):
+        w, x, y, z = w / n, x / n, y / n, z / n
+    else:  # zero quaternions: normalize's identity
+        w, x, y, z = np.moveaxis(normalize(q.astype(np.float64)), -1, 0)
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    m = np.empty((3, 3) + w.shape)
+    m[0, 0], m[0, 1], m[0, 2] = 1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)  # as to_matrix
+    m[1, 0], m[1, 1], m[1, 2] = 2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)
+    m[2, 0], m[2, 1], m[2, 2] = 2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)
+    return m
+
+
 def _first_angle_given_last(m: np.ndarray, order: str, c: np.ndarray) -> np.ndarray:
-    """First Euler angle of rotation matrices ``m`` when the last one is ``c``.
+    """First Euler angle of rotation matrices ``m`` (:func:`_rows_first` layout, ``(3, 3, ...)``)
+    when the last one is ``c``.
 
     From column j of R Rk(-c) = Ri(a) Rj(b), which is Ri(a) e_j = cos a e_j + s sin a e_k:
     exact for any ``c`` at gimbal lock (where only a combination of a and c is defined).
     """
     i, j, k, s = _order_indices(order)
     sc, cc = np.sin(c), np.cos(c)
-    return np.arctan2(sc * m[..., k, i] + s * cc * m[..., k, j], s * sc * m[..., j, i] + cc * m[..., j, j])
+    return np.arctan2(sc * m[k, i] + s * cc * m[k, j], s * sc * m[j, i] + cc * m[j, j])
 
 
 def to_euler(q: np.ndarray, order: str) -> np.ndarray:
@@ -262,12 +292,18 @@ def to_euler(q: np.ndarray, order: str) -> np.ndarray:
 
 def _euler_from_matrix(m: np.ndarray, order: str) -> np.ndarray:
     """Principal Euler angles ``(..., 3)`` (float64) of rotation matrices ``(..., 3, 3)``."""
+    return np.stack(_euler_angles(_rows_first(m), order), axis=-1)
+
+
+def _euler_angles(m: np.ndarray, order: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The three principal Euler angles ``(...)`` (float64) of rotation matrices ``m``
+    (:func:`_rows_first` layout, ``(3, 3, ...)``)."""
     i, j, k, s = _order_indices(order)
     # R = Ri(a) Rj(b) Rk(c): R[i, k] = s sin b, R[i, i] = cos b cos c, R[i, j] = -s cos b sin c,
     # R[j, k] = -s sin a cos b, R[k, k] = cos a cos b.
-    cos_b = np.hypot(m[..., i, i], m[..., i, j])
-    b = np.arctan2(s * m[..., i, k], cos_b)
-    a = np.arctan2(-s * m[..., j, k], m[..., k, k])
+    cos_b = np.hypot(m[i, i], m[i, j])
+    b = np.arctan2(s * m[i, k], cos_b)
+    a = np.arctan2(-s * m[j, k], m[k, k])
     # At gimbal lock (cos b at rounding level) a is 0/0: take c = 0 there.
     lock = cos_b < 1e-10
     if np.any(lock):
@@ -277,10 +313,10 @@ def _euler_from_matrix(m: np.ndarray, order: str) -> np.ndarray:
     # and the three angles reproduce R to rounding (computing c from R[i, i] and R[i, j],
     # which are of size cos b, loses digits there).
     ca, sa = np.cos(a), np.sin(a)
-    c = np.arctan2(s * ca * m[..., j, i] + sa * m[..., k, i], ca * m[..., j, j] + s * sa * m[..., k, j])
+    c = np.arctan2(s * ca * m[j, i] + sa * m[k, i], ca * m[j, j] + s * sa * m[k, j])
     if np.any(lock):
         c = np.where(lock, 0.0, c)
-    return np.stack([a, b, c], axis=-1)
+    return a, b, c
 
 
 def _wrap(angles: np.ndarray) -> np.ndarray:
@@ -332,7 +368,7 @@ def to_euler_continuous(q: np.ndarray, order: str, axis: int = 0) -> np.ndarray:
         frame = np.arange(n).reshape((n,) + (1,) * (near.ndim - 1))
         src = np.maximum.accumulate(np.where(near, 0, frame), axis=0)  # latest frame not near lock
         c = np.where(near, np.take_along_axis(e1[..., 2], src, axis=0), e1[..., 2])
-        e1[..., 0] = np.where(near, _first_angle_given_last(m, order, c), e1[..., 0])
+        e1[..., 0] = np.where(near, _first_angle_given_last(_rows_first(m), order, c), e1[..., 0])
         e1[..., 2] = c
     e2 = euler_alternative(e1)
     stay = np.sum(_wrap(e1[1:] - e1[:-1]) ** 2, axis=-1)
@@ -402,40 +438,51 @@ def to_euler_continuous_block(q: np.ndarray, order: str,
     (the whole call then also re-splits the first element's outer angles when a later element
     is at the lock; a block cannot see that far ahead).
     """
+    # The steps of to_euler_continuous, each angle its own contiguous (n, ...) array (the
+    # (n, ..., 3) layout's strided reads, stacks and 3-wide sums cost about as much as the
+    # arithmetic); every operation and its order as there, so the bits are the same.
     q = as_float(q)
-    m = to_matrix(normalize(q.astype(np.float64)))
-    e1 = _euler_from_matrix(m, order)
-    n = e1.shape[0]
+    m = _unit_matrix_rows_first(q)
+    a, b, c = _euler_angles(m, order)
+    n = a.shape[0]
     first = carry is None
     if n == 0:
         if first:
             raise ValueError("the first block of a sequence needs at least one element")
-        return e1.astype(np.float64), carry
-    near = np.cos(e1[..., 1]) < 1e-6
+        return np.stack([a, b, c], axis=-1), carry
+    near = np.cos(b) < 1e-6
     frame = np.arange(n).reshape((n,) + (1,) * (near.ndim - 1))
     if first:
         src = np.maximum.accumulate(np.where(near, 0, frame), axis=0)  # latest frame not near lock
-        filled = np.take_along_axis(e1[..., 2], src, axis=0)
+        filled = np.take_along_axis(c, src, axis=0)
     else:
         src = np.maximum.accumulate(np.where(near, -1, frame), axis=0)  # -1: none in this block yet
-        filled = np.where(src >= 0, np.take_along_axis(e1[..., 2], np.maximum(src, 0), axis=0), carry.last)
+        filled = np.where(src >= 0, np.take_along_axis(c, np.maximum(src, 0), axis=0), carry.last)
     if np.any(near[1:] if first else near):
-        c = np.where(near, filled, e1[..., 2])
-        e1[..., 0] = np.where(near, _first_angle_given_last(m, order, c), e1[..., 0])
-        e1[..., 2] = c
+        c = np.where(near, filled, c)
+        a = np.where(near, _first_angle_given_last(m, order, c), a)
     last = filled[-1]  # after the fill: a frame's own last angle unless it is near the lock
-    e2 = euler_alternative(e1)
-    prev = e1[:-1] if first else np.concatenate([carry.e1[None], e1[:-1]])
-    cur1, cur2 = (e1[1:], e2[1:]) if first else (e1, e2)
-    stay = np.sum(_wrap(cur1 - prev) ** 2, axis=-1)
-    switch = np.sum(_wrap(cur2 - prev) ** 2, axis=-1)
+    e1 = (a, b, c)
+    e2 = (_wrap(a + np.pi), _wrap(np.pi - b), _wrap(c + np.pi))  # euler_alternative
+    if first:
+        prev, cur1, cur2 = (x[:-1] for x in e1), (x[1:] for x in e1), (x[1:] for x in e2)
+    else:
+        prev = (np.concatenate([carry.e1[None, ..., d], x[:-1]]) for d, x in enumerate(e1))
+        cur1, cur2 = e1, e2
+    prev = tuple(prev)
+    # squared steps summed over the three angles in order, as np.sum(..., axis=-1) adds them
+    d1 = [_wrap(x - p) ** 2 for x, p in zip(cur1, prev)]
+    d2 = [_wrap(x - p) ** 2 for x, p in zip(cur2, prev)]
+    stay = d1[0] + d1[1] + d1[2]
+    switch = d2[0] + d2[1] + d2[2]
     before = np.zeros(near.shape[1:], bool) if first else carry.parity
     parity = np.logical_xor.accumulate(np.concatenate([before[None], switch < stay]), axis=0)
     if not first:
         parity = parity[1:]
-    e = np.where(parity[..., None], e2, e1)
+    e = np.stack([np.where(parity, y, x) for x, y in zip(e1, e2)], axis=-1)
     up, corr = unwrap_block(e, None if first else carry.raw, None if first else carry.correction)
-    return up, EulerCarry(e1[-1].copy(), parity[-1].copy(), e[-1].copy(), corr, np.asarray(last).copy())
+    e1_last = np.stack([x[-1] for x in e1], axis=-1)
+    return up, EulerCarry(e1_last, parity[-1].copy(), e[-1].copy(), corr, np.asarray(last).copy())
 
 
 def angle(q: np.ndarray) -> np.ndarray:
