@@ -4,9 +4,10 @@
                                      [--refine-steps 20]
 
 For each preset: median time of one training step (discriminator + autoencoder update, the
-preset's batch size), decode frames per second for batches of 1 and 64 latents (median
-of repeated calls, torch.no_grad, the model's real decode path to full-skeleton unit
-quaternions), and encode grains per second of one take's grains (``GrainModel.encode``,
+preset's batch size), decode frames per second for batches of 1, 64 and 1024 latents (median
+of repeated calls, the real decode path to full-skeleton unit quaternions) with torch
+(``GrainModel.decode``, torch.no_grad) and with numpy (``NumpyDecoder.decode``, what a render
+uses; ``decode_numpy_...``), and encode grains per second of one take's grains (``GrainModel.encode``,
 plain and with ``--refine-steps`` steps of encode-time refinement, see corpus/refine.py).
 The model is initialized from one real take (statistics + PCA) but not trained: speed does
 not depend on the weights.
@@ -23,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from corpus.model import preset
+from corpus.model import NumpyDecoder, preset
 from corpus.train import build_trainer, load_takes
 
 DATA = Path(__file__).resolve().parent.parent / "tests" / "data" / "cmu_salsa"
@@ -49,10 +50,13 @@ def bench(name: str, steps: int, refine_steps: int = 20) -> dict:
     out = {"preset": name, "grain_length": cfg.grain_length, "latent_dim": cfg.latent_dim, "hidden": cfg.hidden,
            "batch_size": cfg.batch_size, "train_step_ms": round(step_s * 1000, 2),
            }
-    for b in (1, 64):
+    numpy_decoder = NumpyDecoder.from_bytes(model.to_bytes())
+    for b in (1, 64, 1024):
         z = rng.standard_normal((b, cfg.latent_dim)).astype(np.float32)
-        t = _median_time(lambda: model.decode(z), max(5, 200 // b if cfg.grain_length <= 16 else 20 // max(b // 16, 1)))
-        out[f"decode_frames_per_s_batch{b}"] = round(b * cfg.grain_length / t)
+        repeat = max(3, 200 // b if cfg.grain_length <= 16 else 20 // max(b // 16, 1))
+        for key, dec in (("decode", model), ("decode_numpy", numpy_decoder)):
+            t = _median_time(lambda dec=dec: dec.decode(z), repeat)
+            out[f"{key}_frames_per_s_batch{b}"] = round(b * cfg.grain_length / t)
     grains = tr.val_grains
     for r in (0, refine_steps):
         t = _median_time(lambda r=r: model.encode(grains, refine_steps=r), 1 if r else 3)

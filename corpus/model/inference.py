@@ -47,10 +47,10 @@ __all__ = ["MIN_ROWS", "CHUNK_FLOATS", "NumpyDecoder", "part_channel_groups", "l
 #: Rows every chunk computes at least (fewer are padded with zero latents and dropped): numpy
 #: multiplies a single row with a matrix-vector kernel that sums in another order.
 MIN_ROWS = 8
-#: Gate pre-activations one chunk holds at most (float32 values, 32 MiB): the chunk's rows
+#: Gate pre-activations one chunk holds at most (float32 values, 16 MiB): the chunk's rows
 #: follow from the model's size (``L * S * 4H`` per latent), so that a long grain's decode
 #: stays in cache and in memory.
-CHUNK_FLOATS = 1 << 23
+CHUNK_FLOATS = 1 << 22
 
 
 def part_channel_groups(config: ModelConfig) -> list[np.ndarray]:
