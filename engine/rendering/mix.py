@@ -1086,7 +1086,8 @@ class MixStream:
         self.base = base
         self.fps = float(fps)
         self.base_rule = base_rule
-        self.groups: dict[int, dict[str, np.ndarray]] = {}
+        self.groups: dict[int, dict[str, np.ndarray]] = {}  # events carried, by grain length
+        self.pending: dict[int, dict[str, np.ndarray]] = {}  # events added since the last mix, by length
         self.chain: dict = {}
         self.continuity: dict = {}
         self.budget: dict = {}  # the running gain sum's carry
@@ -1105,11 +1106,14 @@ class MixStream:
             length = b.length
             new = {"starts": b.starts, "rot": b.rot.reshape(-1, length, j * 4), "height": b.height, "vel": b.vel,
                    "yaw": b.yaw, "amount": b.amount, "gain": b.gain, "gamma": b.gamma, "order": b.order}
-            g = self.groups.get(length)
+            # They join the carried events in mix(), after those that can no longer sound are
+            # dropped: most of a block's events end in the next one, so merging first would
+            # copy them once more only to drop them.
+            g = self.pending.get(length)
             if g is None or g["starts"].size == 0:
-                self.groups[length] = new  # kept as it is, with its canonical order (no copy)
+                self.pending[length] = new  # kept as it is, with its canonical order (no copy)
             else:
-                self.groups[length] = _merged(_in_order(g), new)
+                self.pending[length] = _merged(_in_order(g), new)
 
     def mix(self, a: int, b: int) -> Mix:
         """Frames ``a .. b - 1`` of the timeline (a :class:`Mix` of ``b - a`` frames)."""
@@ -1124,16 +1128,26 @@ class MixStream:
             # only use up more of it, so one not held at frame a - 1 is never held again
             return (g["starts"] + length >= a) | (g["gain"] - (spent - g["gamma"]) > 0)
 
-        prepared = []
-        for length in sorted(self.groups):
-            g = self.groups[length]
+        def kept(g: dict, length: int) -> dict:
             keep = live(g, length)
-            if not keep.all():
-                g = _in_order(g)
-                keep = live(g, length)
-                g = {k: v[keep] for k, v in g.items() if k != "order"}
-                g["order"] = np.arange(g["starts"].size)
-                self.groups[length] = g
+            if keep.all():
+                return g
+            g = _in_order(g)
+            keep = live(g, length)
+            g = {k: v[keep] for k, v in g.items() if k != "order"}
+            g["order"] = np.arange(g["starts"].size)
+            return g
+
+        prepared = []
+        for length in sorted(set(self.groups) | set(self.pending)):
+            g = self.groups.get(length)
+            if g is not None:
+                g = kept(g, length)
+            new = self.pending.pop(length, None)
+            if new is not None:  # the carried events still needed, then the new ones (canonical order)
+                g = new if g is None or g["starts"].size == 0 else _merged(_in_order(g), new)
+                g = kept(g, length)
+            self.groups[length] = g
             e = g["starts"].size
             if e == 0:
                 continue
