@@ -100,7 +100,8 @@ def open(path_or_default: str | os.PathLike = "default") -> Corpus:
     ``fps`` (50 for the default), and per grain scale (``"8"``, ``"64"``: grain length in
     frames) the grains' latent codes ``(N, D)`` and descriptors ``(N, K)``. Raises
     :class:`CorpusError` naming the file when it is missing, corrupt or of a newer format.
-    Opening does not import torch; :meth:`Corpus.model` and :meth:`Corpus.index` do, lazily.
+    Opening does not import torch; :meth:`Corpus.model` and :meth:`Corpus.index` do, lazily
+    (:meth:`Corpus.decoder` does not).
     """
     return Corpus.open(path_or_default)
 
@@ -116,9 +117,10 @@ def decode(corpus: Corpus, z: np.ndarray, scale: str | int | None = None) -> Gra
 
     Returns :class:`Grains` with ``rotations`` ``(N, L, J, 4)`` unit quaternions (w, x, y, z),
     heading-free root; ``root_height`` ``(N, L)`` in file units; ``root_velocity`` ``(N, L, 3)``
-    units/s in the dancer's heading frame; ``yaw_rate`` ``(N, L)`` rad/s. Imports torch.
+    units/s in the dancer's heading frame; ``yaw_rate`` ``(N, L)`` rad/s. Decodes as a render
+    does, with numpy (:meth:`Corpus.decoder`); imports no torch.
     """
-    return corpus.model(scale).decode(z)
+    return corpus.decoder(scale).decode(z)
 
 
 def nearest(corpus: Corpus, queries: np.ndarray, k: int = 8, scale: str | int | None = None,
