@@ -87,12 +87,12 @@ def _random_corrections(model: GrainModel, seed: int) -> GrainModel:
 
 
 @pytest.mark.parametrize("changes", [
-    dict(),                                                            # the shipped layout (context for 64)
-    dict(part_bidirectional=False, part_context=0),                    # one-way parts
-    dict(part_layers=2, part_context=4),                               # deeper, with context
-    dict(part_layers=2, part_bidirectional=False, part_context=3),     # deeper, one-way, with context
-    dict(decoder="body", parts=[], part_bidirectional=False, part_layers=0, part_context=0),  # paper decoder
-    dict(decoder="body", parts=[], part_bidirectional=False, part_layers=0, part_context=0, layers=1),
+    {},                                                            # the shipped layout (context for 64)
+    {"part_bidirectional": False, "part_context": 0},                    # one-way parts
+    {"part_layers": 2, "part_context": 4},                               # deeper, with context
+    {"part_layers": 2, "part_bidirectional": False, "part_context": 3},     # deeper, one-way, with context
+    {"decoder": "body", "parts": [], "part_bidirectional": False, "part_layers": 0, "part_context": 0},  # paper decoder
+    {"decoder": "body", "parts": [], "part_bidirectional": False, "part_layers": 0, "part_context": 0, "layers": 1},
 ])
 @pytest.mark.parametrize("scale", sorted(DEFAULT_MODELS))
 def test_other_decoder_shapes_decode_as_torch_does(scale, changes):

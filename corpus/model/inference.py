@@ -10,19 +10,23 @@ with it, so a score that decodes needs no torch (training, encoding and refineme
 The work is laid out for few, large matrix products (time-major, ``(L, B, ...)``):
 
 * the linear path is one ``(B, D) x (D, L*C)`` product;
-* a layer's input product for all frames is one product per part (both directions at once);
+* a layer's input projections for all frames are one product per part (both directions at
+  once);
 * the recurrences of every part and direction that run together are one stacked product
   per frame, ``(S, B, H) x (S, H, 4H)`` (a backward direction reads its inputs stored
   time-reversed, so all ``S`` step at once); with torso context the torso runs first, then
   every limb together.
 
-Bits: a row of every product here is summed in the same order whatever the other rows
-(a BLAS ``gemm`` splits rows and columns between threads and kernels, never the sum), so a
-latent decodes to the same bytes alone or among any others, on any number of threads. The
-one exception, numpy's matrix-vector kernel for a product of a single row, is avoided by
-padding every chunk to at least :data:`MIN_ROWS` rows (tests/test_numpy_decoder.py checks the
-invariance). Results agree with torch's decoder to float32 rounding (not bit for bit: the
-gate sums and the sigmoid are formed differently).
+Bits: numpy's float32 BLAS (OpenBLAS) sums a row of a product differently depending on the
+row's position in the call and on the call's size (measured: rows 0-5 and 6-11 of every 12
+differ, and the last rows again), so a grain would decode differently alone and in a batch.
+So the products whose rows are grains (the recurrent step, the linear path, the body
+decoder's dense layers) run in float64, whose kernels sum every row of a full block the same
+way, on chunks padded with zero latents to a multiple of :data:`MIN_ROWS` rows; the products
+over frames run in float32 once per grain (``(L, K) x (K, M)`` for each grain: the same call
+whatever the batch). A latent then decodes to the same bytes alone or among any others, on
+any number of threads (tests/test_numpy_decoder.py checks it). Results agree with torch's
+decoder to float32 rounding (not bit for bit: sums and sigmoids are formed differently).
 """
 
 from __future__ import annotations
@@ -39,13 +43,19 @@ from ..fk import figure_height
 from ..grains import Grains
 from ..motion import Skeleton
 from .config import ModelConfig
-from .fileformat import MODEL_FORMAT, MODEL_FORMAT_VERSION, read_safetensors_metadata, skeleton_from_dict
+from .fileformat import (
+    MODEL_FORMAT,
+    MODEL_FORMAT_VERSION,
+    read_safetensors_metadata,
+    skeleton_from_dict,
+)
 from .stats import ModelStats
 
-__all__ = ["MIN_ROWS", "CHUNK_FLOATS", "NumpyDecoder", "part_channel_groups", "load_numpy_decoder"]
+__all__ = ["CHUNK_FLOATS", "MIN_ROWS", "NumpyDecoder", "load_numpy_decoder", "part_channel_groups"]
 
-#: Rows every chunk computes at least (fewer are padded with zero latents and dropped): numpy
-#: multiplies a single row with a matrix-vector kernel that sums in another order.
+#: Chunks are padded with zero latents to a multiple of this many rows (the padding dropped):
+#: float64 BLAS kernels sum the rows of a partial block, and numpy's matrix-vector kernel a
+#: single row, in another order.
 MIN_ROWS = 8
 #: Gate pre-activations one chunk holds at most (float32 values, 16 MiB): the chunk's rows
 #: follow from the model's size (``L * S * 4H`` per latent), so that a long grain's decode
@@ -53,23 +63,29 @@ MIN_ROWS = 8
 CHUNK_FLOATS = 1 << 22
 
 
-def part_channel_groups(config: ModelConfig) -> list[np.ndarray]:
-    """Per body part of a ``"parts"`` decoder (label order, the torso first), the indices of
-    its channels in a frame of ``C`` channels; the root channels belong to the root joint's part."""
+def _part_of_channels(config: ModelConfig) -> np.ndarray:
+    """``(C,)`` the body part of every channel of a frame; the root channels belong to the
+    root joint's part (part 0 when the root is not modelled)."""
     c, ja = config.channels, list(config.joint_indices)
     if len(config.parts) != len(ja):
         raise CorpusError(f"model config has {len(config.parts)} part labels for {len(ja)} animated joints")
     root_part = config.parts[ja.index(0)] if 0 in ja else 0
-    part_of = np.concatenate([np.repeat(np.asarray(config.parts, np.int64), 4),
-                              np.full(c - 4 * len(ja), root_part, np.int64)])
+    return np.concatenate([np.repeat(np.asarray(config.parts, np.int64), 4),
+                           np.full(c - 4 * len(ja), root_part, np.int64)])
+
+
+def part_channel_groups(config: ModelConfig) -> list[np.ndarray]:
+    """Per body part of a ``"parts"`` decoder (label order, the torso first), the indices of
+    its channels in a frame of ``C`` channels (:class:`corpus.model.PartsDecoder`'s parts)."""
+    part_of = _part_of_channels(config)
     return [np.nonzero(part_of == b)[0] for b in sorted(set(part_of.tolist()))]
 
 
-def part_context_width(config: ModelConfig, groups: list[np.ndarray]) -> int:
+def part_context_width(config: ModelConfig) -> int:
     """Torso-context numbers per frame each limb reads: ``config.part_context`` when part 0 is
     the torso and there are limbs to give it to, else 0."""
-    labels = sorted(set(config.parts))
-    return config.part_context if labels and labels[0] == 0 and len(groups) > 1 else 0
+    labels = sorted(set(_part_of_channels(config).tolist()))
+    return config.part_context if labels[0] == 0 and len(labels) > 1 else 0
 
 
 def _gate_order(hidden: int) -> np.ndarray:
@@ -221,7 +237,7 @@ class NumpyDecoder:
 
     # --- construction ---------------------------------------------------------------------
     @classmethod
-    def from_bytes(cls, data: bytes, source: str = "<model bytes>") -> "NumpyDecoder":
+    def from_bytes(cls, data: bytes, source: str = "<model bytes>") -> NumpyDecoder:
         """The decoder of a model file's bytes (:meth:`corpus.model.GrainModel.to_bytes`);
         :class:`CorpusError` on anything else, or on tensors that do not fit the config."""
         meta = read_safetensors_metadata(data, source)
@@ -259,7 +275,7 @@ class NumpyDecoder:
         cfg = self.config
         groups = part_channel_groups(cfg)
         self._groups = groups
-        ctx = part_context_width(cfg, groups)
+        ctx = part_context_width(cfg)
         dirs = 2 if cfg.part_bidirectional else 1
         h, layers = cfg.part_hidden, cfg.part_layers or cfg.layers
         width = dirs * h

@@ -6,9 +6,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from ..errors import CorpusError
 from ..motion import Skeleton
 from .config import ModelConfig
+from .inference import part_channel_groups, part_context_width
 
 __all__ = ["DENSE_MIN_ROWS", "Encoder", "Decoder", "LinearEncoder", "LinearDecoder", "limb_parts", "PartsDecoder", "Autoencoder", "Discriminator"]
 
@@ -197,14 +197,7 @@ class PartsDecoder(nn.Module):
         super().__init__()
         c, length, d = cfg.channels, cfg.grain_length, cfg.latent_dim
         self.length, self.c = length, c
-        ja = list(cfg.joint_indices)
-        if len(cfg.parts) != len(ja):
-            raise CorpusError(f"model config has {len(cfg.parts)} part labels for {len(ja)} animated joints")
-        root_part = cfg.parts[ja.index(0)] if 0 in ja else 0
-        part_of = np.concatenate([np.repeat(np.asarray(cfg.parts, np.int64), 4),
-                                  np.full(c - 4 * len(ja), root_part, np.int64)])
-        labels = sorted(set(part_of.tolist()))
-        groups = [np.nonzero(part_of == b)[0] for b in labels]
+        groups = part_channel_groups(cfg)  # the numpy decoder reads the same parts
         #: per part (torso first), the indices of its channels in a frame of ``C`` channels
         self.part_channels = [torch.as_tensor(g) for g in groups]
         self._unpermute = torch.as_tensor(np.argsort(np.concatenate(groups)))
@@ -213,7 +206,7 @@ class PartsDecoder(nn.Module):
         layers = cfg.part_layers or cfg.layers
         # Torso context for the limbs: part 0 is the torso (limb_parts); a skeleton that is
         # one part, or has no torso, has no limb to give it to.
-        ctx = cfg.part_context if labels[0] == 0 and len(groups) > 1 else 0
+        ctx = part_context_width(cfg)
         width = cfg.part_hidden * (2 if bi else 1)
         self.lstms = nn.ModuleList(
             nn.LSTM(len(g) + (ctx if b else 0), cfg.part_hidden, layers, batch_first=True, bidirectional=bi,
