@@ -412,10 +412,16 @@ def unwrap_block(p: np.ndarray, prev: np.ndarray | None = None,
     first = prev is None
     ext = p if first else np.concatenate([np.asarray(prev, np.float64)[None], p])
     dd = np.diff(ext, axis=0)
-    ddmod = np.mod(dd - (-np.pi), 2 * np.pi) + (-np.pi)
-    np.copyto(ddmod, np.pi, where=(ddmod == -np.pi) & (dd > 0))
-    ph = ddmod - dd
-    np.copyto(ph, 0, where=np.abs(dd) < np.pi)
+    # numpy.unwrap's correction, computed only at the steps it applies to (|step| >= pi, or
+    # NaN): the same elementwise operations there, and 0 elsewhere, as numpy's copyto leaves
+    # it; np.mod costs as much as all the rest and such steps are rare.
+    ph = np.zeros_like(dd)
+    big = ~(np.abs(dd) < np.pi)
+    if big.any():
+        d = dd[big]
+        dmod = np.mod(d - (-np.pi), 2 * np.pi) + (-np.pi)
+        np.copyto(dmod, np.pi, where=(dmod == -np.pi) & (d > 0))
+        ph[big] = dmod - d
     start = np.zeros(p.shape[1:]) if first else np.asarray(correction, np.float64)
     total = np.cumsum(np.concatenate([start[None], ph]), axis=0)
     up = p.copy()
