@@ -123,6 +123,16 @@ def test_grain_features_are_what_was_encoded(corpus):
         assert np.allclose(z, s.latents[ids], atol=1e-5)
 
 
+def test_animated_pose_positions_are_the_animated_joints_of_every_pose():
+    # computed from the animated joints and their ancestors only (on a corpus without the whole
+    # FK cached): the same bits as the whole FK
+    full = Corpus.open(DEFAULT_CORPUS)
+    whole = full.pose_positions()[:, full.animated_joints]
+    part = Corpus.open(DEFAULT_CORPUS).animated_pose_positions()
+    assert part.flags.c_contiguous and part.dtype == np.float32
+    assert np.array_equal(part.view(np.uint32), whole.view(np.uint32))
+
+
 def test_descriptors_are_stored_with_names_units_and_statistics(corpus, corpus_file):
     s = corpus.scale("8")
     std = corpus.standardized_descriptors("8")

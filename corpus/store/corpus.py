@@ -152,8 +152,29 @@ class Corpus:
     def animated_pose_positions(self) -> np.ndarray:
         """:meth:`pose_positions` of the :attr:`animated_joints` only, ``(F, A, 3)``, contiguous (cached:
         the renderer's join cost reads it for every block of a live performance)."""
-        return self.cached("animated_pose_positions",
-                           lambda: np.ascontiguousarray(self.pose_positions()[:, self.animated_joints]))
+        def compute() -> np.ndarray:
+            anim = np.asarray(self.animated_joints, dtype=np.int64)
+            if "pose_positions" in self._cache:
+                return np.ascontiguousarray(self.pose_positions()[:, anim])
+            # The FK of the animated joints and their ancestors only (about half the joints of
+            # a mocap skeleton): a joint's position depends on its ancestors alone, computed
+            # by the same operations, so these are pose_positions' bits.
+            sk = self.skeleton
+            parents = np.asarray(sk.parents, dtype=np.int64)
+            need = np.zeros(sk.num_joints, bool)
+            for a in anim:
+                while a >= 0 and not need[a]:
+                    need[a], a = True, parents[a]
+            idx = np.flatnonzero(need)  # ascending: still topologically ordered, the root first
+            local = np.full(sk.num_joints, -1, np.int64)
+            local[idx] = np.arange(idx.size)
+            sub_parents = np.where(parents[idx] >= 0, local[np.maximum(parents[idx], 0)], -1)
+            root = np.zeros((self.num_frames, 3), np.float32)
+            root[:, 1] = self.root_height
+            pos, _ = forward_kinematics(sub_parents, self.full_rotations()[:, idx], sk.offsets[idx], root)
+            return np.ascontiguousarray((pos[:, local[anim]] / figure_height(sk)).astype(np.float32))
+
+        return self.cached("animated_pose_positions", compute)
 
     def features(self, take: str | int) -> Features:
         """Per-frame features of a take (what its grains are cut from); arrays are copies."""
