@@ -9,8 +9,8 @@ import pytest
 from corpus import GdanceError, parse_bvh, quat, read_bvh
 from corpus.fk import figure_height, fk_motion
 from engine.rendering.output import (
-    combine_dancers, dancers_npz_bytes, format_dancers_bvh, read_dancers_bvh, read_dancers_npz, split_dancers,
-    split_paths, write_dancers_bvh, write_output,
+    OutputStream, combine_dancers, dancers_npz_bytes, format_dancers_bvh, read_dancers_bvh, read_dancers_npz,
+    split_dancers, split_paths, write_dancers_bvh, write_output,
 )
 
 DATA = Path(__file__).parent / "data" / "cmu_salsa"
@@ -128,6 +128,32 @@ def test_failed_multi_file_write_leaves_nothing(tmp_path, duet, monkeypatch):
     with pytest.raises(OSError, match="disk full"):
         write_output(tmp_path / "out.bvh", duet, split=True)
     assert list(tmp_path.iterdir()) == []  # neither the first file nor any temporary file
+
+
+@pytest.mark.parametrize("split", [False, True])
+def test_streamed_output_is_the_whole_write_and_a_bad_block_leaves_nothing(tmp_path, duet, split):
+    # blocks are written on a worker thread: an error in any block, the last included,
+    # still fails the with block, and nothing (no output, no scratch file) is left
+    names = list(duet)
+    sk = duet["lead"].skeleton
+    blocks = [{n: m.slice(a, a + 20) for n, m in duet.items()} for a in (0, 20, 40)]
+    with OutputStream(tmp_path / "s.bvh", sk, names, 60, 60.0, split=split) as out:
+        for b in blocks:
+            out.write(b)
+    whole = write_output(tmp_path / "w.bvh", duet, split=split)
+    assert [p.read_bytes() for p in out.paths] == [p.read_bytes() for p in whole]
+    for bad in range(3):
+        d = tmp_path / f"bad{bad}"
+        d.mkdir()
+        with pytest.raises(ValueError, match="must be finite"):
+            with OutputStream(d / "s.bvh", sk, names, 60, 60.0, split=split) as out:
+                for k, b in enumerate(blocks):
+                    if k == bad:
+                        pos = b["lead"].root_positions.copy()
+                        pos[3, 0] = np.inf
+                        b = {**b, "lead": b["lead"].copy(root_positions=pos)}
+                    out.write(b)
+        assert list(d.iterdir()) == []
 
 
 def test_output_errors(tmp_path, duet):

@@ -393,12 +393,16 @@ class OutputStream:
             out.write({"lead": motion_block, "follow": motion_block})  # consecutive frames
         out.paths  # the written files
 
-    Memory is one block whatever the length: ``.bvh`` output (one file, or one per dancer with
-    ``split``) goes through :class:`corpus.bvh.BVHWriter` (frame values wait in a scratch file
-    beside the output, 8 bytes a value, until the last block fixes the column width); ``.npz``
-    output keeps each dancer's root positions and rotations in scratch files beside it (float32,
-    as the file holds them) and copies them into the zip at the end. Files move into place,
-    together, only when the ``with`` block ends without an error; otherwise nothing is written.
+    Memory is two blocks whatever the length: each block is written on a worker thread while
+    the caller renders the next one (:meth:`write` first waits for the previous block, and an
+    error writing it is raised there or when the ``with`` block ends). ``.bvh`` output (one
+    file, or one per dancer with ``split``) goes through :class:`corpus.bvh.BVHWriter` (frame
+    values wait in a scratch file beside the output, 8 bytes a value, until the last block
+    fixes the column width); ``.npz`` output keeps each dancer's root positions and rotations
+    in scratch files beside it (float32, as the file holds them) and copies them into the zip at
+    the end. Files move into place, together, only when the ``with`` block ends without an
+    error; otherwise nothing is written. The blocks' arrays must not change after
+    :meth:`write` (the renderer's never do: each block is new arrays).
     """
 
     def __init__(self, path: str | os.PathLike, skeleton: Skeleton, names: Iterable[str], num_frames: int,
@@ -415,6 +419,8 @@ class OutputStream:
         self._stack: contextlib.ExitStack | None = None
         self._writers: list = []
         self._scratch: dict[str, tuple] = {}  # .npz: dancer -> (positions file, rotations file)
+        self._pool = None      # the worker thread that writes the blocks
+        self._pending = None   # the future of the block it is writing
 
     def __enter__(self) -> "OutputStream":
         from corpus.atomic import scratch_path
@@ -445,6 +451,23 @@ class OutputStream:
         f = dancers[self.names[0]].num_frames
         if self.frames + f > self.num_frames:
             raise ValueError(f"more frames than the {self.num_frames} announced")
+        # The Euler conversion and the scratch file of a block run beside the rendering of the
+        # next one (numpy releases the interpreter lock): the two cores both work.
+        self._wait()
+        if self._pool is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="gdance-output")
+        self._pending = self._pool.submit(self._write_block, dict(dancers))
+        self.frames += f
+
+    def _wait(self) -> None:
+        """Wait for the block being written; its error, if any, is raised here."""
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            pending.result()
+
+    def _write_block(self, dancers: Mapping[str, Motion]) -> None:
         if self.suffix == ".npz":
             for n in self.names:
                 pos, rot = self._scratch[n]
@@ -455,10 +478,21 @@ class OutputStream:
                 w.write(dancers[n])
         else:
             self._writers[0].write(combine_dancers([(n, dancers[n]) for n in self.names]))
-        self.frames += f
 
     def __exit__(self, kind, value, tb) -> bool:
         stack, self._stack = self._stack, None
+        pool, self._pool = self._pool, None
+        failed = None
+        try:
+            self._wait()  # before any file closes
+        except BaseException as e:
+            failed = e
+        finally:
+            if pool is not None:
+                pool.shutdown()
+        if failed is not None and kind is None:  # the last block's error: nothing moves into place
+            stack.__exit__(type(failed), failed, failed.__traceback__)
+            raise failed
         if kind is None and self.suffix == ".npz":
             try:
                 if self.frames != self.num_frames:
