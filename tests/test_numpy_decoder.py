@@ -13,7 +13,7 @@ import torch
 
 from corpus.errors import CorpusError
 from corpus.model import DEFAULT_MODELS, GrainModel, NumpyDecoder, load_model
-from corpus.model.inference import MIN_ROWS, load_numpy_decoder
+from corpus.model.inference import load_numpy_decoder
 
 QUAT_TOL = 1e-5
 ROOT_TOL = 1e-5
@@ -72,7 +72,7 @@ def test_a_grain_has_the_same_bytes_alone_and_in_any_batch_on_any_thread_count(s
         again = dec.decode(z, batch_size=24)
         assert again.rotations.tobytes() == big.rotations.tobytes(), workers
         assert again.yaw_rate.tobytes() == big.yaw_rate.tobytes(), workers
-    assert dec.invariant_rows() == 1 and MIN_ROWS >= 2
+    assert dec.invariant_rows() == 1
 
 
 def _random_corrections(model: GrainModel, seed: int) -> GrainModel:

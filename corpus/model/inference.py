@@ -17,16 +17,17 @@ The work is laid out for few, large matrix products (time-major, ``(L, B, ...)``
   time-reversed, so all ``S`` step at once); with torso context the torso runs first, then
   every limb together.
 
-Bits: numpy's float32 BLAS (OpenBLAS) sums a row of a product differently depending on the
-row's position in the call and on the call's size (measured: rows 0-5 and 6-11 of every 12
-differ, and the last rows again), so a grain would decode differently alone and in a batch.
-So the products whose rows are grains (the recurrent step, the linear path, the body
-decoder's dense layers) run in float64, whose kernels sum every row of a full block the same
-way, on chunks padded with zero latents to a multiple of :data:`MIN_ROWS` rows; the products
-over frames run in float32 once per grain (``(L, K) x (K, M)`` for each grain: the same call
-whatever the batch). A latent then decodes to the same bytes alone or among any others, on
-any number of threads (tests/test_numpy_decoder.py checks it). Results agree with torch's
-decoder to float32 rounding (not bit for bit: sums and sigmoids are formed differently).
+Bits: numpy's float32 BLAS (OpenBLAS) sums a row of a matrix product differently depending
+on the row's position in the call and on the call's size (measured: rows 0-5 and 6-11 of
+every 12 differ, and the last rows again), so a grain would decode differently alone and in
+a batch. So no product here has grains as its rows: the products over a grain's frames are
+one ``(L, K) x (K, M)`` call per grain, and the products of one vector per grain (the
+linear path, the body decoder's dense layers, the recurrent step of every part and
+direction) one vector-matrix call per grain, all stacked in single ``np.matmul`` calls.
+Every grain then goes through the same calls whatever else is decoded with it, and decodes
+to the same bytes alone or among any others, on any number of threads
+(tests/test_numpy_decoder.py checks it). Results agree with torch's decoder to float32
+rounding (not bit for bit: sums and sigmoids are formed differently).
 """
 
 from __future__ import annotations
@@ -51,12 +52,8 @@ from .fileformat import (
 )
 from .stats import ModelStats
 
-__all__ = ["CHUNK_FLOATS", "MIN_ROWS", "NumpyDecoder", "load_numpy_decoder", "part_channel_groups"]
+__all__ = ["CHUNK_FLOATS", "NumpyDecoder", "load_numpy_decoder", "part_channel_groups"]
 
-#: Chunks are padded with zero latents to a multiple of this many rows (the padding dropped):
-#: float64 BLAS kernels sum the rows of a partial block, and numpy's matrix-vector kernel a
-#: single row, in another order.
-MIN_ROWS = 8
 #: Gate pre-activations one chunk holds at most (float32 values, 16 MiB): the chunk's rows
 #: follow from the model's size (``L * S * 4H`` per latent), so that a long grain's decode
 #: stays in cache and in memory.
@@ -112,9 +109,10 @@ def _sigmoid_of_neg_(x: np.ndarray) -> None:
     np.reciprocal(x, out=x)
 
 
-def _rows_product(x: np.ndarray, w: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
-    """``x @ w (+ b)`` float64, ``x (R, K)`` with ``R`` a multiple of :data:`MIN_ROWS` (see the module doc)."""
-    out = x.astype(np.float64, copy=False) @ w
+def _grains_product(x: np.ndarray, w: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
+    """``x @ w (+ b)`` float32 for ``x (B, K)``: one vector-matrix product per grain, the same
+    call whichever grains are decoded with it (see the module doc)."""
+    out = np.matmul(x[:, None, :], w)[:, 0]
     if b is not None:
         out += b
     return out
@@ -134,8 +132,8 @@ class _Recurrence:
 
     ``w_ih[l][s]`` ``(in_l, 4H)``, ``b[l][s]`` ``(4H,)`` (both biases), ``w_hh[l][s]``
     ``(H, 4H)``: transposed, gates in :func:`_gate_order`, scaled by :func:`_gate_scale`.
-    The recurrent product is float64 (the one product whose rows are grains, see the module
-    doc); the rest is float32. Stack entry ``s`` is part ``s // dirs``, direction ``s % dirs`` (1: backward).
+    Float32 throughout; the recurrent step is one vector-matrix product per grain and stack
+    entry (see the module doc). Stack entry ``s`` is part ``s // dirs``, direction ``s % dirs`` (1: backward).
     """
 
     def __init__(self, w_ih: list[list[np.ndarray]], b: list[list[np.ndarray]], w_hh: list[list[np.ndarray]],
@@ -146,7 +144,7 @@ class _Recurrence:
         self.w_in = [[np.ascontiguousarray(np.concatenate(w[p * dirs:(p + 1) * dirs], axis=1))
                       for p in range(self.parts)] for w in w_ih]
         self.b_in = [[np.concatenate(bb[p * dirs:(p + 1) * dirs]) for p in range(self.parts)] for bb in b]
-        self.w_hh = [np.stack(w).astype(np.float64) for w in w_hh]  # (S, H, 4H) per layer
+        self.w_hh = [np.stack(w)[:, None] for w in w_hh]  # (S, 1, H, 4H) per layer
 
     def run(self, inputs: list[np.ndarray]) -> list[np.ndarray]:
         """Per part, input ``(L, B, in)`` -> the last layer's output ``(L, B, dirs * H)``
@@ -167,16 +165,15 @@ class _Recurrence:
         w_hh = self.w_hh[layer]
         out = np.empty((length, s, rows, h), np.float32)
         c = np.zeros((s, rows, h), np.float32)
-        h64 = np.empty((s, rows, h), np.float64)
-        g64 = np.empty((s, rows, 4 * h), np.float64)
         gates = np.empty((s, rows, 4 * h), np.float32)
         tmp = np.empty((s, rows, h), np.float32)
         i, f, o, g = (gates[..., k * h:(k + 1) * h] for k in range(4))
         with np.errstate(over="ignore"):  # exp(large) = inf gives the sigmoid's limit 0
             for t in range(length):  # the recurrence: one stacked product and a few ufuncs per frame
                 if t:
-                    np.matmul(h64, w_hh, out=g64)
-                    gates[:] = g64
+                    # One vector-matrix product per grain and stack entry: the same call
+                    # whatever the batch (a matrix product's rows would not be).
+                    np.matmul(out[t - 1][:, :, None], w_hh, out=gates[:, :, None])
                     np.add(gates, pre[t], out=gates)
                 else:
                     gates[:] = pre[0]  # h_0 = 0
@@ -191,7 +188,6 @@ class _Recurrence:
                 np.multiply(tmp, 2.0, out=tmp)
                 np.subtract(tmp, 1.0, out=tmp)  # tanh(c)
                 np.multiply(o, tmp, out=out[t])
-                h64[:] = out[t]
         if dirs == 1:
             return [out[:, p] for p in range(self.parts)]
         return [np.concatenate([out[:, 2 * p], out[::-1, 2 * p + 1]], axis=-1) for p in range(self.parts)]
@@ -216,16 +212,16 @@ class NumpyDecoder:
         self.stats = stats
         self.info: dict[str, Any] = {}
         self.figure_height = figure_height(skeleton)
-        self._mean = np.asarray(stats.mean, np.float64)
-        self._std = np.asarray(stats.std, np.float64)
+        self._mean = np.asarray(stats.mean, np.float32)
+        self._std = np.asarray(stats.std, np.float32)
         self._source = source
         t = {k[len("ae.decoder."):]: v for k, v in tensors.items() if k.startswith("ae.decoder.")}
         self._get = lambda name, shape: _tensor(t, name, shape, source)
         c, length, d = config.channels, config.grain_length, config.latent_dim
         self._skip_w = self._skip_b = None
         if config.pca_skip:
-            self._skip_w = np.ascontiguousarray(self._get("skip.weight", (length * c, d)).T, np.float64)
-            self._skip_b = self._get("skip.bias", (length * c,)).astype(np.float64)
+            self._skip_w = np.ascontiguousarray(self._get("skip.weight", (length * c, d)).T)
+            self._skip_b = self._get("skip.bias", (length * c,))
         if config.kind == "pca":
             self._kind = "linear"
         elif config.decoder == "parts":
@@ -320,14 +316,14 @@ class NumpyDecoder:
     def _init_body(self) -> None:
         cfg = self.config
         d, dense, c, h = cfg.latent_dim, cfg.dense, cfg.channels, cfg.hidden
-        self._fc = [(np.ascontiguousarray(self._get(f"fc{k}.weight", (dense, n)).T, np.float64),
-                     self._get(f"fc{k}.bias", (dense,)).astype(np.float64)) for k, n in ((1, d), (2, dense))]
+        self._fc = [(np.ascontiguousarray(self._get(f"fc{k}.weight", (dense, n)).T),
+                     self._get(f"fc{k}.bias", (dense,))) for k, n in ((1, d), (2, dense))]
         self._body = self._lstm_stack(["lstm."], [dense + (c if cfg.pca_skip else 0)], 1, h, cfg.layers)
         self._out = (np.ascontiguousarray(self._get("out.weight", (c, h)).T), self._get("out.bias", (c,)))
 
     # --- decoding ---------------------------------------------------------------------------
     def chunk_rows(self) -> int:
-        """Latents one chunk decodes at most (:data:`CHUNK_FLOATS`), a multiple of :data:`MIN_ROWS`."""
+        """Latents one chunk decodes at most (:data:`CHUNK_FLOATS`)."""
         cfg = self.config
         if self._kind == "linear":
             per = cfg.grain_length * cfg.channels
@@ -335,36 +331,31 @@ class NumpyDecoder:
             per = cfg.grain_length * len(self._groups) * (2 if cfg.part_bidirectional else 1) * 4 * cfg.part_hidden
         else:
             per = cfg.grain_length * 4 * cfg.hidden
-        return max(MIN_ROWS, min(1024, CHUNK_FLOATS // per) // MIN_ROWS * MIN_ROWS)
+        return max(1, min(1024, CHUNK_FLOATS // per))
 
     def invariant_rows(self, most: int = 16) -> int:
         """The fewest latents a :meth:`decode` call may hold for every latent to decode to the
-        same bits as in any other call: 1 (every chunk is padded to :data:`MIN_ROWS` rows
-        inside, and no product's sums depend on the other rows); ``most`` is not needed and
-        kept for :meth:`corpus.model.GrainModel.invariant_rows`'s signature."""
+        same bits as in any other call: 1 (no product has grains as its rows); ``most`` is
+        not needed and kept for :meth:`corpus.model.GrainModel.invariant_rows`'s signature."""
         return 1
 
     def decode_arrays(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Latent ``(N, D)`` float32 -> unit animated-joint quaternions ``(N, L, Ja, 4)`` and raw
         root channels ``(N, L, 5)`` float32, as :meth:`corpus.model.GrainModel.decode_tensor`."""
-        n = len(z)
-        rows = -(-max(n, 1) // MIN_ROWS) * MIN_ROWS
-        z64 = np.zeros((rows, z.shape[1]), np.float64)
-        z64[:n] = z
-        y = self._forward(z64)[:, :n]  # (L, N, C) normalized, float64
-        raw = (y * self._std + self._mean).astype(np.float32)
+        y = self._forward(np.ascontiguousarray(z, np.float32))  # (L, N, C) normalized
+        raw = y * self._std + self._mean
         ja = len(self.config.joint_indices)
         q = raw[..., :4 * ja].reshape(raw.shape[:2] + (ja, 4))
         q /= np.maximum(np.sqrt(np.einsum("...i,...i->...", q, q))[..., None], np.float32(1e-8))
         return q.transpose(1, 0, 2, 3), raw[..., 4 * ja:].transpose(1, 0, 2)
 
     def _forward(self, z: np.ndarray) -> np.ndarray:
-        """Latents ``(B, D)`` float64 -> normalized grain channels, time-major ``(L, B, C)`` float64."""
+        """Latents ``(B, D)`` float32 -> normalized grain channels, time-major ``(L, B, C)`` float32."""
         cfg = self.config
         b, length, c = len(z), cfg.grain_length, cfg.channels
         lin = None
         if self._skip_w is not None:
-            lin = _rows_product(z, self._skip_w, self._skip_b).reshape(b, length, c).transpose(1, 0, 2)  # (L, B, C)
+            lin = _grains_product(z, self._skip_w, self._skip_b).reshape(b, length, c).transpose(1, 0, 2)  # (L, B, C)
         if self._kind == "linear":
             return lin
         if self._kind == "body":
@@ -372,7 +363,7 @@ class NumpyDecoder:
         return self._forward_parts(lin)
 
     def _forward_parts(self, lin: np.ndarray) -> np.ndarray:
-        inputs = [lin[..., g].astype(np.float32) for g in self._groups]  # (L, B, Cp) per part
+        inputs = [np.ascontiguousarray(lin[..., g]) for g in self._groups]  # (L, B, Cp) per part
         if self._context is None:
             outs = self._stacks[0].run(inputs)
         else:
@@ -388,9 +379,9 @@ class NumpyDecoder:
     def _forward_body(self, z: np.ndarray, lin: np.ndarray | None) -> np.ndarray:
         cfg = self.config
         (w1, b1), (w2, b2) = self._fc
-        h = np.tanh(_rows_product(np.tanh(_rows_product(z, w1, b1)), w2, b2)).astype(np.float32)  # (B, dense)
+        h = np.tanh(_grains_product(np.tanh(_grains_product(z, w1, b1)), w2, b2))  # (B, dense), every frame
         seq = np.broadcast_to(h, (cfg.grain_length,) + h.shape)
-        x = seq if lin is None else np.concatenate([seq, lin.astype(np.float32)], axis=-1)
+        x = seq if lin is None else np.concatenate([seq, lin], axis=-1)
         out = _frames_product(self._body.run([np.ascontiguousarray(x)])[0], *self._out)
         return out if lin is None else lin + out
 
@@ -422,7 +413,6 @@ class NumpyDecoder:
         most = max(1, min(int(batch_size), self.chunk_rows()))
         count = -(-n // most)
         step = -(-n // count) if n else 1
-        step = min(most, -(-step // MIN_ROWS) * MIN_ROWS) if step > MIN_ROWS else step
         starts = range(0, n, step)
 
         def work(i: int) -> None:
