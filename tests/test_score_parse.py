@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import re
+import stat
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -281,3 +285,28 @@ def test_diagnostics_as_json_have_ranges():
     assert d.to_json() == {"file": "t.gds", "line": 2, "col": 22, "end_line": 2, "end_col": 28,
                            "severity": "error", "message": "unexpected name 'densty' (did you mean 'density'?)",
                            "hint": d.expected}
+
+
+def test_the_grammar_cache_is_the_users_own_and_no_cache_parses_the_same(tmp_path):
+    # Lark unpickles its cache, so it lives in the user's cache folder (mode 0700), not the
+    # shared temp folder; a second process reads it; no folder means no cache, the same trees
+    root = Path(__file__).resolve().parents[1]
+    code = "import sys; from engine.score.parser import parse_file; print(repr(parse_file(sys.argv[1])))"
+
+    def tree(cache: Path) -> str:
+        r = subprocess.run([sys.executable, "-c", code, str(root / "scores" / "reconstruction.gds")], cwd=root,
+                           env={**os.environ, "GDANCE_CACHE": str(cache)}, capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        return r.stdout
+
+    first = tree(tmp_path / "cache")
+    folder = tmp_path / "cache" / "score"
+    files = list(folder.iterdir())
+    assert [f.name[:4] for f in files] == ["gds-"] and files[0].stat().st_size > 0  # no temporary left
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700
+    written = files[0].stat().st_mtime_ns
+    assert tree(tmp_path / "cache") == first
+    assert files[0].stat().st_mtime_ns == written  # read, not built and written again
+    blocked = tmp_path / "a-file"
+    blocked.write_text("")
+    assert tree(blocked) == first  # the folder cannot be made: built without a cache

@@ -755,13 +755,44 @@ def get_lark() -> Lark:
         kw = dict(parser="lalr", lexer=_Lexer, keep_all_tokens=True, maybe_placeholders=False,
                   transformer=_Builder())
         grammar = GRAMMAR_PATH.read_text(encoding="utf-8")
-        try:
-            # The grammar analysis takes ~0.3 s; Lark caches it in the temp folder keyed by its hash.
-            _lark = Lark(grammar, cache=True, **kw)
-        except OSError:
-            _lark = Lark(grammar, **kw)
+        _lark = _cached_lark(grammar, kw)
         _describe_terminals(_lark)
     return _lark
+
+
+def _grammar_cache_dir() -> Path:
+    """The folder of the analysed grammar: ``$GDANCE_CACHE/score`` if set, else
+    ``$XDG_CACHE_HOME/gdance/score`` (``~/.cache/gdance/score``)."""
+    if os.environ.get("GDANCE_CACHE"):
+        return Path(os.environ["GDANCE_CACHE"]) / "score"
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "gdance" / "score"
+
+
+def _cached_lark(grammar: str, kw: dict) -> Lark:
+    """The LALR parser of ``grammar``, its tables read from :func:`_grammar_cache_dir` when there.
+
+    Analysing the grammar takes about 0.3 s. Lark's cache (``cache=PATH``) stores the tables
+    with a hash of the grammar, the options (the path among them) and the Lark and Python
+    versions in the file's first line, and builds the same tables again when the hash differs
+    or the file cannot be read (a torn write included) or written. The file lives in the user's
+    own folder (mode 0700), its name keyed by the same things: Lark unpickles it, so it never
+    goes in the shared temp folder, where anyone could leave one. A folder that cannot be made
+    means no cache, not an error.
+    """
+    import hashlib
+    import sys
+
+    import lark
+
+    options = "".join(f"{k}={v!r};" for k, v in sorted(kw.items()) if k != "transformer")
+    key = hashlib.sha256(f"{grammar}\0{options}\0{lark.__version__}\0{sys.version_info[:2]}".encode()).hexdigest()
+    path = _grammar_cache_dir() / f"gds-{key[:24]}.lark"
+    try:
+        path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+        return Lark(grammar, cache=str(path), **kw)
+    except OSError:
+        return Lark(grammar, **kw)
 
 
 _REGEX_WORDS = {
