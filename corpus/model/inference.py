@@ -7,13 +7,13 @@ one-way or both ways, any depth, with or without torso context), ``"body"`` (den
 one LSTM over the whole body) and kind ``"pca"`` (the linear path alone). A render decodes
 with it, so a score that decodes needs no torch (training, encoding and refinement still do).
 
-The work is laid out for few, large matrix products (time-major, ``(L, B, ...)``):
+The work is laid out for few numpy calls (time-major, ``(L, B, ...)``):
 
-* the linear path is one ``(B, D) x (D, L*C)`` product;
-* a layer's input projections for all frames are one product per part (both directions at
+* the linear path is one call for all latents;
+* a layer's input projections for all frames are one call per part (both directions at
   once);
-* the recurrences of every part and direction that run together are one stacked product
-  per frame, ``(S, B, H) x (S, H, 4H)`` (a backward direction reads its inputs stored
+* the recurrences of every part and direction that run together are one stacked call per
+  frame, ``(S, B, 1, H) x (S, 1, H, 4H)`` (a backward direction reads its inputs stored
   time-reversed, so all ``S`` step at once); with torso context the torso runs first, then
   every limb together.
 
