@@ -531,11 +531,7 @@ class StreamRender:
             pause()
         self._resolve(events)
         out0 = st.out
-        placed = []
-        for d in self.program.dancers:
-            if pause is not None:
-                pause()
-            placed.append(self._mix(d, [events[v.qualname] for v in d.voices], a, b))
+        placed = self._mix_dancers(events, a, b)
         if self._stage_members:
             placed = self._flock_stage(placed, a, b)
         if st.space is not None:
@@ -549,6 +545,30 @@ class StreamRender:
         st.out = out0 + m
         st.stats.frames = st.out
         return out0, frames
+
+    def _mix_dancers(self, events: dict[str, VoiceEvents], a: int, b: int) -> list:
+        """Every dancer's placed block (:meth:`_mix`), in program order. Dancers mix
+        independently (each its own mixer, stage path and random streams), so without a
+        ``pause`` hook every other dancer (the second, fourth, ...) mixes on a second thread
+        while this one mixes the rest (numpy releases the interpreter lock): the same bits,
+        side by side where two cores are free."""
+        jobs = [(d, [events[v.qualname] for v in d.voices]) for d in self.program.dancers]
+        pause = self.pause
+        if pause is not None or len(jobs) < 2:
+            placed = []
+            for d, evs in jobs:
+                if pause is not None:
+                    pause()
+                placed.append(self._mix(d, evs, a, b))
+            return placed
+        from concurrent.futures import ThreadPoolExecutor
+
+        placed = [None] * len(jobs)
+        with ThreadPoolExecutor(max_workers=1, thread_name_prefix="gdance-mix") as pool:
+            odd = pool.submit(lambda: [self._mix(d, evs, a, b) for d, evs in jobs[1::2]])
+            placed[0::2] = [self._mix(d, evs, a, b) for d, evs in jobs[0::2]]
+            placed[1::2] = odd.result()
+        return placed
 
     def _advance_flocks(self, a: int, b: int) -> None:
         """Every group's flock over frames ``a..b`` (engine.rendering.flock), its settings read at every frame."""
