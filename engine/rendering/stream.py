@@ -215,6 +215,10 @@ def _source_shapes(src, path: str = "source") -> dict[str, str]:
     return out
 
 
+#: Timeline frames from which a block's dancers mix on two threads (:meth:`StreamRender._mix_dancers`).
+PARALLEL_MIX_FRAMES = 256
+
+
 class StreamRender:
     """A score rendered block by block (module docstring).
 
@@ -548,13 +552,15 @@ class StreamRender:
 
     def _mix_dancers(self, events: dict[str, VoiceEvents], a: int, b: int) -> list:
         """Every dancer's placed block (:meth:`_mix`), in program order. Dancers mix
-        independently (each its own mixer, stage path and random streams), so without a
-        ``pause`` hook every other dancer (the second, fourth, ...) mixes on a second thread
-        while this one mixes the rest (numpy releases the interpreter lock): the same bits,
-        side by side where two cores are free."""
+        independently (each its own mixer, stage path and random streams), so in a block of
+        :data:`PARALLEL_MIX_FRAMES` or more without a ``pause`` hook (an offline render's) every
+        other dancer (the second, fourth, ...) mixes on a second thread while this one mixes
+        the rest (numpy releases the interpreter lock): the same bits, side by side where two
+        cores are free. A live performance's blocks of a few frames mix in turn (a thread's
+        start would cost more than it saves)."""
         jobs = [(d, [events[v.qualname] for v in d.voices]) for d in self.program.dancers]
         pause = self.pause
-        if pause is not None or len(jobs) < 2:
+        if pause is not None or len(jobs) < 2 or b - a < PARALLEL_MIX_FRAMES:
             placed = []
             for d, evs in jobs:
                 if pause is not None:
