@@ -350,8 +350,9 @@ def to_euler_continuous(q: np.ndarray, order: str, axis: int = 0) -> np.ndarray:
     carried over from the nearest earlier element that is not, and the first angle takes
     the rest of the rotation: so a pose at exact gimbal lock keeps its neighbours' split
     between the two outer angles. Then every angle is unwrapped so no step jumps by 2 pi
-    (angles may leave [-pi, pi]). The result describes exactly the rotations of ``q``;
-    only the representation changes.
+    (angles may leave [-pi, pi]). The result describes the rotations of ``q`` (to float64
+    rounding; within about pi x 1e-6 rad where an element's last angle was carried over at
+    gimbal lock); only the representation changes.
 
     Vectorized: the solution of element k is the parity of the switches before it (a
     running XOR), valid because the two solutions form an involution with equal step

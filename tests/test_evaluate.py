@@ -93,13 +93,13 @@ def test_fresh_model_equals_its_pca_baseline(real):
     m, g = real
     model = GrainModel.from_training_grains(TINY, m.skeleton, g, seed=0)
     r = evaluate_model(model, g, draws=0)
-    # a fresh model is its stored (normalized) PCA ...
-    assert r["angle_error_deg"] == pytest.approx(r["pca_normalized_angle_error_deg"], rel=1e-3)
-    assert r["mpjpe_rel"] == pytest.approx(r["pca_normalized_mpjpe_rel"], rel=1e-3)
-    assert 0 < r["pca_normalized_angle_error_deg"] < 30
-    # ... which plain PCA of the quaternions, same size, beats on the angles
-    assert r["pca_angle_error_deg"] < 0.9 * r["pca_normalized_angle_error_deg"]
-    assert r["angle_error_ratio"] > 1.1 and r["pca_fit"] == "inputs" and r["pca_fit_grains"] == len(g)
+    # plain PCA of the quaternions beats the stored normalized PCA on the angles ...
+    assert 0 < r["pca_angle_error_deg"] < 0.9 * r["pca_normalized_angle_error_deg"]
+    # ... and a fresh model starts at it (its linear path is that PCA, with the root channels
+    # taking their share of the components: 2.4 % behind here), not at the normalized one
+    assert 0.99 < r["angle_error_ratio"] < 1.05 and r["pca_fit"] == "inputs" and r["pca_fit_grains"] == len(g)
+    assert r["angle_error_deg"] < 0.93 * r["pca_normalized_angle_error_deg"]
+    assert r["mpjpe_rel"] == pytest.approx(r["pca_mpjpe_rel"], rel=0.05)
     # on its own training grains whitened PCA coefficients fit N(0, I) exactly
     assert r["latent_mean_abs_max"] < 1e-3 and abs(r["latent_std_min"] - 1) < 0.01
     assert r["num_grains"] == len(g)
@@ -120,7 +120,8 @@ def test_cli_evaluate_json(real, tmp_path, capsys):
               "latent_std_min", "latent_std_max", "random_speed_ratio_max", "random_speed_ratio_median",
               "random_speed_ratio_inputs_max", "random_speed_ratio_inputs_median"):
         assert np.isfinite(s[k])
-    assert s["angle_error_deg"] == pytest.approx(s["pca_normalized_angle_error_deg"], rel=1e-3)  # a fresh model
+    # a fresh model is PCA in the angle error's metric: better angles than the normalized PCA
+    assert s["angle_error_deg"] < 0.95 * s["pca_normalized_angle_error_deg"]
     assert s["pca_fit"] == "inputs" and np.isfinite(s["random_nn_ratio"]) and s["random_nn_ratio"] > 0
     # random latents against the model's training grains (the corpus's own maximum) ...
     assert s["random_speed_reference"] == "training"
@@ -168,7 +169,10 @@ def test_evaluate_reports_refinement_and_it_helps(real):
     refined = evaluate_model(model, few)
     plain = evaluate_model(model, few, refine_steps=0)
     assert refined["refine_steps"] == 10 and plain["refine_steps"] == 0
-    assert refined["angle_error_deg"] < plain["angle_error_deg"]
+    # A fresh model's encoder is already the angle-optimal linear projection, so what
+    # refinement's objective (angle + positions + root) gains here is in the positions.
+    assert refined["mpjpe_rel"] < 0.9 * plain["mpjpe_rel"]
+    assert refined["angle_error_deg"] != plain["angle_error_deg"]
     assert refined["pca_angle_error_deg"] == plain["pca_angle_error_deg"]  # the baseline does not move
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import example, assume, given, settings
 from hypothesis import strategies as st
 
 from corpus import quat
@@ -139,11 +139,18 @@ def test_to_euler_continuous_keeps_the_principal_solution_near_but_not_through_l
 
 @FAST
 @given(order=orders, qs=st.lists(quat_tuples, min_size=2, max_size=20))
+@example(order="XZY", qs=[(0.0, 0.0, 0.0, 1.0), (0.0, 1.0, 1.0, 1e-9)])
+@example(order="XYZ", qs=[(0.0, 0.0, 0.0, 1.0), (0.0, 1.0, 1e-6, 1.0)])
 def test_to_euler_continuous_never_changes_a_rotation(order, qs):
     q = np.array([unit(v) for v in qs])
     e = quat.to_euler_continuous(q[:, None], order)  # (F, 1, 3): time along axis 0
     assert e.shape == (len(qs), 1, 3)
-    assert same_rotation(quat.from_euler(e[:, 0], order), q, 1e-9)
+    # Exact to 1e-9 rad, except where the middle angle is within 1e-6 rad of +-90 degrees:
+    # there the last angle is carried over from a neighbour (the docstring), which moves the
+    # rotation by at most about pi * cos(middle) < 3.2e-6 rad.
+    err = quat.angle_between(quat.from_euler(e[:, 0], order), q)
+    near = np.cos(quat.to_euler(q, order)[:, 1]) < 1e-6
+    assert np.all(err < np.where(near, 3.2e-6, 1e-9))
     assert np.all(np.abs(np.diff(e, axis=0)[..., [0, 2]]) <= np.pi + 1e-9)  # no 2 pi jumps
 
 

@@ -19,7 +19,7 @@ from .config import ModelConfig
 from .fileformat import (MODEL_FORMAT, MODEL_FORMAT_VERSION, read_safetensors_metadata, skeleton_from_dict,
                          skeleton_to_dict)
 from .networks import Autoencoder, Discriminator, limb_parts
-from .stats import ModelStats, detect_animated_joints, fit_stats, grain_channels
+from .stats import ModelStats, angle_metric_weights, detect_animated_joints, fit_stats, grain_channels, pca_basis
 from .threads import on_worker_threads
 
 __all__ = ["GrainModel"]
@@ -96,8 +96,36 @@ class GrainModel:
         stats = fit_stats(config, grains, solver=solver)
         model = cls.create(config, skeleton, stats, seed)
         x = model.normalize(torch.as_tensor(grain_channels(grains, config.joint_indices)))
+        model.start_linear_path_at_quaternion_pca(x, solver)
         stats.joint_speed_max = model.fastest_turns(x).numpy()
         return model
+
+    def start_linear_path_at_quaternion_pca(self, x: torch.Tensor, solver: str = "eigh") -> None:
+        """Set the linear skip paths to whitened PCA of normalized grains ``x`` ``(N, L, C)``
+        in the angle error's metric (:func:`corpus.model.stats.angle_metric_weights`).
+
+        That is plain PCA of the raw quaternions -- the strongest linear model of the angle
+        error with as many components as the latent has dimensions, the baseline
+        ``gdance evaluate`` measures against -- with the root channels at an average
+        quaternion channel's weight. PCA of the normalized channels (the stored
+        ``stats.pca_*``, kept as the ``pca_normalized_*`` reference) spends components on
+        channels that move little and reconstructs the angles 25-40 % worse, so a model
+        started there first has to unlearn it (docs/models.md). Training grains encode to
+        mean 0, std 1 per dimension; the nonlinear corrections are left as they are (zero
+        when fresh).
+        """
+        if not self.config.pca_skip:
+            return
+        ja4 = 4 * len(self.config.joint_indices)
+        w = np.tile(angle_metric_weights(self.stats.std, ja4), self.config.grain_length)
+        flat = x.detach().double().flatten(1).numpy() * w
+        pmean, comps, scale = pca_basis(flat, self.config.latent_dim, solver)
+        enc, dec = self.autoencoder.encoder, self.autoencoder.decoder
+        with torch.no_grad():
+            enc.skip.weight.copy_(torch.as_tensor(comps * w[None, :] / scale[:, None]))
+            enc.skip.bias.copy_(torch.as_tensor(-(comps @ pmean) / scale))
+            dec.skip.weight.copy_(torch.as_tensor(comps.T * scale[None, :] / w[:, None]))
+            dec.skip.bias.copy_(torch.as_tensor(pmean / w))
 
     def reset_skip_to_pca(self) -> None:
         """Set the linear skip paths to the whitened PCA projection and its inverse, and the

@@ -19,7 +19,8 @@ from .config import ModelConfig
 if TYPE_CHECKING:  # torch only where tensors are made: the numpy decoder reads stats without it
     import torch
 
-__all__ = ["STD_FLOOR", "detect_animated_joints", "grain_channels", "ModelStats", "fit_stats"]
+__all__ = ["STD_FLOOR", "detect_animated_joints", "grain_channels", "ModelStats", "fit_stats", "pca_basis",
+           "angle_metric_weights"]
 
 #: Floor for a channel's standard deviation (a near-constant channel is not blown up).
 STD_FLOOR = 1e-3
@@ -100,17 +101,33 @@ def fit_stats(config: ModelConfig, grains: Grains, constant_rotations: np.ndarra
     c = x.shape[-1]
     mean = x.reshape(-1, c).mean(axis=0)
     std = np.maximum(x.reshape(-1, c).std(axis=0), STD_FLOOR)
-    flat = ((x - mean) / std).reshape(len(x), -1)
+    pmean, comps, scale = pca_basis(((x - mean) / std).reshape(len(x), -1), config.latent_dim, solver)
+    if constant_rotations is None:
+        constant_rotations = grains.rotations[0, 0]
+    return ModelStats(mean.astype(np.float32), std.astype(np.float32),
+                      np.asarray(constant_rotations, np.float32), pmean.astype(np.float32),
+                      comps.astype(np.float32), scale.astype(np.float32))
+
+
+def pca_basis(flat: np.ndarray, k: int, solver: str = "eigh") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact PCA of the rows of ``flat`` ``(N, M)``: ``(mean (M,), components (k, M), scale (k,))``.
+
+    Float64. ``components`` has orthonormal rows, largest variance first, each signed so that
+    its largest-magnitude entry is positive (deterministic); ``scale`` is each coefficient's
+    standard deviation. ``solver="eigh"``: top-k eigenpairs of the covariance; ``"gram"``:
+    the same, or when there are fewer rows than columns the eigenpairs of the centred rows'
+    Gram matrix (the same components from the smaller matrix).
+    """
+    flat = np.asarray(flat, dtype=np.float64)
     pmean = flat.mean(axis=0)
     centered = flat - pmean
     dim = centered.shape[1]
-    k = min(config.latent_dim, dim)
-    if solver == "gram" and len(centered) < dim:
-        # The same components from the grains' Gram matrix (N x N): one matrix product and
-        # the top-k eigenpairs of a small matrix instead of a (C L)^2 covariance, what makes
-        # a linear model of long grains (C L ~ 10^4) fit in seconds from a few thousand grains.
-        from scipy.linalg import eigh
+    k = min(k, dim)
+    from scipy.linalg import eigh  # only the top-k eigenpairs: much faster for long grains
 
+    if solver == "gram" and len(centered) < dim:
+        # One matrix product and the top-k eigenpairs of an N x N matrix instead of a (C L)^2
+        # covariance: a linear model of long grains (C L ~ 10^4) fits in seconds.
         gram = centered @ centered.T
         n = len(gram)
         k = min(k, n)
@@ -120,19 +137,26 @@ def fit_stats(config: ModelConfig, grains: Grains, constant_rotations: np.ndarra
         evals = gvals / max(len(flat) - 1, 1)
     elif solver in ("eigh", "gram"):
         cov = centered.T @ centered / max(len(flat) - 1, 1)
-        from scipy.linalg import eigh  # only the top-k eigenpairs: much faster for long grains
-
         evals, evecs = eigh(cov, subset_by_index=[dim - k, dim - 1])
     else:
         raise ValueError(f"unknown PCA solver {solver!r}; use 'eigh' or 'gram'")
     order = np.argsort(evals)[::-1]
     comps = evecs[:, order].T
-    # Deterministic sign: the largest-magnitude entry of each component is positive.
     sign = np.sign(comps[np.arange(len(comps)), np.abs(comps).argmax(axis=1)])
     comps *= sign[:, None]
-    scale = np.sqrt(np.maximum(evals[order], 1e-12))
-    if constant_rotations is None:
-        constant_rotations = grains.rotations[0, 0]
-    return ModelStats(mean.astype(np.float32), std.astype(np.float32),
-                      np.asarray(constant_rotations, np.float32), pmean.astype(np.float32),
-                      comps.astype(np.float32), scale.astype(np.float32))
+    return pmean, comps, np.sqrt(np.maximum(evals[order], 1e-12))
+
+
+def angle_metric_weights(std: np.ndarray, num_quat_channels: int) -> np.ndarray:
+    """Per-channel ``(C,)`` factors that take normalized channels to the metric of the angle error.
+
+    Quaternion channels get their own standard deviation back (normalized x std = raw units:
+    plain PCA of the quaternions, the strongest linear model of the angle error); the root
+    channels, which plain PCA of the quaternions leaves out, the RMS of the quaternion
+    channels' standard deviations, so that each weighs as much as an average quaternion
+    channel rather than dominating (normalized units) or vanishing (raw units).
+    """
+    std = np.asarray(std, dtype=np.float64)
+    w = std.copy()
+    w[num_quat_channels:] = np.sqrt(np.mean(std[:num_quat_channels] ** 2))
+    return w
