@@ -127,10 +127,12 @@ def test_name_pattern_option_and_old_corpora(tmp_path):
         performer_of(p, "60_03")
     with pytest.raises(CorpusError, match="invalid performer"):
         performer_of(p, "60_03", override=" ")
-    # The embedded default corpus has no performer table: its takes' names say subject 61.
-    assert read_catalog("default").performers == {"61": tuple(f"61_{k:02d}" for k in (1, 2, 3, 4, 5, 6, 7, 9, 10,
-                                                                                        11, 13, 15))}
-    assert read_info("default")["performers"][0]["takes"] == 12
+    # The embedded default corpus: both partners of the CMU couple, named by the takes.csv
+    # files of tests/data/cmu_salsa (follow) and tests/data/cmu_salsa_lead (lead).
+    trials = (1, 2, 3, 4, 5, 6, 7, 9, 10, 11, 13, 15)
+    assert read_catalog("default").performers == {"follow": tuple(f"61_{k:02d}" for k in trials),
+                                                  "lead": tuple(f"60_{k:02d}" for k in trials)}
+    assert [(p["name"], p["takes"]) for p in read_info("default")["performers"]] == [("follow", 12), ("lead", 12)]
 
 
 def test_the_recorded_couple_is_the_duet_reference(tmp_path):
