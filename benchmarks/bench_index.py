@@ -7,8 +7,8 @@
 
 What it measures (medians; 2-core machines are noisy, so the load average is printed too):
 
-* building the default corpus (``gdance corpus build tests/data/cmu_salsa --source-fps 60
-  --fps 50 --model default``) into a temporary file: seconds and file size, then
+* building the default corpus (``gdance corpus build tests/data/cmu_salsa tests/data/cmu_salsa_lead
+  --source-fps 60 --fps 50 --model default``) into a temporary file: seconds and file size, then
   ``read_catalog`` and ``Corpus.open`` times;
 * for each size (the default corpus's own latents, and synthetic clip-structured latents of
   300k and 3M grains at the default scales' latent sizes): single-query k=8 latency and the
@@ -161,7 +161,7 @@ def bench_build(out: Path) -> dict:
         print(f"  default corpus build skipped: {e}")
         return {}
     t = time.perf_counter()
-    build_corpus([ROOT / "tests" / "data" / "cmu_salsa"], out, sources, fps=50, source_fps=60)
+    build_corpus([ROOT / "tests" / "data" / "cmu_salsa", ROOT / "tests" / "data" / "cmu_salsa_lead"], out, sources, fps=50, source_fps=60)
     build = time.perf_counter() - t
     t = time.perf_counter()
     read_catalog(out)

@@ -3,12 +3,12 @@
     python benchmarks/bench_quick_model.py [--heldout BVH_OR_DIR ...] [--every N] [--threads 2]
 
 Fits the quick models (``corpus.store.quick_sources``, what ``gdance corpus build --quick``
-does) on the follow dancer's takes in tests/data/cmu_salsa (the takes the default models were
-trained on), times the fit per scale, and reports the mean joint angle error of encoding and
+does) on the default corpus's 24 takes (tests/data/cmu_salsa and tests/data/cmu_salsa_lead, the
+takes the default models were trained on), times the fit per scale, and reports the mean joint angle error of encoding and
 decoding (``corpus.evaluate.evaluate_model``, every ``--every``-th grain at each scale's corpus
 hop; the default models with their own encode-time refinement) for the quick and the default
-models, on those takes and on held-out takes (``--heldout``: BVH files of the same skeleton,
-e.g. some of the lead dancer's takes; default: none). Prints one JSON object.
+models, on those takes and on held-out takes (``--heldout``: BVH files of the same skeleton
+that neither saw; default: none). Prints one JSON object.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from corpus.model import load_default_models
 from corpus.store import quick_sources
 from corpus.train import load_takes, take_grains
 
-DATA = Path(__file__).resolve().parent.parent / "tests" / "data" / "cmu_salsa"
+DATA = [Path(__file__).resolve().parent.parent / "tests" / "data" / d for d in ("cmu_salsa", "cmu_salsa_lead")]
 
 
 def main() -> None:
@@ -38,7 +38,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads (default 2)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    takes = load_takes([DATA], 50.0, source_fps=60.0)
+    takes = load_takes(DATA, 50.0, source_fps=60.0)
     held = load_takes(args.heldout, 50.0, source_fps=60.0) if args.heldout else []
     t0 = time.perf_counter()
     sources = quick_sources([t.features for t in takes], takes[0].motion.skeleton, 50.0)

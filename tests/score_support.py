@@ -1,8 +1,9 @@
 """Shared helpers for the score-language tests.
 
 ``salsa_catalog()`` is the catalog the default corpus will have, built by hand: 50 fps, scales
-"8" and "64", and the twelve CMU salsa takes of tests/data/cmu_salsa with their real frame
-counts (read from the BVH headers, 60 fps) resampled to 50 fps.
+"8" and "64", and the 24 CMU salsa takes of tests/data/cmu_salsa (performer follow) and
+tests/data/cmu_salsa_lead (performer lead) with their real frame counts (read from the BVH
+headers, 60 fps) resampled to 50 fps.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from corpus.catalog import Catalog, ScaleInfo, TakeInfo
 
 ROOT = Path(__file__).resolve().parents[1]
 SALSA = ROOT / "tests" / "data" / "cmu_salsa"
+SALSA_LEAD = ROOT / "tests" / "data" / "cmu_salsa_lead"
 SCORES = ROOT / "scores"
 DOC = ROOT / "docs" / "score-language.md"
 
@@ -31,9 +33,10 @@ def _frames(path: Path) -> int:
 @functools.lru_cache(maxsize=1)
 def salsa_catalog() -> Catalog:
     takes = {}
-    for p in sorted(SALSA.glob("*_scaled.bvh")):
-        name = p.stem.replace("_scaled", "")
-        takes[name] = TakeInfo(name, int(_frames(p) * 50 / 60), 50.0, name.split("_")[0])  # subject 61
+    for folder, performer in ((SALSA, "follow"), (SALSA_LEAD, "lead")):  # as their takes.csv say
+        for p in sorted(folder.glob("*_scaled.bvh")):
+            name = p.stem.replace("_scaled", "")
+            takes[name] = TakeInfo(name, int(_frames(p) * 50 / 60), 50.0, performer)
     scales = {"8": ScaleInfo("8", 8, 2, 16), "64": ScaleInfo("64", 64, 16, 32)}
     return Catalog(fps=50.0, scales=scales, takes=takes, source="hand-built (tests)")
 

@@ -41,8 +41,14 @@ LIMIT = 1.5
 #: Dancers whose own material is faster than that where the windows cover every frame, so that
 #: no mixing rule changes it (measured; the mixer gives these frames the bits it always gave).
 MATERIAL = {
-    ("extrapolation", "beyond_second"): (1.6, ("the decoded extrapolation spins at 10 rad/s at 6 s, "
-                                               "every grain there (1.54 times)")),
+    # Measured with the models of both dancers (whose takes themselves reach 3.35 times the
+    # p99.9): smooth motion over several frames, not a seam's one-frame spike.
+    ("extrapolation", "beyond_second"): (1.75, ("the decoded extrapolation spins the right hand at 6 s "
+                                                "for half a second, every frame of it 1.4-1.65 times")),
+    ("offset", "parallel"): (1.9, ("the offset of 61_09 kicks the left foot at 4.7 s: 1.81 times, rising "
+                                   "and falling over six frames, where the take's own step is 0.83")),
+    ("offset", "swing"): (1.75, "the same kick, swung: 1.63 times over six frames"),
+    ("salsa", "follow"): (1.65, "a hand flick at 14.8 s: the left index fingertip 1.53 times for two frames"),
 }
 
 

@@ -52,7 +52,7 @@ def test_the_unit_is_the_median_distance_between_consecutive_grains_of_a_take():
 
 def test_corpus_info_prints_the_unit_of_every_scale(corpus, capsys):
     units = latent_units(corpus)
-    assert units["8"] == pytest.approx(0.7006, abs=1e-3) and units["64"] == pytest.approx(6.026, abs=1e-3)
+    assert units["8"] == pytest.approx(0.6232, abs=1e-3) and units["64"] == pytest.approx(5.4866, abs=1e-3)
     s = corpus.scale("64")
     same = s.take[1:] == s.take[:-1]
     assert units["64"] == np.median(np.linalg.norm(np.diff(s.latents.astype(np.float64), axis=0), axis=1)[same])
@@ -61,7 +61,7 @@ def test_corpus_info_prints_the_unit_of_every_scale(corpus, capsys):
     assert {k: v["latent_unit"] for k, v in info["scales"].items()} == {k: round(v, 6) for k, v in units.items()}
     assert main(["corpus", "info", "default"]) == 0
     out = capsys.readouterr().out
-    assert "latent unit 0.701" in out and "latent unit 6.03" in out
+    assert "latent unit 0.623" in out and "latent unit 5.49" in out
 
 
 WALK = """dancer w at (0, 0, 0) {{

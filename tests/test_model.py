@@ -14,7 +14,7 @@ from corpus.errors import CorpusError
 from corpus.evaluate import joint_turn_speeds, random_latent_speeds
 from corpus.fk import forward_kinematics
 from corpus.grains import cut_grains, motion_features, prepare_take
-from corpus.model import (DEFAULT_MODELS, GrainModel, ModelConfig, detect_animated_joints, load_model,
+from corpus.model import (DEFAULT_MODELS, GrainModel, ModelConfig, detect_animated_joints, grain_channels, load_model,
                           preset, save_model)
 from corpus.torch_fk import TorchFK
 
@@ -57,12 +57,31 @@ def test_animated_joints_detected_on_real_take(take):
     assert len(joints) < m.skeleton.num_joints
 
 
+def _angle_metric_pca(model: GrainModel, g) -> tuple[np.ndarray, np.ndarray]:
+    """Animated-joint quaternions ``(N, L, Ja, 4)`` and root velocity of ``g`` rebuilt by PCA
+    in the angle error's metric, written out with an SVD: normalized channels times the raw
+    quaternion scale (the channel's std), root channels times the quaternion stds' RMS."""
+    ji = model.config.joint_indices
+    x = grain_channels(g, ji).astype(np.float64)
+    mean, std = model.stats.mean.astype(np.float64), model.stats.std.astype(np.float64)
+    w = std.copy()
+    w[4 * len(ji):] = np.sqrt(np.mean(std[:4 * len(ji)] ** 2))
+    y = (((x - mean) / std) * w).reshape(len(x), -1)
+    mu = y.mean(axis=0)
+    vt = np.linalg.svd(y - mu, full_matrices=False)[2][:model.config.latent_dim]
+    raw = (((y - mu) @ vt.T @ vt + mu).reshape(x.shape) / w) * std + mean
+    q = raw[..., :4 * len(ji)].reshape(len(x), x.shape[1], len(ji), 4)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True), raw[..., 4 * len(ji) + 1:4 * len(ji) + 4]
+
+
 def test_fresh_model_is_pca(fitted):
+    """A fresh model is its linear path: PCA in the angle error's metric (plain PCA of the
+    quaternions, root channels at an average channel's weight), whitened."""
     model, g = fitted
     rec = model.decode(model.encode(g))
-    pca = model.pca_reconstruct(g)
-    np.testing.assert_allclose(rec.rotations, pca.rotations, atol=2e-4)
-    np.testing.assert_allclose(rec.root_velocity, pca.root_velocity, atol=2e-3)
+    q, vel = _angle_metric_pca(model, g)
+    np.testing.assert_allclose(rec.rotations[:, :, model.config.joint_indices], q, atol=2e-4)
+    np.testing.assert_allclose(rec.root_velocity, vel, atol=2e-3)
     z = model.encode(g)  # whitened PCA coefficients of the training grains
     np.testing.assert_allclose(z.mean(axis=0), 0, atol=1e-3)
     np.testing.assert_allclose(z.std(axis=0), 1, atol=0.01)
@@ -233,6 +252,13 @@ def _angle_error(model: GrainModel, g, z) -> float:
     return angle_error_deg(g.rotations, model.decode(z).rotations, model.config.joint_indices)
 
 
+def _position_error(model: GrainModel, g, z) -> float:
+    from corpus.evaluate import reconstruction_metrics
+
+    sk = model.skeleton
+    return reconstruction_metrics(g, model.decode(z), sk.parents, sk.offsets, 1.0)["mpjpe_rel"]
+
+
 def test_refinement_lowers_the_error_deterministically(take, fitted):
     """Refined encodings reconstruct a real take better than the encoder's; bytes are repeatable,
     a grain's latent does not depend on the other grains of the batch, the decoder is untouched."""
@@ -243,7 +269,9 @@ def test_refinement_lowers_the_error_deterministically(take, fitted):
     z0 = model.encode(g)
     refined = _model_with(model, refine_steps=15)
     z = refined.encode(g)
-    assert _angle_error(model, g, z) < 0.99 * _angle_error(model, g, z0)  # PCA-like: 8.93 -> 8.76 deg
+    # A fresh model's encoder is already the angle-optimal linear projection: what the
+    # objective (angle + positions + root) gains from it is in the positions.
+    assert _position_error(model, g, z) < 0.95 * _position_error(model, g, z0)
     assert not np.array_equal(z, z0)
     np.testing.assert_array_equal(refined.encode(g), z)
     with torch.no_grad():  # callers' no_grad does not switch refinement off
@@ -279,9 +307,9 @@ def test_refined_encode_does_not_depend_on_threads(take, fitted, monkeypatch):
 
 def test_refinement_helps_the_default_model_on_a_real_take():
     """The shipped short-scale model on 150 grains of take 61_06: refinement with the model's
-    settings (20 steps when it has none) lowers the angle error by more than 3 % (measured:
-    8.2 % for the session-1 model, for which 61_06 is unseen; 5.2 % and 8.4 % for the
-    session-2 and session-3 all-takes models, which trained on it)."""
+    settings (20 steps when it has none) lowers the angle error by more than 1.5 % (measured:
+    3.0 % for the all-takes model of both dancers, which trained on it; on held-out takes
+    refinement gains 7.8 %, docs/models.md)."""
     path = DEFAULT_MODELS["8"]  # committed: a missing file fails here, it is not skipped
     model = load_model(path)
     f = motion_features(prepare_take(read_bvh(DATA / "61_06_scaled.bvh", fps=60), 50))
@@ -289,7 +317,7 @@ def test_refinement_helps_the_default_model_on_a_real_take():
     steps = model.config.refine_steps or 20
     plain = _angle_error(model, g, model.encode(g, refine_steps=0))
     refined = _angle_error(model, g, model.encode(g, refine_steps=steps))
-    assert refined < 0.97 * plain, (refined, plain)
+    assert refined < 0.985 * plain, (refined, plain)
 
 
 def test_limb_parts_of_the_cmu_skeleton(take):
@@ -324,7 +352,8 @@ def fitted_parts(take):
 def test_parts_decoder_starts_at_pca_and_corrects_each_part_from_its_own_channels(fitted_parts):
     model, g = fitted_parts
     assert len(set(model.config.parts)) == 5  # torso and four limbs
-    np.testing.assert_allclose(model.decode(model.encode(g)).rotations, model.pca_reconstruct(g).rotations, atol=2e-4)
+    q, _ = _angle_metric_pca(model, g)
+    np.testing.assert_allclose(model.decode(model.encode(g)).rotations[:, :, model.config.joint_indices], q, atol=2e-4)
     dec = model.autoencoder.decoder
     with torch.no_grad():
         for p in dec.parameters():
@@ -373,7 +402,8 @@ def test_bidirectional_parts_correct_each_frame_from_the_whole_grain(take, bidir
     g = cut_grains(f, 8, 4)
     cfg = TINY.replace(decoder="parts", part_hidden=8, part_bidirectional=bidirectional, part_layers=layers)
     model = GrainModel.from_training_grains(cfg, m.skeleton, g, seed=3)
-    np.testing.assert_allclose(model.decode(model.encode(g)).rotations, model.pca_reconstruct(g).rotations, atol=2e-4)
+    q, _ = _angle_metric_pca(model, g)
+    np.testing.assert_allclose(model.decode(model.encode(g)).rotations[:, :, model.config.joint_indices], q, atol=2e-4)
     dec = model.autoencoder.decoder.eval()
     assert all(lstm.num_layers == (layers or cfg.layers) for lstm in dec.lstms)
     with torch.no_grad():
@@ -414,7 +444,8 @@ def test_torso_context_reaches_the_limbs_and_nothing_else_crosses_parts(take):
     g = cut_grains(f, 8, 4)
     cfg = TINY.replace(decoder="parts", part_hidden=8, part_bidirectional=True, part_layers=1, part_context=3)
     model = GrainModel.from_training_grains(cfg, m.skeleton, g, seed=3)
-    np.testing.assert_allclose(model.decode(model.encode(g)).rotations, model.pca_reconstruct(g).rotations, atol=2e-4)
+    q, _ = _angle_metric_pca(model, g)
+    np.testing.assert_allclose(model.decode(model.encode(g)).rotations[:, :, model.config.joint_indices], q, atol=2e-4)
     dec = model.autoencoder.decoder
     assert dec.context.out_features == 3 and dec.context.in_features == 2 * 8  # the torso LSTM, both ways
     assert all(lstm.input_size == len(idx) + 3 for idx, lstm in zip(dec.part_channels[1:], dec.lstms[1:]))

@@ -44,7 +44,7 @@ def test_check_reports_every_problem_and_exits_1(tmp_path):
     assert err[0] == f'{bad}:4:{col}: unknown take "61_08"'
     assert err[1] == "    " + line
     assert err[2] == "    " + " " * (col - 1) + "^"
-    assert err[3].startswith("  expected a take of the corpus: 61_01, 61_02")
+    assert err[3].startswith("  expected a take of the corpus: 60_01, 60_02")
     assert err[4] == f"{bad}:4:{line.index('2 }') + 1}: gain must be between 0 and 1, got 2"
     assert "duet.gds: ok" in r.stdout
 

@@ -379,8 +379,8 @@ def test_model_at_another_frame_rate_is_refused(tmp_path, models):
 
 # --- the embedded default corpus -------------------------------------------------------------
 
-REBUILD = ("gdance corpus build tests/data/cmu_salsa --source-fps 60 --fps 50 --model default "
-           "-o corpus/data/default.h5")
+REBUILD = ("gdance corpus build tests/data/cmu_salsa tests/data/cmu_salsa_lead --source-fps 60 --fps 50 "
+           "--model default -o corpus/data/default.h5")
 
 
 @pytest.mark.skipif(not DEFAULT_CORPUS.exists(), reason="the embedded default corpus is not built yet")
@@ -393,8 +393,8 @@ def test_embedded_default_corpus_is_built_from_the_shipped_takes_and_models():
     assert info["size_bytes"] <= 30_000_000
     assert info["fps"] == 50 and info["trim_start"] == 8
     shas = {t["source_file"]: t["source_sha256"] for t in info["take_list"]}
-    files = sorted(DATA.glob("*.bvh"))
-    assert sorted(shas) == [p.name for p in files]
+    files = sorted(DATA.glob("*.bvh")) + sorted((DATA.parent / "cmu_salsa_lead").glob("*.bvh"))
+    assert sorted(shas) == sorted(p.name for p in files)
     for p in files:
         assert shas[p.name] == hashlib.sha256(p.read_bytes()).hexdigest(), f"{p.name} changed; rebuild: {REBUILD}"
     models = {n: p for n, p in DEFAULT_MODELS.items() if p.exists()}

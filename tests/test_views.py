@@ -363,7 +363,8 @@ def test_report_verdicts_say_too_fast_and_below_floor_where_the_render_pops(corp
     assert main(["report", str(path), "-o", str(html_out)]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0] == "popper: TOO FAST, BELOW FLOOR"
-    assert lines[1].startswith("  joint speed p99.9 ") and "TOO FAST (corpus 2.56; limit 1.5x)" in lines[1]
+    p999 = out["corpus_reference"]["joint_speed"]["p99.9"]
+    assert lines[1].startswith("  joint speed p99.9 ") and f"TOO FAST (corpus {p999:.3g}; limit 1.5x)" in lines[1]
     assert lines[3].startswith("  floor: 10 frames below (5.0%)") and "BELOW FLOOR" in lines[3]
     # the pop is where it happens: the fastest joint per frame peaks at the jump (frame step 99 -> 100)
     rep = rp.build_report(path, corpus)
