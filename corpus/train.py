@@ -95,7 +95,7 @@ _CMU_TAKE = re.compile(r"\d{1,3}_(\d{1,3})(?:_|$)")
 
 
 def take_group(name: str) -> str:
-    """The recording session a take belongs to: the trial number of a CMU ``SUBJECT_TRIAL``
+    """The recorded trial a take belongs to: the trial number of a CMU ``SUBJECT_TRIAL``
     name (``60_05_scaled`` -> ``05``), else the name itself.
 
     Partners of one couple are captured together under one trial number (``60_05`` and

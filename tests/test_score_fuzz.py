@@ -101,7 +101,7 @@ _CLI_CASES = [
     (b"fps 50\nduration 60s\ndancer d { voice v { scale 8 follow take \"61_01\" \xe9t\xe9 } }", 2),
     (SOURCES[0][: len(SOURCES[0]) // 2], 2),
     (b"", 1),
-    (SOURCES[0].replace(b'"61_03"', b'"61_99"'), 1),
+    (SOURCES[0].replace(b'"60_05"', b'"61_99"'), 1),  # duet.gds with a take the corpus lacks
     (b"\n".join(SOURCES), 1),  # every score at once: header lines and dancers twice
 ]
 

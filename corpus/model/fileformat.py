@@ -12,7 +12,7 @@ import numpy as np
 from ..errors import CorpusError
 from ..motion import EndSite, Skeleton
 
-__all__ = ["MODEL_FORMAT", "MODEL_FORMAT_VERSION", "skeleton_to_dict", "skeleton_from_dict",
+__all__ = ["MODEL_FORMAT", "MODEL_FORMAT_VERSION", "read_model_file", "read_model_metadata", "skeleton_to_dict", "skeleton_from_dict",
            "read_safetensors_metadata", "canonical_safetensors"]
 
 #: Value of the ``format`` metadata key every model file carries.
@@ -76,3 +76,32 @@ def canonical_safetensors(data: bytes) -> bytes:
     text = json.dumps(header, sort_keys=True, separators=(",", ":")).encode("utf-8")
     text += b" " * (-len(text) % 8)
     return struct.pack("<Q", len(text)) + text + bytes(data[8 + n:])
+
+
+def read_model_metadata(data: bytes, source: str = "<model bytes>") -> dict[str, str]:
+    """A model file's safetensors metadata, checked to be a gdance model of this format
+    version (:class:`CorpusError` naming ``source`` otherwise): what both loaders, torch's
+    :meth:`corpus.model.GrainModel.from_bytes` and the numpy decoder's, read first."""
+    meta = read_safetensors_metadata(data, source)
+    if meta.get("format") != MODEL_FORMAT:
+        raise CorpusError(f"not a gdance model (format {meta.get('format')!r})", path=source)
+    if meta.get("format_version") != str(MODEL_FORMAT_VERSION):
+        raise CorpusError(f"unsupported model format version {meta.get('format_version')!r}", path=source)
+    return meta
+
+
+def read_model_file(path) -> bytes:
+    """The bytes of a model file, size-limited; :class:`CorpusError` if missing or unreadable."""
+    from pathlib import Path
+
+    from ..limits import MAX_MODEL_BYTES, read_limited
+
+    path = Path(path)
+    try:
+        return read_limited(path, MAX_MODEL_BYTES, "model file", CorpusError)
+    except FileNotFoundError:
+        raise CorpusError("model file not found", path=str(path)) from None
+    except IsADirectoryError:
+        raise CorpusError("is a directory, not a model file", path=str(path)) from None
+    except OSError as e:
+        raise CorpusError(f"cannot read model file: {e.strerror or e}", path=str(path)) from None

@@ -24,18 +24,9 @@ def save_model(model: GrainModel, path: str | Path, half: bool = False) -> None:
 
 def load_model(path: str | Path) -> GrainModel:
     """Read a model file written by :func:`save_model`; :class:`CorpusError` if missing or invalid."""
-    from ..limits import MAX_MODEL_BYTES, read_limited
+    from .fileformat import read_model_file
 
-    path = Path(path)
-    try:
-        data = read_limited(path, MAX_MODEL_BYTES, "model file", CorpusError)
-    except FileNotFoundError:
-        raise CorpusError("model file not found", path=str(path)) from None
-    except IsADirectoryError:
-        raise CorpusError("is a directory, not a model file", path=str(path)) from None
-    except OSError as e:
-        raise CorpusError(f"cannot read model file: {e.strerror or e}", path=str(path)) from None
-    return GrainModel.from_bytes(data, source=str(path))
+    return GrainModel.from_bytes(read_model_file(path), source=str(path))
 
 
 def load_default_models() -> dict[str, GrainModel]:

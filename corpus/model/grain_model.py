@@ -16,7 +16,7 @@ from ..grains import Grains
 from ..motion import Skeleton
 from ..torch_fk import TorchFK
 from .config import ModelConfig
-from .fileformat import (MODEL_FORMAT, MODEL_FORMAT_VERSION, read_safetensors_metadata, skeleton_from_dict,
+from .fileformat import (MODEL_FORMAT, MODEL_FORMAT_VERSION, read_model_metadata, skeleton_from_dict,
                          skeleton_to_dict)
 from .networks import Autoencoder, Discriminator, limb_parts
 from .stats import ModelStats, angle_metric_weights, detect_animated_joints, fit_stats, grain_channels, pca_basis
@@ -415,11 +415,7 @@ class GrainModel:
     @classmethod
     def from_bytes(cls, data: bytes, source: str = "<model bytes>") -> "GrainModel":
         """Load a model from :meth:`to_bytes` output; :class:`CorpusError` on anything else."""
-        meta = read_safetensors_metadata(data, source)
-        if meta.get("format") != MODEL_FORMAT:
-            raise CorpusError(f"not a gdance model (format {meta.get('format')!r})", path=source)
-        if meta.get("format_version") != str(MODEL_FORMAT_VERSION):
-            raise CorpusError(f"unsupported model format version {meta.get('format_version')!r}", path=source)
+        meta = read_model_metadata(data, source)
         from safetensors.torch import load
 
         try:

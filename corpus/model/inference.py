@@ -44,12 +44,7 @@ from ..fk import figure_height
 from ..grains import Grains
 from ..motion import Skeleton
 from .config import ModelConfig
-from .fileformat import (
-    MODEL_FORMAT,
-    MODEL_FORMAT_VERSION,
-    read_safetensors_metadata,
-    skeleton_from_dict,
-)
+from .fileformat import read_model_file, read_model_metadata, skeleton_from_dict
 from .stats import ModelStats
 
 __all__ = ["CHUNK_FLOATS", "NumpyDecoder", "load_numpy_decoder", "part_channel_groups"]
@@ -236,11 +231,7 @@ class NumpyDecoder:
     def from_bytes(cls, data: bytes, source: str = "<model bytes>") -> NumpyDecoder:
         """The decoder of a model file's bytes (:meth:`corpus.model.GrainModel.to_bytes`);
         :class:`CorpusError` on anything else, or on tensors that do not fit the config."""
-        meta = read_safetensors_metadata(data, source)
-        if meta.get("format") != MODEL_FORMAT:
-            raise CorpusError(f"not a gdance model (format {meta.get('format')!r})", path=source)
-        if meta.get("format_version") != str(MODEL_FORMAT_VERSION):
-            raise CorpusError(f"unsupported model format version {meta.get('format_version')!r}", path=source)
+        meta = read_model_metadata(data, source)
         from safetensors.numpy import load
 
         try:
@@ -452,15 +443,4 @@ def _tensor(t: dict[str, np.ndarray], name: str, shape: tuple[int, ...], source:
 
 def load_numpy_decoder(path: str | Path) -> NumpyDecoder:
     """:class:`NumpyDecoder` of a model file; :class:`CorpusError` if missing or invalid."""
-    from ..limits import MAX_MODEL_BYTES, read_limited
-
-    path = Path(path)
-    try:
-        data = read_limited(path, MAX_MODEL_BYTES, "model file", CorpusError)
-    except FileNotFoundError:
-        raise CorpusError("model file not found", path=str(path)) from None
-    except IsADirectoryError:
-        raise CorpusError("is a directory, not a model file", path=str(path)) from None
-    except OSError as e:
-        raise CorpusError(f"cannot read model file: {e.strerror or e}", path=str(path)) from None
-    return NumpyDecoder.from_bytes(data, source=str(path))
+    return NumpyDecoder.from_bytes(read_model_file(path), source=str(path))
