@@ -19,7 +19,8 @@ from .config import ModelConfig
 from .fileformat import (MODEL_FORMAT, MODEL_FORMAT_VERSION, read_model_metadata, skeleton_from_dict,
                          skeleton_to_dict)
 from .networks import Autoencoder, Discriminator, limb_parts
-from .stats import ModelStats, angle_metric_weights, detect_animated_joints, fit_stats, grain_channels, pca_basis
+from .stats import (ModelStats, angle_metric_weights, decoded_grain_buffers, detect_animated_joints, fit_stats,
+                    grain_channels, grains_from_buffers, pca_basis)
 from .threads import on_worker_threads
 
 __all__ = ["GrainModel"]
@@ -278,24 +279,11 @@ class GrainModel:
         are unit length, ``starts`` are zeros, ``fps`` is the model's. ``full=False`` returns
         only the modelled joints, ``(N, L, Ja, 4)`` in ``config.joint_indices`` order.
         """
-        z = np.asarray(z, dtype=np.float32)
-        if z.ndim == 1:
-            z = z[None]
-        if z.ndim != 2 or z.shape[1] != self.config.latent_dim:
-            raise CorpusError(f"model {self.config.name!r} decodes latent vectors of size "
-                              f"{self.config.latent_dim}, got shape {z.shape}")
+        # Written in place by the batches: no concatenation of the (N, L, J, 4) result.
+        z, rot, root, joints = decoded_grain_buffers(self.config, self.stats, self.skeleton.num_joints, z, full)
         self.autoencoder.eval()
         zt = torch.from_numpy(z)
-        n, length, j = len(z), self.config.grain_length, self.skeleton.num_joints
-        # Written in place by the batches: no concatenation of the (N, L, J, 4) result.
-        joints = np.asarray(self.config.joint_indices)
-        if full:
-            rot = np.empty((n, length, j, 4), np.float32)
-            rot[:] = self.stats.constant_rotations
-        else:
-            rot = np.empty((n, length, len(joints), 4), np.float32)
-            joints = slice(None)
-        root = np.empty((n, length, 5), np.float32)
+        n = len(z)
 
         def work(i: int) -> None:
             with torch.no_grad():
@@ -304,14 +292,7 @@ class GrainModel:
             root[i:i + batch_size] = r.numpy()
 
         on_worker_threads(work, range(0, n, batch_size))
-        return Grains(
-            rotations=rot,
-            root_height=root[..., 0],
-            root_velocity=root[..., 1:4],
-            yaw_rate=root[..., 4],
-            starts=np.zeros(n, dtype=np.int64),
-            fps=float(self.config.fps),
-        )
+        return grains_from_buffers(rot, root, self.config.fps)
 
     def pca_reconstruct(self, grains: Grains) -> Grains:
         """The linear baseline: grains rebuilt from their ``latent_dim`` PCA coefficients."""

@@ -45,7 +45,7 @@ from ..grains import Grains
 from ..motion import Skeleton
 from .config import ModelConfig
 from .fileformat import read_model_file, read_model_metadata, skeleton_from_dict
-from .stats import ModelStats
+from .stats import ModelStats, decoded_grain_buffers, grains_from_buffers
 
 __all__ = ["CHUNK_FLOATS", "NumpyDecoder", "load_numpy_decoder", "part_channel_groups"]
 
@@ -385,21 +385,8 @@ class NumpyDecoder:
         :meth:`chunk_rows`, spread over :func:`corpus.model.threads.decode_workers` threads."""
         from .threads import decode_workers, single_blas_thread
 
-        z = np.asarray(z, dtype=np.float32)
-        if z.ndim == 1:
-            z = z[None]
-        if z.ndim != 2 or z.shape[1] != self.config.latent_dim:
-            raise CorpusError(f"model {self.config.name!r} decodes latent vectors of size "
-                              f"{self.config.latent_dim}, got shape {z.shape}")
-        n, length, j = len(z), self.config.grain_length, self.skeleton.num_joints
-        joints = np.asarray(self.config.joint_indices)
-        if full:
-            rot = np.empty((n, length, j, 4), np.float32)
-            rot[:] = self.stats.constant_rotations
-        else:
-            rot = np.empty((n, length, len(joints), 4), np.float32)
-            joints = slice(None)
-        root = np.empty((n, length, 5), np.float32)
+        z, rot, root, joints = decoded_grain_buffers(self.config, self.stats, self.skeleton.num_joints, z, full)
+        n = len(z)
         # Chunks of at most batch_size and chunk_rows latents, of even sizes (no short last one).
         most = max(1, min(int(batch_size), self.chunk_rows()))
         count = -(-n // most)
@@ -421,8 +408,7 @@ class NumpyDecoder:
             else:
                 for i in starts:
                     work(i)
-        return Grains(rotations=rot, root_height=root[..., 0], root_velocity=root[..., 1:4], yaw_rate=root[..., 4],
-                      starts=np.zeros(n, dtype=np.int64), fps=float(self.config.fps))
+        return grains_from_buffers(rot, root, self.config.fps)
 
     def __repr__(self) -> str:
         c = self.config

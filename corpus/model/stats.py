@@ -20,7 +20,7 @@ if TYPE_CHECKING:  # torch only where tensors are made: the numpy decoder reads 
     import torch
 
 __all__ = ["STD_FLOOR", "detect_animated_joints", "grain_channels", "ModelStats", "fit_stats", "pca_basis",
-           "angle_metric_weights"]
+           "angle_metric_weights", "decoded_grain_buffers", "grains_from_buffers"]
 
 #: Floor for a channel's standard deviation (a near-constant channel is not blown up).
 STD_FLOOR = 1e-3
@@ -160,3 +160,38 @@ def angle_metric_weights(std: np.ndarray, num_quat_channels: int) -> np.ndarray:
     w = std.copy()
     w[num_quat_channels:] = np.sqrt(np.mean(std[:num_quat_channels] ** 2))
     return w
+
+
+def decoded_grain_buffers(config: ModelConfig, stats: ModelStats, num_joints: int, z: np.ndarray, full: bool = True
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | slice]:
+    """What a decoder fills, for latents ``z`` ``(N, D)`` or ``(D,)``: ``(z (N, D) float32,
+    rotations, root (N, L, 5), joints)``.
+
+    ``rotations`` is ``(N, L, J, 4)`` with every joint at its constant rotation (``full``) or
+    ``(N, L, Ja, 4)`` for the modelled joints only; the decoder writes its quaternions at
+    ``rotations[..., joints, :]``. Both decoders (torch's :meth:`GrainModel.decode` and
+    :class:`corpus.model.NumpyDecoder`) share it, so their shapes and checks agree.
+    """
+    from ..errors import CorpusError
+
+    z = np.asarray(z, dtype=np.float32)
+    if z.ndim == 1:
+        z = z[None]
+    if z.ndim != 2 or z.shape[1] != config.latent_dim:
+        raise CorpusError(f"model {config.name!r} decodes latent vectors of size "
+                          f"{config.latent_dim}, got shape {z.shape}")
+    n, length = len(z), config.grain_length
+    joints: np.ndarray | slice = np.asarray(config.joint_indices)
+    if full:
+        rot = np.empty((n, length, num_joints, 4), np.float32)
+        rot[:] = stats.constant_rotations
+    else:
+        rot = np.empty((n, length, len(joints), 4), np.float32)
+        joints = slice(None)
+    return z, rot, np.empty((n, length, 5), np.float32), joints
+
+
+def grains_from_buffers(rot: np.ndarray, root: np.ndarray, fps: float) -> Grains:
+    """:class:`Grains` of a decoder's filled buffers (:func:`decoded_grain_buffers`)."""
+    return Grains(rotations=rot, root_height=root[..., 0], root_velocity=root[..., 1:4], yaw_rate=root[..., 4],
+                  starts=np.zeros(len(rot), dtype=np.int64), fps=float(fps))
